@@ -44,3 +44,27 @@ def tile_grid(height: int, width: int, tile: int, halo: int) -> list[Tile]:
             read = Window(c0 - halo, r0 - halo, w + 2 * halo, h + 2 * halo)
             tiles.append(Tile(i, j, core, read))
     return tiles
+
+
+def thumbnail_factor(height: int, width: int, max_px: int) -> int:
+    """The decimation f that brings the longer side to at most max_px (f ≥ 1)."""
+    return max(1, -(-max(height, width) // max_px))
+
+
+def thumbnail_slices(core: Window, height: int, width: int, f: int) -> tuple[tuple[slice, slice], tuple[slice, slice]]:
+    """Where a core tile's pixels land in the mosaic decimated by f (nearest, sampled at the cell centres).
+
+    Thumbnail cell k of an axis of n pixels samples pixel k·f + f//2, for k < n // f. Returns the
+    slices of the core (relative to it) to take, and the thumbnail slices they fill; every
+    thumbnail cell is filled by exactly one tile.
+    """
+
+    def axis(off: int, size: int, n: int) -> tuple[slice, slice]:
+        k0 = max(0, -(-(off - f // 2) // f))  # first cell whose sample lies at or after off
+        k1 = max(k0, min(n // f, -(-(off + size - f // 2) // f)))
+        start = k0 * f + f // 2 - off
+        return slice(start, start + (k1 - k0 - 1) * f + 1 if k1 > k0 else start, f), slice(k0, k1)
+
+    src_r, dst_r = axis(int(core.row_off), int(core.height), height)
+    src_c, dst_c = axis(int(core.col_off), int(core.width), width)
+    return (src_r, src_c), (dst_r, dst_c)

@@ -39,6 +39,20 @@ def test_run_folder_has_every_output(case):
     assert not (out / "tiles").exists()
 
 
+def test_first_run_records_tile_previews_and_a_mosaic_preview(case):
+    """The first run's record has record.tile_previews tile thumbnails; mosaic_preview.tif is the model's input."""
+    from mcap.reader import make_reader
+
+    root, _ = case
+    with open(root / "out/run.mcap", "rb") as f:
+        summary = make_reader(f).get_summary()
+    counts = {summary.channels[i].topic: n for i, n in summary.statistics.channel_message_counts.items()}
+    assert counts["/infer/tile_preview"] == 4
+    with rasterio.open(root / "scene/image.tif") as src, rasterio.open(root / "out/mosaic_preview.tif") as prev:
+        assert prev.crs == src.crs and prev.transform == src.transform  # small mosaic: decimation 1
+        np.testing.assert_array_equal(prev.read(), src.read([1, 2, 3]))
+
+
 def test_rasters_are_georeferenced_cogs(case):
     root, _ = case
     with rasterio.open(root / "scene/image.tif") as src:
@@ -53,6 +67,16 @@ def test_rasters_are_georeferenced_cogs(case):
         assert ds.read(1).max() < 12
     with rasterio.open(root / "out/samples.tif") as ds:
         assert ds.count == 4
+
+
+def test_manifest_records_peak_memory_per_stage(case):
+    """Each stage's end records the process's peak RSS so far: positive, never decreasing along the run."""
+    root, _ = case
+    stages = json.loads((root / "out/manifest.json").read_text())["stages"]
+    order = ["infer", "cost", "plan", "sample", "assign", "evaluate", "report"]
+    peaks = [stages[s]["peak_rss_mb"] for s in order]
+    assert all(p > 50 for p in peaks), peaks  # python + numpy + torch alone are more than 50 MB
+    assert peaks == sorted(peaks)
 
 
 def test_rerun_skips_every_stage(case, capsys):

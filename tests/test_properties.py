@@ -18,7 +18,7 @@ from hypothesis.extra.numpy import arrays
 
 from riskflow.path_samples import path_weights
 from riskflow.planning import search_demand
-from riskflow.tiling import tile_grid
+from riskflow.tiling import thumbnail_factor, thumbnail_slices, tile_grid
 from workflow.rundir import RunDir
 
 # --- the tile grid -----------------------------------------------------------------------------------
@@ -54,6 +54,24 @@ def test_read_window_is_the_core_grown_by_the_halo(height, width, tile, halo, se
         window = padded[r.row_off + halo : r.row_off + halo + r.height, r.col_off + halo : r.col_off + halo + r.width]
         out[c.row_off : c.row_off + c.height, c.col_off : c.col_off + c.width] = window[t.crop]
     np.testing.assert_array_equal(out, raster)
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.integers(1, 300), st.integers(1, 300), st.integers(1, 64), st.integers(1, 400), st.integers(0, 2**32 - 1))
+def test_tile_thumbnails_assemble_into_the_decimated_raster(height, width, tile, max_px, seed):
+    """Each tile's share of the thumbnail, placed where thumbnail_slices says, rebuilds raster[f//2::f, f//2::f]."""
+    raster = np.random.default_rng(seed).integers(0, 255, (height, width))
+    f = thumbnail_factor(height, width, max_px)
+    assert max(height // f, width // f) <= max_px
+    thumb = np.full((height // f, width // f), -1)
+    hits = np.zeros(thumb.shape, np.int64)
+    for t in tile_grid(height, width, tile, 0):
+        (sr, sc), (dr, dc) = thumbnail_slices(t.core, height, width, f)
+        c = t.core
+        thumb[dr, dc] = raster[c.row_off : c.row_off + c.height, c.col_off : c.col_off + c.width][sr, sc]
+        hits[dr, dc] += 1
+    assert (hits == 1).all()
+    np.testing.assert_array_equal(thumb, raster[f // 2 :: f, f // 2 :: f][: height // f, : width // f])
 
 
 # --- path cost -----------------------------------------------------------------------------------------

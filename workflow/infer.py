@@ -19,12 +19,13 @@ from pathlib import Path
 import numpy as np
 import rasterio
 import rasterio.shutil
+from affine import Affine
 from rasterio.windows import Window
 
 from riskflow.atomic import writing
-from riskflow.classes import NODATA_LABEL, ClassSpec, colormap, palette
+from riskflow.classes import NODATA_LABEL, ClassSpec, colormap
 from riskflow.seeding import derive_seed
-from riskflow.tiling import Tile
+from riskflow.tiling import Tile, thumbnail_slices
 
 from .rundir import atomic_path
 
@@ -39,6 +40,7 @@ RASTERS = {
     "nll": ("float32", np.nan, "average"),
 }
 GDAL_ENV = {"GDAL_CACHEMAX": 128, "GDAL_NUM_THREADS": 1}
+MOSAIC_PREVIEW_PX = 2048  # longer side of mosaic_preview.tif, enough for the record and the figures
 
 
 @dataclass(frozen=True)
@@ -55,7 +57,10 @@ class InferSpec:
     device: str
     precision: str
     tile_dir: str
+    height: int  # of the mosaic
+    width: int
     preview_px: int
+    thumb_factor: int  # each tile keeps its share of the mosaic decimated by this (mosaic_preview.tif)
     scale: tuple[float, float] | None = None  # input.scale resolved by the checks: (value → 0, value → 255)
 
 
@@ -116,8 +121,12 @@ def tile_path(tile_dir: str | Path, tile: Tile) -> Path:
     return Path(tile_dir) / f"{tile.key}.npz"
 
 
-def infer_tile(spec: InferSpec, tile: Tile) -> dict:
-    """Run MC dropout on one tile and write its core as `tiles/<row>_<col>.npz`; return what the driver logs."""
+def infer_tile(spec: InferSpec, tile: Tile, preview: bool = False) -> dict:
+    """Run MC dropout on one tile and write its core as `tiles/<row>_<col>.npz`; return what the driver logs.
+
+    The result is a few numbers (and, when `preview`, a copied label thumbnail of spec.preview_px a side):
+    the driver holds every tile's result until the stage ends, so nothing in it may grow with the tile.
+    """
     import torch
 
     from riskflow.mc_dropout import mc_dropout
@@ -146,7 +155,8 @@ def infer_tile(spec: InferSpec, tile: Tile) -> dict:
         window=(rs, cs),  # statistics, and the decoder work they need, for the core only
     )
     valid = valid[rs, cs]
-    arrays = {}
+    (tr, tc), _ = thumbnail_slices(tile.core, spec.height, spec.width, spec.thumb_factor)
+    arrays = {"thumb": image[:3, rs, cs][:, tr, tc].copy()}
     for name in RASTERS:
         a = getattr(stats, name)
         if a is None:
@@ -165,9 +175,9 @@ def infer_tile(spec: InferSpec, tile: Tile) -> dict:
         "seconds": time.perf_counter() - t0,
         "mean_variance": float(np.nanmean(arrays["variance"])) if valid.any() else float("nan"),
     }
-    if spec.preview_px:
+    if preview:
         step = max(1, max(arrays["label"].shape) // spec.preview_px)
-        result["preview"] = arrays["label"][::step, ::step]
+        result["preview"] = arrays["label"][::step, ::step].copy()  # a view would keep the whole tile alive
     return result
 
 
@@ -182,10 +192,13 @@ def assemble(
     samples: int,
     classes: list[ClassSpec],
     with_nll: bool,
+    thumb_factor: int,
     extra_tags: dict[str, str] | None = None,
 ) -> list[str]:
     """Stitch per-tile results into tiled GeoTIFFs, then finish each as a COG with overviews.
 
+    The tiles' thumbnails become mosaic_preview.tif, the model's RGB input decimated by
+    thumb_factor, which the record and the figures show instead of re-reading the mosaic.
     Returns the raster file names written into `out_dir` (each appears atomically).
     """
     with rasterio.open(mosaic) as ds:
@@ -216,12 +229,16 @@ def assemble(
                 predictor=3 if dtype == "float32" else 2,
                 bigtiff="IF_SAFER",
             )
+        f = thumb_factor
+        thumb = np.zeros((3, height // f, width // f), np.uint8)
         try:
             for tile in tiles:
                 with np.load(tile_path(tile_dir, tile)) as z:
                     for n in names:
                         a = z[n]
                         dsts[n].write(a if a.ndim == 3 else a[None], window=tile.core)
+                    _, (dr, dc) = thumbnail_slices(tile.core, height, width, f)
+                    thumb[:, dr, dc] = z["thumb"]
             for n, d in dsts.items():
                 d.update_tags(**tags, riskflow_raster=n)
                 if n == "label":
@@ -232,7 +249,14 @@ def assemble(
         finally:
             for d in dsts.values():
                 d.close()
-        written = []
+        with atomic_path(out_dir / "mosaic_preview.tif") as tmp:
+            with rasterio.open(
+                tmp, "w", driver="GTiff", width=thumb.shape[2], height=thumb.shape[1], count=3, dtype="uint8",
+                crs=grid_crs, transform=grid_transform * Affine.scale(f), photometric="RGB", compress="deflate",
+            ) as d:
+                d.write(thumb)
+                d.update_tags(**tags, riskflow_raster="mosaic_preview", riskflow_decimation=str(f))
+        written = ["mosaic_preview.tif"]
         for n in names:
             final = out_dir / f"{n}.tif"
             with atomic_path(final) as tmp:
@@ -249,8 +273,3 @@ def assemble(
             written.append(final.name)
     shutil.rmtree(work, ignore_errors=True)
     return written
-
-
-def label_preview_rgb(labels: np.ndarray, classes: list[ClassSpec]) -> np.ndarray:
-    """Class-coloured RGB of a label array (nodata black)."""
-    return palette(classes)[labels][..., :3]

@@ -27,11 +27,12 @@ from rasterio.windows import Window
 from riskflow import __version__
 from riskflow.classes import class_costs, palette
 from riskflow.geo import GeoError, Grid
-from riskflow.tiling import tile_grid
+from riskflow.tiling import thumbnail_factor, tile_grid
 
 from . import infer as infer_mod
 from .checks import Checked, check_job
 from .job import Job, JobError
+from .memory import peak_rss_mb, release_free_heap
 from .progress import Progress
 from .rundir import RunDir, file_hash, fingerprint, write_json
 from .schedulers import Scheduler
@@ -179,7 +180,10 @@ def stage_infer(run: Run) -> tuple[list[str], dict]:
         device=device,
         precision=job.model.precision,
         tile_dir=str(tile_dir),
+        height=grid.height,
+        width=grid.width,
         preview_px=64,
+        thumb_factor=thumbnail_factor(grid.height, grid.width, infer_mod.MOSAIC_PREVIEW_PX),
         scale=run.checked.scale,
     )
     done = [t for t in tiles if infer_mod.tile_path(tile_dir, t).exists()]
@@ -187,23 +191,25 @@ def stage_infer(run: Run) -> tuple[list[str], dict]:
     core_mp = grid.width * grid.height / 1e6
     run.progress.start("infer", len(tiles), unit="tile", done=len(done))
     run.rec.log("infer", "info", f"{len(tiles)} tiles ({len(done)} already done), T={inf.samples}, device {device}")
-    previews = [0]
+    # label thumbnails for the record from up to tile_previews tiles spread evenly over those computed now
+    n_previews = min(job.record.tile_previews, len(todo)) if job.record.mcap else 0
+    with_preview = set(np.linspace(0, len(todo) - 1, n_previews).round().astype(int).tolist()) if n_previews else set()
     pal = palette(job.class_specs)
     t0 = time.perf_counter()
 
     def on_done(i: int, result: dict) -> None:
         run.progress.advance(fresh=not result.get("cached"))
         run.rec.json("/infer/tiles", {k: v for k, v in result.items() if k != "preview"}, "riskflow.TileDone")
-        if "preview" in result and previews[0] < job.record.tile_previews:
-            previews[0] += 1
-            run.rec.image("/infer/tile_preview", pal[result["preview"]][..., :3], max_px=64, fmt="png")
+        if "preview" in result:
+            run.rec.image("/infer/tile_preview", pal[result["preview"]][..., :3], max_px=spec.preview_px, fmt="png")
 
     resources = {"GPU": 1} if device == "cuda" and run.sched.distributed else None
     run.sched.map(
-        infer_mod.infer_tile, [(spec, t) for t in todo], on_done=on_done, name="infer-tile", resources=resources
+        infer_mod.infer_tile, [(spec, t, i in with_preview) for i, t in enumerate(todo)], on_done=on_done, name="infer-tile", resources=resources
     )
     run.progress.finish()
     seconds = time.perf_counter() - t0
+    release_free_heap()  # the worker threads' arenas, before assembly allocates in the main thread
     run.progress.say(f"infer: stitching {len(tiles)} tiles into COGs")
     names = infer_mod.assemble(
         tiles,
@@ -215,6 +221,7 @@ def stage_infer(run: Run) -> tuple[list[str], dict]:
         samples=inf.samples,
         classes=job.class_specs,
         with_nll=run.labels is not None,
+        thumb_factor=spec.thumb_factor,
         extra_tags=_grid_tags(run),
     )
     return names, {
@@ -638,6 +645,8 @@ def run_job(
                 t0 = time.perf_counter()
                 outputs, info = STAGE_FUNCS[stage](run)
                 seconds = time.perf_counter() - t0
+                release_free_heap()
+                info["peak_rss_mb"] = peak_rss_mb()
                 run_dir.mark_done(stage, fp, outputs, seconds, **info)
                 if stage == "infer":  # the stitched COGs are now the durable record
                     shutil.rmtree(run_dir.file("tiles"), ignore_errors=True)

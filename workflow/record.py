@@ -15,7 +15,6 @@ from matplotlib import colormaps
 
 from riskflow.classes import palette
 
-from .infer import scale_to_byte
 from .pipeline import Run, load_candidates, load_samples
 
 
@@ -40,7 +39,7 @@ def record_stage_outputs(run: Run, stage: str) -> None:
     if not job.record.mcap:
         return
     if stage == "infer":
-        rgb = scale_to_byte(decimated(run.mosaic, max_px, band=None)[0][:3], run.checked.scale)
+        rgb = decimated(run.dir.file("mosaic_preview.tif"), max_px, band=None)[0]
         rec.image("/input/mosaic", np.moveaxis(rgb, 0, -1), max_px=max_px)
         labels, t = decimated(run.dir.file("label.tif"), max_px)
         rec.label_grid("/maps/label", labels, palette(job.class_specs), t, max_px=max_px)

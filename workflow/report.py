@@ -15,7 +15,6 @@ import numpy as np
 from riskflow import reporting as rp
 from riskflow.risk import cvar
 
-from .infer import scale_to_byte
 from .pipeline import Run, load_candidates, load_samples
 from .record import decimated
 from .rundir import write_json, write_text
@@ -80,8 +79,7 @@ def paths_feature_collection(run: Run, *, with_stats: bool = True) -> dict:
 
 
 def _map_inputs(run: Run):
-    rgb, t = decimated(run.mosaic, FIG_PX, band=None)
-    rgb = np.moveaxis(scale_to_byte(rgb[:3], run.checked.scale), 0, -1)
+    rgb = np.moveaxis(decimated(run.dir.file("mosaic_preview.tif"), FIG_PX, band=None)[0], 0, -1)
     left, bottom, right, top = run.grid.bounds()
     plan = load_candidates(run)
     assigned = _assigned_alphas(run)

@@ -1,0 +1,41 @@
+"""The driver's memory between stages: hand freed heap back to the OS, and report peak RSS.
+
+glibc keeps memory freed by the dask worker threads in their own arenas; the
+next stage allocates from the main thread's arena on top of it, so without a
+trim a long run's resident size ratchets up with the number of tiles. One
+malloc_trim per stage (the same call dask.distributed recommends for its
+workers, whose Nanny already sets MALLOC_TRIM_THRESHOLD_) keeps peak memory a
+function of the tile and the stage, not of the mosaic.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import resource
+import sys
+
+
+def _libc():
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        return libc if hasattr(libc, "malloc_trim") else None
+    except OSError:  # pragma: no cover - a libc without malloc_trim (musl)
+        return None
+
+
+_LIBC = _libc()
+
+
+def release_free_heap() -> None:
+    """Return every arena's free pages to the OS (glibc malloc_trim); a no-op elsewhere."""
+    if _LIBC is not None:
+        _LIBC.malloc_trim(0)
+
+
+def peak_rss_mb() -> float:
+    """This process's peak resident set size so far, in MB (what /usr/bin/time -v reports at exit)."""
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return round(peak / (1024 * 1024 if sys.platform == "darwin" else 1024), 1)
