@@ -39,7 +39,7 @@ RASTERS = {
     "confidence": ("float32", np.nan, "average"),
     "nll": ("float32", np.nan, "average"),
 }
-GDAL_ENV = {"GDAL_CACHEMAX": 128, "GDAL_NUM_THREADS": 1}
+GDAL_ENV = {"GDAL_CACHEMAX": 128, "GDAL_NUM_THREADS": 1}  # per task; stitching (driver only) compresses on every core
 MOSAIC_PREVIEW_PX = 2048  # longer side of mosaic_preview.tif, enough for the record and the figures
 
 
@@ -228,6 +228,7 @@ def assemble(
                 compress="deflate",
                 predictor=3 if dtype == "float32" else 2,
                 bigtiff="IF_SAFER",
+                num_threads="ALL_CPUS",
             )
         f = thumb_factor
         thumb = np.zeros((3, height // f, width // f), np.uint8)
@@ -269,6 +270,7 @@ def assemble(
                     blocksize=512,
                     overview_resampling=RASTERS[n][2],
                     bigtiff="IF_SAFER",
+                    num_threads="ALL_CPUS",
                 )
             written.append(final.name)
     shutil.rmtree(work, ignore_errors=True)

@@ -252,13 +252,13 @@ def _write_float_raster(path: Path, grid: Grid, fill: Callable[[Window], np.ndar
         with rasterio.open(
             work, "w", driver="GTiff", width=grid.width, height=grid.height, count=1, dtype="float32",
             crs=grid.crs, transform=grid.transform, tiled=True, blockxsize=256, blockysize=256,
-            compress="deflate", predictor=3, bigtiff="IF_SAFER",
+            compress="deflate", predictor=3, bigtiff="IF_SAFER", num_threads="ALL_CPUS",
         ) as dst:
             for win in blocks(grid):
                 dst.write(fill(win)[None], window=win)
         with atomic_path(path) as tmp:
             rasterio.shutil.copy(work, tmp, driver="COG", compress="DEFLATE", predictor="YES",
-                                 overview_resampling="average", bigtiff="IF_SAFER")
+                                 overview_resampling="average", bigtiff="IF_SAFER", num_threads="ALL_CPUS")
     work.unlink()
 
 
