@@ -71,14 +71,17 @@ def measure(args: list[str], *, kill_at: float | None = None, tiles: Path | None
 
 def sizes(values: list[int]) -> None:
     print(f"T = {SAMPLES}, tile 256 + halo 32, threads scheduler, fixed scenario of 3 vehicles and 2 demands")
-    print(f"{'size':>7} {'MP':>7} {'wall s':>8} {'infer s':>8} {'MP/s':>7} {'plan s':>7} {'peak RSS MB':>12}")
+    print(f"{'size':>7} {'MP':>7} {'wall s':>8} {'infer s':>8} {'MP/s':>7} {'cost s':>7} {'plan s':>7} {'report s':>8} {'peak RSS MB':>12}"
+          "  driver peak so far at the end of each stage (manifest peak_rss_mb)")
     for n in values:
         path = job(n, f"scale_{n}")
         r = measure(["run", str(path), "--quiet", "--force"])
         stages = json.loads((BENCH / f"scale_{n}" / "manifest.json").read_text())["stages"]
         mp = n * n / 1e6
+        peaks = " ".join(f"{k} {v['peak_rss_mb']:.0f}" for k, v in stages.items() if "peak_rss_mb" in v)
         print(f"{n:>7} {mp:>7.1f} {r['seconds']:>8.1f} {stages['infer']['seconds']:>8.1f} "
-              f"{mp / stages['infer']['seconds']:>7.3f} {stages['plan']['seconds']:>7.1f} {r['peak_rss_mb']:>12.0f}")
+              f"{mp / stages['infer']['seconds']:>7.3f} {stages['cost']['seconds']:>7.1f} {stages['plan']['seconds']:>7.1f} "
+              f"{stages['report']['seconds']:>8.1f} {r['peak_rss_mb']:>12.0f}  {peaks}", flush=True)
 
 
 def workers(values: list[int]) -> None:
@@ -99,10 +102,12 @@ def resume(values: list[int]) -> None:
     shutil.rmtree(BENCH / "resume_killed", ignore_errors=True)
     killed = measure(["run", str(path), "--quiet"], kill_at=0.5, tiles=BENCH / "resume_killed" / "tiles", total=total)
     resumed = measure(["run", str(path), "--quiet"])
+    full_infer = json.loads((BENCH / "resume_full" / "manifest.json").read_text())["stages"]["infer"]
     info = json.loads((BENCH / "resume_killed" / "manifest.json").read_text())["stages"]["infer"]
-    print(f"{n}², T = {SAMPLES}, {total} tiles: full run {full['seconds']:.1f} s; killed at 50% after {killed['seconds']:.1f} s; "
-          f"resume {resumed['seconds']:.1f} s ({info['tiles_resumed']} tiles reused, {info['tiles_computed']} computed); "
-          f"resume / full = {resumed['seconds'] / full['seconds']:.2f}")
+    print(f"{n}², T = {SAMPLES}, {total} tiles: full run {full['seconds']:.1f} s (infer stage {full_infer['seconds']:.1f} s); "
+          f"killed at 50% after {killed['seconds']:.1f} s; resume {resumed['seconds']:.1f} s (infer stage {info['seconds']:.1f} s, "
+          f"{info['tiles_resumed']} tiles reused, {info['tiles_computed']} computed); "
+          f"resume / full = {resumed['seconds'] / full['seconds']:.2f} (infer stage {info['seconds'] / full_infer['seconds']:.2f})")
 
 
 if __name__ == "__main__":
