@@ -21,9 +21,9 @@ def _libc():
         return None
     try:
         libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-        return libc if hasattr(libc, "malloc_trim") else None
-    except OSError:  # pragma: no cover - a libc without malloc_trim (musl)
+    except OSError:  # pragma: no cover - no loadable C library
         return None
+    return libc if hasattr(libc, "malloc_trim") else None  # musl has no malloc_trim
 
 
 _LIBC = _libc()
