@@ -47,21 +47,30 @@ def inflate_obstacles(cost: np.ndarray, radius_px: float) -> np.ndarray:
     The +0.5 measures to the obstacle cell's inscribed circle, so radius 0 changes nothing
     and any radius ≥ 0.5 makes the 4-neighbours of obstacles impassable, which closes the
     diagonal gap between two obstacles touching at a corner (8-connected search could
-    otherwise squeeze through it). Radii in (0, 0.5) change nothing. Exact Euclidean
-    distance (OpenCV's precise distance transform); the raster border is not an obstacle.
-    Returns a new array of cost's dtype.
+    otherwise squeeze through it). Radii in (0, 0.5) change nothing. Returns a new array
+    of cost's dtype; see inflate_mask for the rule.
+    """
+    out = np.array(cost, copy=True)
+    out[inflate_mask(~np.isfinite(out), radius_px)] = np.inf
+    return out
+
+
+def inflate_mask(blocked: np.ndarray, radius_px: float) -> np.ndarray:
+    """(H, W) bool: cells whose centre lies within radius_px + 0.5 of a blocked cell's centre.
+
+    Exact Euclidean distance (OpenCV's precise distance transform); the raster border is
+    not an obstacle. The one inflation rule of the cost maps and of the per-sample
+    footprint blocking (riskflow.blocking).
     """
     if radius_px < 0:
         raise ValueError(f"radius_px must be >= 0, got {radius_px}")
-    out = np.array(cost, copy=True)
-    blocked = ~np.isfinite(out)
+    blocked = np.asarray(blocked, dtype=bool)
     if radius_px == 0 or not blocked.any():
-        return out
+        return blocked.copy()
     dist = cv2.distanceTransform(np.ascontiguousarray(~blocked, dtype=np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
     # Squared centre distances are integers: round away float32 error, then compare exactly.
     np.multiply(dist, dist, out=dist)
-    out[np.rint(dist, out=dist) <= (radius_px + 0.5) ** 2] = np.inf
-    return out
+    return np.rint(dist, out=dist) <= (radius_px + 0.5) ** 2
 
 
 def coarsen(cost: np.ndarray, factor: int) -> np.ndarray:

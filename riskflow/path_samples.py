@@ -55,30 +55,46 @@ def path_weights(paths: Sequence, shape: tuple[int, int]) -> tuple[sp.csr_matrix
     return coo.tocsr(), pixels.astype(np.int64)
 
 
-def _priced(W: sp.csr_matrix, labels: np.ndarray, class_cost_lut: np.ndarray, pixel_size: float) -> np.ndarray:
-    """(P, S) costs in metres for labels (S, N); +inf where a path crosses an impassable pixel."""
-    c = np.asarray(class_cost_lut, dtype=np.float64)[labels]
-    blocked = ~np.isfinite(c)
-    c[blocked] = 0.0
+def _priced(
+    W: sp.csr_matrix, labels: np.ndarray, class_cost_lut: np.ndarray, pixel_size: float, blocked: np.ndarray | None = None
+) -> np.ndarray:
+    """(P, S) costs in metres for labels (S, N); +inf where a path crosses a blocked pixel.
+
+    blocked (S, N) defaults to the impassable labels; an impassable label that is not
+    blocked (a speck the footprint rule dropped) costs what the slowest passable class costs.
+    """
+    lut = np.asarray(class_cost_lut, dtype=np.float64)
+    c = lut[labels]
+    wall = ~np.isfinite(c)
+    finite = lut[np.isfinite(lut)]
+    c[wall] = finite.max() if finite.size else 0.0
     costs = np.asarray(W @ c.T) * pixel_size
     pattern = sp.csr_matrix((np.ones_like(W.data), W.indices, W.indptr), shape=W.shape)
-    costs[np.asarray(pattern @ blocked.T.astype(np.float64)) > 0] = np.inf
+    hit = wall if blocked is None else np.asarray(blocked, dtype=bool)
+    costs[np.asarray(pattern @ hit.T.astype(np.float64)) > 0] = np.inf
     return costs
 
 
 def sample_costs(
-    W: sp.csr_matrix, labels_at_pixels: np.ndarray, class_cost_lut: np.ndarray, pixel_size: float
+    W: sp.csr_matrix,
+    labels_at_pixels: np.ndarray,
+    class_cost_lut: np.ndarray,
+    pixel_size: float,
+    blocked_at_pixels: np.ndarray | None = None,
 ) -> np.ndarray:
     """(P, T) cost in metres of every path under every MC sample's labels (joint sampling).
 
     labels_at_pixels (T, N) uint8 holds sample t's label at path_weights' pixels (255 =
     nodata). Pure class cost C(l): no λ term, this is what the vehicle pays. A path is
-    +inf in a sample where any of its pixels is impassable (never NaN).
+    +inf in a sample where any of its pixels is blocked (never NaN): by default where its
+    label is impassable, or as blocked_at_pixels (T, N) bool says (riskflow.blocking).
     """
     labels = np.asarray(labels_at_pixels)
     if labels.ndim != 2 or labels.shape[1] != W.shape[1]:
         raise ValueError(f"labels_at_pixels must be (T, {W.shape[1]}), got {labels.shape}")
-    return _priced(W, labels, class_cost_lut, pixel_size)
+    if blocked_at_pixels is not None and np.shape(blocked_at_pixels) != labels.shape:
+        raise ValueError(f"blocked_at_pixels must be {labels.shape}, got {np.shape(blocked_at_pixels)}")
+    return _priced(W, labels, class_cost_lut, pixel_size, blocked_at_pixels)
 
 
 def independent_sample_costs(
