@@ -1,4 +1,14 @@
-"""Cost maps: Ĉ(x) = C(label_x) + λ·Var(x), obstacle inflation and coarse planning grids.
+"""Cost maps, obstacle inflation and coarse planning grids.
+
+Modes (job key ``cost.mode``), each one cost map per λ:
+
+- ``variance`` (the paper): Ĉ(x) = C(l_x) + λ·Var(x);
+- ``p_impassable``: Ĉ(x) = C(l_x) + λ·p_imp(x), p_imp = the probability mass on impassable
+  classes (risk_cost with p_imp in place of Var): the errors that block routes are
+  confident, their variance tiny, but some of their probability is on water or building;
+- ``expected``: Ĉ(x) = Σ_c p̄_c(x)·C̃(c) + λ·Var(x), C̃(c) = C(c) for a passable class and a
+  finite penalty per unit probability for an impassable one (expected_cost): no wall but
+  nodata, so a route may cross ground the network is unsure is water, at a price.
 
 Impassable cells are +inf, never NaN (NaN walls crash skimage 0.26's MCP). Costs
 are per pixel; a step a→b costs |d|·(c_a + c_b)/2 (see riskflow.planning).
@@ -13,13 +23,7 @@ from skimage.draw import line
 from riskflow.classes import NODATA_LABEL
 
 
-def risk_cost(label: np.ndarray, variance: np.ndarray, class_cost_lut: np.ndarray, lam: float) -> np.ndarray:
-    """C(label) + λ·Var as float32; nodata labels, NaN variance and impassable classes are +inf.
-
-    label is uint8 (255 = nodata), variance float (NaN = nodata), class_cost_lut the
-    256-entry table of riskflow.classes.class_costs. λ must be ≥ 0 and finite class costs
-    ≥ 0: a negative cell cost would silently become a wall in MCP.
-    """
+def _checked_lut(class_cost_lut: np.ndarray, lam: float) -> np.ndarray:
     lut = np.asarray(class_cost_lut, dtype=np.float64)
     if lut.shape != (256,):
         raise ValueError(f"class_cost_lut must have 256 entries, got shape {lut.shape}")
@@ -27,6 +31,18 @@ def risk_cost(label: np.ndarray, variance: np.ndarray, class_cost_lut: np.ndarra
         raise ValueError("class costs must be >= 0 or +inf")
     if not (np.isfinite(lam) and lam >= 0):
         raise ValueError(f"lambda must be finite and >= 0, got {lam}")
+    return lut
+
+
+def risk_cost(label: np.ndarray, variance: np.ndarray, class_cost_lut: np.ndarray, lam: float) -> np.ndarray:
+    """C(label) + λ·Var as float32; nodata labels, NaN variance and impassable classes are +inf.
+
+    label is uint8 (255 = nodata), variance float (NaN = nodata), class_cost_lut the
+    256-entry table of riskflow.classes.class_costs. λ must be ≥ 0 and finite class costs
+    ≥ 0: a negative cell cost would silently become a wall in MCP. Mode ``p_impassable``
+    passes p_imp (impassable_probability) as `variance`.
+    """
+    lut = _checked_lut(class_cost_lut, lam)
     label = np.asarray(label)
     if label.dtype != np.uint8:
         raise TypeError(f"label must be uint8, got {label.dtype}")
@@ -39,6 +55,47 @@ def risk_cost(label: np.ndarray, variance: np.ndarray, class_cost_lut: np.ndarra
     out += np.float32(lam) * variance
     out[~np.isfinite(variance)] = np.inf  # NaN variance; also keeps 0·inf from giving NaN
     return out
+
+
+def expected_cost(
+    probabilities: np.ndarray, variance: np.ndarray, class_cost_lut: np.ndarray, penalty: float, lam: float
+) -> np.ndarray:
+    """Σ_c p̄_c·C̃(c) + λ·Var as float32: C̃(c) = C(c) where finite, `penalty` for impassable classes.
+
+    probabilities (C, H, W): mean class probabilities p̄_c of the MC samples (softmax means,
+    or sample_frequencies); NaN (nodata) anywhere in a pixel's column, or NaN variance,
+    makes it +inf. The penalty is per unit probability, finite and ≥ the dearest passable
+    class, so sure water costs more than any passable ground but is no wall.
+    """
+    lut = _checked_lut(class_cost_lut, lam)
+    p = np.asarray(probabilities, dtype=np.float32)
+    n = p.shape[0]
+    finite = lut[:n][np.isfinite(lut[:n])]
+    if not (np.isfinite(penalty) and penalty >= (finite.max() if finite.size else 0.0)):
+        raise ValueError(f"penalty must be finite and >= the dearest passable class cost, got {penalty}")
+    variance = np.asarray(variance, dtype=np.float32)
+    if p.ndim != 3 or p.shape[1:] != variance.shape:
+        raise ValueError(f"probabilities {p.shape} must be (C, H, W) over variance {variance.shape}")
+    priced = np.where(np.isfinite(lut[:n]), lut[:n], penalty).astype(np.float32)
+    out = np.tensordot(priced, p, axes=1).astype(np.float32)
+    out += np.float32(lam) * variance
+    out[~np.isfinite(out)] = np.inf
+    return out
+
+
+def sample_frequencies(samples: np.ndarray, num_classes: int) -> np.ndarray:
+    """(C, H, W) float32: the share of the MC samples (T, H, W) uint8 whose label is c; NaN where any is nodata."""
+    samples = np.asarray(samples)
+    out = np.stack([(samples == c).mean(axis=0, dtype=np.float32) for c in range(num_classes)])
+    out[:, (samples >= num_classes).any(axis=0)] = np.nan
+    return out
+
+
+def impassable_probability(probabilities: np.ndarray, class_cost_lut: np.ndarray) -> np.ndarray:
+    """(H, W) float32 p_imp = Σ over impassable classes c of p̄_c (probabilities (C, H, W))."""
+    p = np.asarray(probabilities, dtype=np.float32)
+    walls = ~np.isfinite(np.asarray(class_cost_lut, dtype=np.float64)[: p.shape[0]])
+    return p[walls].sum(axis=0, dtype=np.float32)
 
 
 def inflate_obstacles(cost: np.ndarray, radius_px: float) -> np.ndarray:

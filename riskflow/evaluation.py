@@ -1,4 +1,6 @@
-"""Evaluation against ground truth: segmentation scores, calibration, per-class cross-entropy, surprise.
+"""Evaluation against ground truth: segmentation scores, calibration, per-class cross-entropy, surprise,
+and whether the risk the MC samples predict shows up on the ground (AUROC of P(blocked), assignments'
+truth efficiency as a share of the best possible).
 
 Everything accumulates block by block (confusion matrix, calibration bins,
 per-class sums), so a mosaic of any size is scored in bounded memory.
@@ -10,8 +12,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.stats import mannwhitneyu
 
 from .classes import NODATA_LABEL
+from .risk import cvar
 
 
 @dataclass
@@ -108,3 +112,33 @@ def path_label_costs(W: sp.csr_matrix, labels_at_pixels: np.ndarray, class_cost_
 def surprise(truth_cost: np.ndarray, predicted_cost: np.ndarray) -> np.ndarray:
     """Cost under ground-truth labels minus cost under the predicted labels along the same path (inf if blocked in truth)."""
     return np.asarray(truth_cost, float) - np.asarray(predicted_cost, float)
+
+
+def auroc(score: np.ndarray, positive: np.ndarray) -> float:
+    """Area under the ROC curve of `score` for positive against negative items; ties count one half.
+
+    = P(score of a random positive > that of a random negative) + ½·P(equal), the
+    Mann–Whitney U over n₊·n₋. NaN without positives or negatives. For P(blocked) of the
+    candidate routes against "blocked in truth": 0.5 says nothing, 1 separates them.
+    """
+    score = np.asarray(score, dtype=float)
+    positive = np.asarray(positive, dtype=bool)
+    pos, neg = score[positive], score[~positive]
+    if not pos.size or not neg.size:
+        return float("nan")
+    return float(mannwhitneyu(pos, neg, alternative="two-sided").statistic / (pos.size * neg.size))
+
+
+def truth_shares(truth: np.ndarray, best: np.ndarray, alpha: float) -> dict:
+    """An assignment's truth efficiency as a share of the best possible, over scenarios.
+
+    truth, best (n,): per scenario the ground-truth total efficiency of the assignment and
+    the best any choice of candidates reaches (scenarios with best 0 are left out). Returns
+    n, mean, worst and the lower-tail CVaR_α of the shares over the scenarios.
+    """
+    truth, best = np.asarray(truth, float), np.asarray(best, float)
+    ok = best > 0
+    x = truth[ok] / best[ok]
+    if not x.size:
+        return {"n": 0, "mean": float("nan"), "worst": float("nan"), "cvar": float("nan")}
+    return {"n": int(x.size), "mean": float(x.mean()), "worst": float(x.min()), "cvar": float(cvar(x, alpha))}

@@ -122,3 +122,22 @@ def test_coarse_to_fine_straight_through_full_cells():
     np.testing.assert_array_equal(np.stack([rows, cols]), [[4, 5, 6, 7], [0, 1, 2, 3]])
     with pytest.raises(ValueError, match="start_rc"):
         coarse_to_fine_path(np.array([0, 1]), np.array([0, 1]), 4, (8, 8), start_rc=(5, 5))
+
+
+def test_expected_cost_prices_impassable_probability_by_the_penalty():
+    from riskflow.cost import expected_cost, impassable_probability, sample_frequencies
+
+    lut = class_costs([ClassSpec("road", (0, 0, 0), 1.0), ClassSpec("land", (0, 0, 0), 2.0), ClassSpec("water", (0, 0, 0), np.inf)])
+    samples = np.array([[[0, 0, 2]], [[0, 1, 2]], [[0, 1, 0]], [[0, 2, 255]]], np.uint8)  # (T=4, 1, 3)
+    p = sample_frequencies(samples, 3)
+    np.testing.assert_allclose(p[:, 0, :2], [[1, 0.25], [0, 0.5], [0, 0.25]])
+    assert np.isnan(p[:, 0, 2]).all()  # a nodata sample makes the pixel nodata
+    var = np.zeros((1, 3), np.float32)
+    c = expected_cost(p, var, lut, penalty=100.0, lam=0.0)
+    # Σ p̄_c C̃(c): 1·1; 0.25·1 + 0.5·2 + 0.25·100
+    np.testing.assert_allclose(c[0, :2], [1.0, 26.25])
+    assert np.isinf(c[0, 2])
+    np.testing.assert_allclose(impassable_probability(p, lut)[0, :2], [0, 0.25])
+    np.testing.assert_allclose(expected_cost(p, var + 0.5, lut, 100.0, lam=4.0)[0, :2], [3.0, 28.25])
+    with pytest.raises(ValueError, match="penalty"):
+        expected_cost(p, var, lut, penalty=1.5, lam=0.0)  # cheaper than land: water would be a shortcut

@@ -81,3 +81,15 @@ def test_equals_max_of_H_over_sample_values(x, alpha):
     assert exact_cvar(x, alpha) == pytest.approx(c, abs=1e-9)
     assert H(x, x, alpha).max() == pytest.approx(c, abs=1e-9)
     assert H(x, value_at_risk(x, alpha), alpha) == pytest.approx(c, abs=1e-9)
+
+
+def test_auroc_and_truth_shares():
+    from riskflow.evaluation import auroc, truth_shares
+
+    assert auroc([0.9, 0.8, 0.1, 0.0], [True, True, False, False]) == 1.0
+    assert auroc([0.0, 0.0, 0.0], [True, False, False]) == 0.5  # ties: says nothing
+    assert auroc([0.2, 0.5, 0.1], [True, False, False]) == 0.5  # above one negative, below the other
+    assert np.isnan(auroc([0.2], [True]))
+    t = truth_shares([1.0, 0.5, 0.0, 3.0], [2.0, 0.5, 0.0, 4.0], alpha=0.5)
+    assert t["n"] == 3 and t["worst"] == 0.5 and t["mean"] == pytest.approx((0.5 + 1 + 0.75) / 3)
+    assert t["cvar"] == pytest.approx((0.5 + 0.5 * 0.75) / 1.5)  # worst 1.5 of 3 scenarios
