@@ -1,4 +1,4 @@
-"""Shared set-up of the Dubai benchmarks: the job's class table, the trained model and the tile-6 test images."""
+"""Shared set-up of the Dubai benchmarks: the job's class table, the trained model and one tile's images (6: test)."""
 
 from __future__ import annotations
 
@@ -33,16 +33,20 @@ class Setup:
     model: BayesianSegNet
     meta: dict
     images: list[MaskImage]
+    tile: int
 
 
-def setup(data: Path = DATA, precision: str = "auto") -> Setup:
-    """Everything from configs/dubai.yaml (classes, colours, costs, seed, T, model) and tile 6 of `data`."""
+def setup(data: Path = DATA, precision: str = "auto", tile: int = 6) -> Setup:
+    """Everything from configs/dubai.yaml (classes, colours, costs, seed, T, model) and one tile of `data`.
+
+    Tile 6 is the test tile (report once per final setting), tile 5 the validation tile (choose on it).
+    """
     job = load_job(JOB)
     names = [c.name for c in job.classes]
     table = {parse_color(c): names.index(n) for c, n in job.input.label_colors.items()}
     model, meta = load_checkpoint(job.model.checkpoint, classes=names)
     model = inference_model(model, "cpu", precision)
-    test = MaskFolder(data / "tile6/images", data / "tile6/masks", table)
+    test = MaskFolder(data / f"tile{tile}/images", data / f"tile{tile}/masks", table)
     return Setup(
         names=names,
         lut=class_costs(job.class_specs),
@@ -53,4 +57,5 @@ def setup(data: Path = DATA, precision: str = "auto") -> Setup:
         model=model,
         meta=meta,
         images=test.images,
+        tile=tile,
     )

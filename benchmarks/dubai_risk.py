@@ -1,33 +1,42 @@
-"""Does risk-awareness pay off on real imagery? Routes and assignments on Dubai tile 6, scored on ground truth.
+"""Does the risk riskflow predicts show up on the ground? Routes and assignments on one Dubai tile, scored on ground truth.
 
-    OMP_NUM_THREADS=1 python benchmarks/dubai_risk.py     # → data/dubai/figures/{surprise,total_efficiency_*}.png
+    OMP_NUM_THREADS=1 python benchmarks/dubai_risk.py --tile 5     # validate: choose settings here
+    OMP_NUM_THREADS=1 python benchmarks/dubai_risk.py --tile 6     # test: report once per final setting
+                                                                   # → data/dubai/figures/{surprise,total_efficiency_*}.png
 
-For each tile-6 image: one MC-dropout inference (whole image, T from configs/dubai.yaml), then
+For each image of the tile: one MC-dropout inference (whole image, T from configs/dubai.yaml) and,
+with the same seed, S ≫ T passes (the first T identical) for the path efficiencies; then
 `--scenarios` seeded scenarios of 3 vehicles and 2 demands on ground-truth-passable cells of the
 image's largest passable region (≥ `--margin` px from anything impassable, points ≥ `--min-sep` px
-apart). Per λ: one search per demand on C(label) + λ·Var, and per route its length, cost under
-the predicted labels, cost under the ground truth, surprise (paper Fig. 9) and whether it crosses
-a ground-truth-impassable cell. Then the candidates of every λ go to the assignment (SGA + local
-search) for each α, and each α's assignment is priced on the ground truth (Fig. 10 style).
-Ground-truth pixels without a class (unlabeled, black) are priced at the predicted label.
+apart). Per cost mode (riskflow.cost) and λ: one search per demand on the cost map inflated by the
+vehicle radius, as the pipeline plans. Per sampling configuration (blocking rule of
+riskflow.blocking, number of samples, or the seed authors' independent pixels): every candidate's
+P(blocked), whose AUROC against "blocked in ground truth" says whether the samples predict the
+ground, and the assignment (SGA + local search) per α, priced on the ground truth as a share of the
+best ground-truth total efficiency any choice of candidates reaches. Ground-truth pixels without a
+class (unlabeled, black) are priced at the predicted label.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import time
 from pathlib import Path
 
 import numpy as np
+import torch
+import torch.nn.functional as F
 from dubai_common import DATA, FIGURES, setup
 from scipy import ndimage as ndi
 
 from riskflow.assignment import gamma_auto, sweep, total_efficiency
+from riskflow.blocking import footprint_cost, obstacles
 from riskflow.classes import NODATA_LABEL
-from riskflow.cost import risk_cost
-from riskflow.evaluation import path_label_costs, surprise
-from riskflow.mc_dropout import mc_dropout
-from riskflow.path_samples import efficiency, path_weights, sample_costs
+from riskflow.cost import expected_cost, impassable_probability, inflate_obstacles, risk_cost, sample_frequencies
+from riskflow.evaluation import auroc, path_label_costs, surprise, truth_shares
+from riskflow.mc_dropout import first_argmax, mc_dropout, sample_generators
+from riskflow.path_samples import efficiency, independent_sample_costs, path_weights, sample_costs
 from riskflow.planning import merge_candidates, search_demand, snap_to_passable
 from riskflow.reporting import fig_surprise, fig_total_efficiency, save_figure
 from riskflow.risk import cvar
@@ -35,6 +44,8 @@ from riskflow.seeding import derive_seed, numpy_rng
 
 VEHICLES, DEMANDS = ("v1", "v2", "v3"), ("d1", "d2")
 SNAP_M = 2.0  # the pipeline's default points.snap_radius_m
+MODES = ("variance", "p_impassable", "p_impassable_votes", "expected")
+TILE_PX = 512  # configs/dubai.yaml inference.tile: what a resampling step would rerun
 
 
 def pick_points(passable: np.ndarray, n: int, rng: np.random.Generator, min_sep: float, margin: float) -> list[tuple[int, int]]:
@@ -68,187 +79,291 @@ def snapped(cost: np.ndarray, rc: tuple[int, int], radius_px: float) -> tuple[in
         return rc  # on predicted-impassable ground: the searches report no route
 
 
-def scenario(s, stats, truth_filled, points, lambdas, alphas, delta, crossed: list):
-    """Routes per λ and assignments per α of one scenario; appends to `crossed` what each λ = 0 route crosses.
+@torch.inference_mode()
+def first_passes(model, image: np.ndarray, samples: int, seed: int, chunk: int = 4) -> tuple[np.ndarray, ...]:
+    """(mean softmax (C, H, W), variance (H, W), labels (T, H, W)) of the first `samples` MC passes.
 
-    Returns (route rows, assignment rows, Fig. 10 inputs (f, CVaR and truth per α, number of distinct
-    assignments), points left on predicted-impassable ground).
+    The same passes (dropout seeds) as mc_dropout(model, image, samples, seed): its variance and labels,
+    and the mean probabilities that the perception issue's p_impassable raster is made of.
+    """
+    h, w = image.shape[1:]
+    m = model.multiple
+    x = torch.from_numpy(np.ascontiguousarray(image, dtype=np.float32))[None]
+    x = F.pad(x, (0, -w % m, 0, -h % m), mode="reflect").contiguous(memory_format=torch.channels_last)
+    features = model.prefix(x).shared()
+    gens = sample_generators(seed, samples)
+    sum_p, sum_p2, labels = 0, 0, []
+    for t0 in range(0, samples, chunk):
+        logits = model.suffix(features, gens[t0 : t0 + chunk]).float()[..., :h, :w]
+        p = torch.softmax(logits, 1)
+        sum_p, sum_p2 = sum_p + p.sum(0), sum_p2 + (p * p).sum(0)
+        labels.append(first_argmax(logits))
+    mean = sum_p / samples
+    return mean.numpy(), (sum_p2 / samples - mean * mean).clamp_min(0).mean(0).numpy(), torch.cat(labels).numpy()
+
+
+def perceive(s, im, T: int, S: int, cache: Path | None) -> dict:
+    """One image's perception: label, variance and mean probabilities of the first T passes, all S passes' labels.
+
+    The S passes are the shipped mc_dropout's (same seed: the first T are the inference's); cached on disk by
+    (tile, image, T, S, model) when `cache` is given, so other settings rerun only planning and assignment.
+    """
+    key = f"{Path(im.name).stem}_T{T}_S{S}_{hash_model(s)}"
+    path = cache / f"tile{s.tile}_{key}.npz" if cache else None
+    if path and path.exists():
+        with np.load(path) as z:
+            return {k: z[k] for k in z.files}
+    image, _ = im.read(0, 0, *im.shape)
+    seed = derive_seed(s.seed, "dubai_risk", im.name)
+    t0 = time.perf_counter()
+    probs, variance, first = first_passes(s.model, image, T, seed)
+    t1 = time.perf_counter()
+    samples = mc_dropout(s.model, image, S, seed, precision=s.precision).samples
+    t2 = time.perf_counter()
+    mismatch = float((samples[:T] != first).mean())
+    if mismatch > 1e-3:
+        raise AssertionError(f"{im.name}: {mismatch:.2%} of the first {T} of {S} passes' labels differ from mc_dropout's")
+    votes = np.stack([(samples[:T] == c).sum(axis=0) for c in range(len(s.names))])
+    out = {"label": votes.argmax(axis=0).astype(np.uint8), "variance": variance, "probs": probs, "samples": samples,
+           "seconds": np.array([t1 - t0, t2 - t1]), "mismatch": np.array(mismatch)}
+    if path:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        np.savez(path, **out)
+    return out
+
+
+def hash_model(s) -> str:
+    """A short hash of the model's weights, naming the cache entries of this model."""
+    import hashlib
+
+    h = hashlib.blake2b(digest_size=6)
+    for v in s.model.state_dict().values():
+        h.update(v.float().numpy().tobytes())
+    return h.hexdigest()
+
+
+def cost_maps(s, stats: dict, T: int, lambdas: dict, penalty: float, radius_px: float, plan: str) -> dict[str, dict[float, np.ndarray]]:
+    """Per cost mode and λ the planning map: obstacles inflated by the vehicle radius (the pipeline's cost stage),
+    after dropping specks smaller than the vehicle (riskflow.blocking.footprint_cost) when `plan` is footprint."""
+    probs = stats["probs"]
+    p_imp = impassable_probability(probs, s.lut)
+    p_votes = impassable_probability(sample_frequencies(stats["samples"][:T], len(s.names)), s.lut)
+    label, var = stats["label"], stats["variance"]
+    make = {
+        "variance": lambda lam: risk_cost(label, var, s.lut, lam),
+        "p_impassable": lambda lam: risk_cost(label, p_imp, s.lut, lam),
+        "p_impassable_votes": lambda lam: risk_cost(label, p_votes, s.lut, lam),
+        "expected": lambda lam: expected_cost(probs, var, s.lut, penalty, lam),
+    }
+    finish = footprint_cost if plan == "footprint" else inflate_obstacles
+    return {m: {lam: finish(make[m](lam), radius_px) for lam in lambdas[m]} for m in lambdas}
+
+
+def sampled(config: tuple[str, int], W, rows, cols, samples, obst, s, T: int, rng_key) -> np.ndarray:
+    """(P, n) efficiency samples of the candidates under one sampling configuration (rule, n)."""
+    rule, n = config
+    if rule == "independent":  # the seed authors' code: every pixel draws its own pass among the T
+        rng = numpy_rng(s.seed, "dubai_risk", "independent", *rng_key)
+        return efficiency(independent_sample_costs(W, samples[:T, rows, cols], s.lut, s.pixel_size, n, rng))
+    return efficiency(sample_costs(W, samples[:n, rows, cols], s.lut, s.pixel_size, obst[rule][:n, rows, cols]))
+
+
+def scenario(s, label, samples, obst, maps, truth_filled, points, configs, alphas, delta, radius_m, T, key):
+    """Candidates and assignments of one scenario for every cost mode and sampling configuration.
+
+    label: the predicted label (from the first T passes); samples (S, H, W): every pass's labels.
+    Returns (candidate rows, assignment rows, pair rows without a route, route rows for Fig. 9, crossed tiles).
     """
     shape = truth_filled.shape
-    radius = SNAP_M / s.pixel_size
-    costs = {lam: risk_cost(stats.label, stats.variance, s.lut, lam) for lam in lambdas}
-    pts = {k: snapped(costs[0.0], p, radius) for k, p in zip(VEHICLES + DEMANDS, points)}
-    stranded = sum(not np.isfinite(costs[0.0][p]) for p in pts.values())
-    starts = {v: pts[v] for v in VEHICLES}
-    per_lambda = {lam: {d: search_demand(costs[lam], pts[d], starts) for d in DEMANDS} for lam in lambdas}
-    cands, _ = merge_candidates(per_lambda)
-    routes: list[dict] = [
-        {"lam": lam, "vehicle": v, "demand": d, "path": None}
-        for lam in lambdas for d in DEMANDS for v in VEHICLES if per_lambda[lam][d][v] is None
-    ]
-    if not cands:
-        return routes, [], None, stranded
-    W, pixels = path_weights(cands, shape)
-    rows, cols = np.unravel_index(pixels, shape)
-    truth_at = truth_filled[rows, cols]
-    pred = path_label_costs(W, stats.label[rows, cols], s.lut, s.pixel_size)
-    true = path_label_costs(W, truth_at, s.lut, s.pixel_size)
-    wall_m = W @ (~np.isfinite(s.lut[truth_at])).astype(float) * s.pixel_size
-    sur = surprise(true, pred)
-    E = efficiency(sample_costs(W, stats.samples[:, rows, cols], s.lut, s.pixel_size))
-    for k, c in enumerate(cands):
-        if 0.0 in c.lambdas:  # what the λ = 0 route crosses: (truth, predicted) labels and variances
-            idx = W.indices[W.indptr[k] : W.indptr[k + 1]]
-            bad = ~np.isfinite(s.lut[truth_at[idx]])
-            crossed.append((truth_at[idx][bad], stats.label[rows, cols][idx][bad], stats.variance[rows, cols][idx], bad))
-        for lam in c.lambdas:
-            routes.append({"lam": lam, "vehicle": c.vehicle, "demand": c.demand, "path": k, "length_m": c.length_m(s.pixel_size),
-                           "pred": pred[k], "true": true[k], "surprise": sur[k], "wall_m": wall_m[k],
-                           "p_blocked": float((E[k] == 0).mean())})
-    veh = np.array([VEHICLES.index(c.vehicle) for c in cands])
-    dem = np.array([DEMANDS.index(c.demand) for c in cands])
-    nv, nd = len(VEHICLES), len(DEMANDS)
-    true_e = efficiency(true)[:, None]
-    oracle = sweep(true_e, veh, dem, nv, nd, [1.0], solver="exact")[1.0].mean
-    solved = sweep(E, veh, dem, nv, nd, alphas, delta, gamma_auto(E, dem, nd))
-    assigned = []
-    for a in alphas:
-        r = solved[float(a)]
-        got = float(total_efficiency(true_e, dem, r.selected, nd)[0])
-        best = np.zeros(nd)
-        np.maximum.at(best, dem[list(r.selected)], true_e[list(r.selected), 0])
-        assigned.append({
-            "alpha": a, "pred_cvar": r.cvar, "pred_mean": r.mean, "true": got, "oracle": oracle,
-            "unserved": int((best == 0).sum()), "blocked_paths": int(sum(true_e[k, 0] == 0 for k in r.selected)),
-            "mean_lambda": float(np.mean([np.mean(cands[k].lambdas) for k in r.selected])),
-        })
-    example = {"f": {a: solved[float(a)].f for a in alphas}, "cvar": {a: solved[float(a)].cvar for a in alphas},
-               "truth": {row["alpha"]: row["true"] for row in assigned},
-               "distinct": len({frozenset(r.selected) for r in solved.values()})}
-    return routes, assigned, example, stranded
+    cands_out, assigned, missing, fig9, tiles = [], [], [], [], set()
+    for mode, by_lam in maps.items():
+        lams = sorted(by_lam)
+        pts = {k: snapped(by_lam[lams[0]], p, SNAP_M / s.pixel_size) for k, p in zip(VEHICLES + DEMANDS, points)}
+        starts = {v: pts[v] for v in VEHICLES}
+        per_lambda = {lam: {d: search_demand(by_lam[lam], pts[d], starts) for d in DEMANDS} for lam in lams}
+        cands, unreachable = merge_candidates(per_lambda)
+        pairs = {(v, d) for v, d, _ in unreachable} - {(c.vehicle, c.demand) for c in cands}
+        missing += [{"mode": mode, "key": key, "vehicle": v, "demand": d} for v, d in sorted(pairs)]
+        if not cands:
+            continue
+        W, pixels = path_weights(cands, shape)
+        rows, cols = np.unravel_index(pixels, shape)
+        tiles |= set(zip(rows // TILE_PX, cols // TILE_PX))
+        true = path_label_costs(W, truth_filled[rows, cols], s.lut, s.pixel_size)
+        true_e = efficiency(true)[:, None]
+        if mode == "variance":
+            pred = path_label_costs(W, label[rows, cols], s.lut, s.pixel_size)
+            sur = surprise(true, pred)
+            fig9 += [{"lam": lam, "surprise": sur[k], "vehicle": c.vehicle, "demand": c.demand}
+                     for k, c in enumerate(cands) for lam in c.lambdas]
+        veh = np.array([VEHICLES.index(c.vehicle) for c in cands])
+        dem = np.array([DEMANDS.index(c.demand) for c in cands])
+        nv, nd = len(VEHICLES), len(DEMANDS)
+        oracle = sweep(true_e, veh, dem, nv, nd, [1.0], solver="exact")[1.0].mean
+        for config in configs:
+            E = sampled(config, W, rows, cols, samples, obst, s, T, (*key, mode))
+            pb = (E == 0).mean(axis=1)
+            cands_out += [{"mode": mode, "config": config, "key": key, "p_blocked": float(pb[k]),
+                           "truth_blocked": bool(true_e[k, 0] == 0), "length_m": c.length_m(s.pixel_size)}
+                          for k, c in enumerate(cands)]
+            solved = sweep(E, veh, dem, nv, nd, alphas, delta, gamma_auto(E, dem, nd))
+            for a in alphas:
+                r = solved[float(a)]
+                sel = list(r.selected)
+                best = np.zeros(nd)
+                np.maximum.at(best, dem[sel], true_e[sel, 0])
+                assigned.append({
+                    "mode": mode, "config": config, "key": key, "alpha": a, "pred_cvar": r.cvar, "pred_mean": r.mean,
+                    "true": float(total_efficiency(true_e, dem, r.selected, nd)[0]), "oracle": oracle,
+                    "unserved": int((best == 0).sum()), "blocked_paths": int(sum(true_e[k, 0] == 0 for k in sel)),
+                    "f": r.f.tolist(),
+                })
+    return cands_out, assigned, missing, fig9, tiles
 
 
-def _median(v) -> str:
-    v = np.asarray(v, float)
-    return f"{np.median(v):.0f}" if v.size else "–"
+def config_name(config: tuple[str, int]) -> str:
+    return f"{config[0]}, S = {config[1]}"
 
 
-def route_table(routes: list[dict], lambdas, tol: float = 0.01) -> None:
-    """Per λ: routes, medians, ground-truth-impassable crossings, whether the MC samples flag them, change against λ = 0.
+def blocking_table(cands: list[dict], modes, configs) -> None:
+    """Per cost mode and sampling configuration: how P(blocked) separates truth-blocked from truth-passable routes."""
+    print("| cost mode | sampling | candidates | blocked in truth | AUROC of P(blocked) | mean P(blocked): truth-blocked / "
+          "truth-passable | P(blocked) > 0: truth-blocked / truth-passable |\n|---|---|---|---|---|---|---|")
+    for m in modes:
+        for c in configs:
+            rs = [r for r in cands if r["mode"] == m and r["config"] == c]
+            if not rs:
+                continue
+            pb = np.array([r["p_blocked"] for r in rs])
+            bad = np.array([r["truth_blocked"] for r in rs])
+            print(f"| {m} | {config_name(c)} | {len(rs)} | {bad.sum()} | {auroc(pb, bad):.3f} | "
+                  f"{pb[bad].mean() if bad.any() else float('nan'):.3f} / {pb[~bad].mean():.3f} | "
+                  f"{(pb[bad] > 0).sum()}/{bad.sum()} / {(pb[~bad] > 0).sum()}/{(~bad).sum()} |")
 
-    A route's truth cost counts as changed against the same pair's λ = 0 route when it differs by more than `tol`.
+
+def assignment_table(rows: list[dict], modes, configs, alphas, shown, tol: float = 0.01) -> dict:
+    """Per cost mode, sampling configuration and α: truth efficiency as a share of the best possible, over scenarios.
+
+    Also the paired count of scenarios where α's assignment does better / the same / worse on the truth than
+    α = 1's (within `tol`), and the scenarios whose best predicted CVaR_α is 0 (every assignment ties at 0).
     """
-    base = {(r["key"], r["vehicle"], r["demand"]): r for r in routes if r["lam"] == 0.0 and r["path"] is not None}
-    print("| λ | routes | no route | median length m | median predicted cost | median truth cost | median surprise "
-          "| cross truth-impassable | mean m inside it | flagged P(blocked) > 0: truth-blocked / truth-passable "
-          "| truth cost vs λ=0: lower / same / higher | λ=0 blocked → passable |\n|---|---|---|---|---|---|---|---|---|---|---|---|")
-    for lam in lambdas:
-        rs = [r for r in routes if r["lam"] == lam and r["path"] is not None]
-        missing = sum(r["lam"] == lam and r["path"] is None for r in routes)
-        ok = [r for r in rs if np.isfinite(r["true"])]
-        bad = [r for r in rs if not np.isfinite(r["true"])]
-        lower = higher = fixed = 0
-        for r in rs:
-            b = base[(r["key"], r["vehicle"], r["demand"])]
-            lower += r["true"] < (1 - tol) * b["true"]
-            higher += r["true"] > (1 + tol) * b["true"]
-            fixed += not np.isfinite(b["true"]) and np.isfinite(r["true"])
-        print(f"| {lam:g} | {len(rs)} | {missing} | {_median([r['length_m'] for r in rs])} | {_median([r['pred'] for r in rs])} "
-              f"| {_median([r['true'] for r in ok])} | {_median([r['surprise'] for r in ok])} "
-              f"| {len(bad)} ({len(bad) / max(len(rs), 1):.0%}) | {np.mean([r['wall_m'] for r in rs]):.1f} "
-              f"| {sum(r['p_blocked'] > 0 for r in bad)}/{len(bad)} / {sum(r['p_blocked'] > 0 for r in ok)}/{len(ok)} "
-              f"| {lower} / {len(rs) - lower - higher} / {higher} | {fixed} |")
-
-
-def crossing_note(crossed: list, names: list[str]) -> None:
-    """What the λ = 0 routes cross where the truth is impassable, and the variance there against their other cells."""
-    truth = np.concatenate([c[0] for c in crossed])
-    pred = np.concatenate([c[1] for c in crossed])
-    var_bad = np.concatenate([c[2][c[3]] for c in crossed])
-    var_ok = np.concatenate([c[2][~c[3]] for c in crossed])
-    pairs, counts = np.unique(np.stack([truth, pred]), axis=1, return_counts=True)
-    order = np.argsort(-counts)
-    parts = ", ".join(f"{names[pairs[0, i]]} predicted {names[pairs[1, i]]} {counts[i]}" for i in order)
-    print(f"\nλ = 0 routes cross {truth.size} truth-impassable cells: {parts}. Variance there: median "
-          f"{np.median(var_bad):.4f} (90th pct {np.percentile(var_bad, 90):.4f}); on their other cells "
-          f"{np.median(var_ok):.4f} ({np.percentile(var_ok, 90):.4f})")
-
-
-def assignment_table(rows: list[dict], alphas, tol: float = 0.01) -> dict[float, np.ndarray]:
-    """Per α over scenarios: truth efficiency as a share of the ground-truth-best choice among the candidates.
-
-    Also the paired count of scenarios where α's assignment does better / the same / worse on the truth than α = 1's.
-    """
-    none = sum(r["oracle"] == 0 for r in rows if r["alpha"] == alphas[0])
-    print(f"{none} scenarios with candidates have none passable in truth (left out below)")
-    print("| α | scenarios | truth / best possible: mean | worst | CVaR_α over scenarios | vs α = 1: better / same / worse "
-          "| demands unserved in truth | assigned paths blocked in truth | mean λ of assigned paths | predicted CVaR (mean) |\n"
-          "|---|---|---|---|---|---|---|---|---|---|")
-    neutral = {r["key"]: r["true"] for r in rows if r["alpha"] == 1.0}
-    shares = {}
-    for a in alphas:
-        rs = [r for r in rows if r["alpha"] == a and r["oracle"] > 0]
-        x = np.array([r["true"] / r["oracle"] for r in rs])
-        shares[a] = x
-        better = sum(r["true"] > (1 + tol) * neutral[r["key"]] for r in rs) if neutral else 0
-        worse = sum(r["true"] < (1 - tol) * neutral[r["key"]] for r in rs) if neutral else 0
-        print(f"| {a:g} | {len(rs)} | {x.mean():.3f} | {x.min():.3f} | {cvar(x, a):.3f} | {better} / {len(rs) - better - worse} / {worse} "
-              f"| {sum(r['unserved'] for r in rs)} | {sum(r['blocked_paths'] for r in rs)} "
-              f"| {np.mean([r['mean_lambda'] for r in rs]):.0f} | {np.mean([r['pred_cvar'] for r in rs]):.2f} |")
-    return shares
+    print("| cost mode | sampling | α | scenarios | truth / best possible: mean | worst | CVaR_α over scenarios "
+          "| vs α = 1: better / same / worse | ties at CVaR 0 | demands unserved in truth | assigned paths blocked in truth |\n"
+          "|---|---|---|---|---|---|---|---|---|---|---|")
+    out = {}
+    for m in modes:
+        for c in configs:
+            neutral = {r["key"]: r["true"] for r in rows if r["mode"] == m and r["config"] == c and r["alpha"] == 1.0}
+            for a in alphas:
+                rs = [r for r in rows if r["mode"] == m and r["config"] == c and r["alpha"] == a and r["oracle"] > 0]
+                if not rs:
+                    continue
+                t = truth_shares([r["true"] for r in rs], [r["oracle"] for r in rs], a)
+                better = sum(r["true"] > (1 + tol) * neutral[r["key"]] for r in rs) if neutral else 0
+                worse = sum(r["true"] < (1 - tol) * neutral[r["key"]] for r in rs) if neutral else 0
+                ties = sum(r["pred_cvar"] == 0 for r in rs)
+                out[(m, c, a)] = {**t, "better": better, "worse": worse, "ties": ties}
+                if a not in shown:
+                    continue
+                print(f"| {m} | {config_name(c)} | {a:g} | {t['n']} | {t['mean']:.3f} | {t['worst']:.3f} | {t['cvar']:.3f} "
+                      f"| {better} / {len(rs) - better - worse} / {worse} | {ties} ({ties / len(rs):.0%}) "
+                      f"| {sum(r['unserved'] for r in rs)} | {sum(r['blocked_paths'] for r in rs)} |")
+    return out
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data", type=Path, default=DATA, help="the dubai-aerial folder (tile6 is read)")
+    ap.add_argument("--data", type=Path, default=DATA, help="the dubai-aerial folder")
+    ap.add_argument("--tile", type=int, default=6, help="5 validates (choose here), 6 tests (report)")
     ap.add_argument("--scenarios", type=int, default=3, help="scenarios (3 vehicles, 2 demands) per image")
-    ap.add_argument("--lambdas", type=float, nargs="+", default=[0, 25, 50, 100, 200, 500, 1000])
+    ap.add_argument("--modes", nargs="+", default=list(MODES), choices=MODES)
+    ap.add_argument("--lambdas", type=float, nargs="+", default=[0, 50, 200, 1000], help="λ of cost mode variance")
+    ap.add_argument("--p-lambdas", type=float, nargs="+", default=[0, 2, 5, 20], help="λ of the p_impassable modes")
+    ap.add_argument("--e-lambdas", type=float, nargs="+", default=[0, 200, 1000], help="λ of cost mode expected")
+    ap.add_argument("--penalty", type=float, default=10.0, help="expected mode: cost per unit impassable probability")
+    ap.add_argument("--radius-m", type=float, default=1.0, help="vehicle radius (planning.vehicle_radius_m)")
+    ap.add_argument("--plan", choices=("inflate", "footprint"), default="inflate",
+                    help="planning map: predicted obstacles inflated, or specks < π r² dropped first")
+    ap.add_argument("--full", action="store_true", help="the assignment table for every α (else α = 0.01, 0.1, 1)")
     ap.add_argument("--alphas", type=float, nargs="+", default=[0.01, 0.05, 0.1, 0.25, 0.5, 1.0])
     ap.add_argument("--delta", type=float, default=0.05)
     ap.add_argument("--min-sep", type=float, default=250.0, help="px between any two points of a scenario")
     ap.add_argument("--margin", type=float, default=6.0, help="px from the nearest truth-impassable cell")
-    ap.add_argument("--samples", type=int, help="MC-dropout passes T (default: the job's)")
+    ap.add_argument("--samples", type=int, help="MC-dropout passes T of the inference (default: the job's)")
+    ap.add_argument("--passes", type=int, default=200, help="MC passes S ≥ T for the path efficiencies")
+    ap.add_argument("--images", type=int, help="only the first N images (quick looks)")
+    ap.add_argument("--cache", type=Path, help="keep each image's MC passes here (reruns skip inference)")
+    ap.add_argument("--json", type=Path, help="write every candidate and assignment row here")
     ap.add_argument("--figures", type=Path, default=FIGURES)
     args = ap.parse_args()
-    lambdas = sorted({0.0, *map(float, args.lambdas)})
-    s = setup(args.data)
-    T = args.samples or s.samples
-    routes, assigned, example, stranded, crossed = [], [], None, 0, []
-    t0 = time.perf_counter()
-    for im in s.images:
-        image, truth = im.read(0, 0, *im.shape)
-        stats = mc_dropout(s.model, image, T, derive_seed(s.seed, "dubai_risk", im.name), precision=s.precision)
-        truth_filled = np.where(truth == NODATA_LABEL, stats.label, truth)
+    s = setup(args.data, tile=args.tile)
+    T, S = args.samples or s.samples, args.passes
+    lambdas = {"variance": args.lambdas, "p_impassable": args.p_lambdas, "p_impassable_votes": args.p_lambdas,
+               "expected": args.e_lambdas}
+    lambdas = {m: sorted({0.0, *map(float, lambdas[m])}) for m in args.modes}
+    configs = [("any_pixel", T), ("footprint", T), ("any_pixel", S), ("footprint", S), ("independent", S)]
+    radius_px = args.radius_m / s.pixel_size
+    images = s.images[: args.images]
+    cands, assigned, missing, fig9, times, tiles = [], [], [], [], [], [0, 0]
+    t_all = time.perf_counter()
+    for im in images:
+        _, truth = im.read(0, 0, *im.shape)
+        stats = perceive(s, im, T, S, args.cache)
+        t2 = time.perf_counter()
+        obst = {rule: obstacles(stats["samples"], s.lut, radius_px, rule) for rule in ("any_pixel", "footprint")}
+        t3 = time.perf_counter()
+        times.append((*stats["seconds"], t3 - t2))
+        maps = cost_maps(s, stats, T, lambdas, args.penalty, radius_px, args.plan)
+        truth_filled = np.where(truth == NODATA_LABEL, stats["label"], truth)
         passable = np.isfinite(s.lut[truth])
+        crossed = set()
         for j in range(args.scenarios):
             rng = numpy_rng(s.seed, "dubai_risk", im.name, j)
             points = pick_points(passable, len(VEHICLES) + len(DEMANDS), rng, args.min_sep, args.margin)
-            r, a, ex, n = scenario(s, stats, truth_filled, points, lambdas, args.alphas, args.delta, crossed)
-            routes += [{**x, "key": (im.name, j)} for x in r]
-            assigned += [{**x, "key": (im.name, j)} for x in a]
-            if ex and (example is None or ex["distinct"] > example["distinct"]):
-                example = {**ex, "label": f"{im.name}, scenario {j}"}
-            stranded += n
-    seconds = time.perf_counter() - t0
-    print(f"tile 6: {len(s.images)} images × {args.scenarios} scenarios of {len(VEHICLES)} vehicles and {len(DEMANDS)} demands, "
-          f"T = {T}, λ = {', '.join(f'{v:g}' for v in lambdas)}; {seconds:.0f} s")
-    n_points = len(s.images) * args.scenarios * (len(VEHICLES) + len(DEMANDS))
-    print(f"{stranded} of {n_points} points lie on predicted-impassable ground with no passable cell within {SNAP_M:g} m\n")
-    route_table(routes, lambdas)
-    crossing_note(crossed, s.names)
+            c, a, m, f9, t = scenario(s, stats["label"], stats["samples"], obst, maps, truth_filled, points, configs, args.alphas, args.delta,
+                                      args.radius_m, T, (im.name, j))
+            cands += c
+            assigned += a
+            missing += m
+            fig9 += f9
+            crossed |= t
+        tiles[0] += len(crossed)
+        tiles[1] += -(-im.shape[0] // TILE_PX) * -(-im.shape[1] // TILE_PX)
+        print(f"{im.name}: {im.shape[0]}×{im.shape[1]}, T = {T} passes {times[-1][0]:.1f} s, S = {S} passes {times[-1][1]:.1f} s, "
+              f"blocking masks {t3 - t2:.1f} s, labels of {float(stats['mismatch']):.1e} of the first T differ, routes cross {len(crossed)} of its {TILE_PX}² tiles", flush=True)
+    seconds = time.perf_counter() - t_all
+    tT, tS, tB = np.sum(times, axis=0)
+    n_scen = len(images) * args.scenarios
+    print(f"\ntile {args.tile}: {len(images)} images × {args.scenarios} scenarios of {len(VEHICLES)} vehicles and "
+          f"{len(DEMANDS)} demands ({n_scen} scenarios), T = {T}, S = {S}, vehicle radius {args.radius_m:g} m "
+          f"({radius_px:g} px), planning map: {args.plan}; {seconds:.0f} s in all")
+    print(f"MC passes: T = {T} over whole images {tT:.0f} s, S = {S} {tS:.0f} s ({tS / tT:.1f}×); per-sample blocking "
+          f"masks of both rules {tB:.0f} s. Candidate routes cross {tiles[0]} of {tiles[1]} {TILE_PX}² tiles "
+          f"({tiles[0] / max(tiles[1], 1):.0%}): a resampling step on those only would cost ≈ "
+          f"{tS * tiles[0] / max(tiles[1], 1):.0f} s")
+    for mode, lams in lambdas.items():
+        pairs = n_scen * len(VEHICLES) * len(DEMANDS)
+        print(f"cost mode {mode} (λ = {', '.join(f'{v:g}' for v in lams)}"
+              f"{f', penalty {args.penalty:g}' if mode == 'expected' else ''}): "
+              f"{sum(r['mode'] == mode for r in missing)} of {pairs} pairs without any route")
     print()
-    shares = assignment_table(assigned, args.alphas)
-    found = [r for r in routes if r["path"] is not None]
-    save_figure(fig_surprise(found), args.figures / "surprise.png")
-    fig = fig_total_efficiency(shares, {a: cvar(x, a) for a, x in shares.items()})
-    ax = fig.axes[0]
-    ax.set_ylabel("truth total efficiency / best possible among the candidates")
-    ax.set_title(f"Assignments on Dubai tile 6 priced on ground truth ({len(shares[args.alphas[0]])} scenarios)")
-    save_figure(fig, args.figures / "total_efficiency_truth.png")
-    fig = fig_total_efficiency(example["f"], example["cvar"], example["truth"])
-    fig.axes[0].set_title(f"{example['label']} ({example['distinct']} distinct assignments): f(S, y) over the T = {T} MC samples")
-    save_figure(fig, args.figures / "total_efficiency_example.png")
-    print(f"\nwrote {args.figures}/surprise.png, total_efficiency_truth.png, total_efficiency_example.png")
+    blocking_table(cands, args.modes, configs)
+    print()
+    shown = args.alphas if args.full else [a for a in args.alphas if a in (0.01, 0.1, 1.0)]
+    summary = assignment_table(assigned, args.modes, configs, args.alphas, shown)
+    if args.json:
+        args.json.write_text(json.dumps({"candidates": cands, "assigned": [{k: v for k, v in r.items() if k != "f"} for r in assigned],
+                                         "missing": missing, "args": {k: str(v) for k, v in vars(args).items()}}))
+    if args.tile == 6 and fig9:
+        save_figure(fig_surprise(fig9), args.figures / "surprise.png")
+        main_cfg = ("variance", ("footprint", S))
+        shares = {a: np.array([r["true"] / r["oracle"] for r in assigned if (r["mode"], r["config"]) == main_cfg
+                               and r["alpha"] == a and r["oracle"] > 0]) for a in args.alphas}
+        fig = fig_total_efficiency(shares, {a: summary[(*main_cfg, a)]["cvar"] for a in args.alphas if (*main_cfg, a) in summary})
+        fig.axes[0].set_ylabel("truth total efficiency / best possible among the candidates")
+        fig.axes[0].set_title(f"Dubai tile 6 priced on ground truth, {main_cfg[0]} costs, footprint blocking, S = {S}")
+        save_figure(fig, args.figures / "total_efficiency_truth.png")
+        print(f"\nwrote {args.figures}/surprise.png, total_efficiency_truth.png")
 
 
 if __name__ == "__main__":

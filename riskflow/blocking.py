@@ -22,14 +22,13 @@ from __future__ import annotations
 import math
 from typing import Literal
 
+import cv2
 import numpy as np
-from scipy import ndimage as ndi
 
 from riskflow.cost import inflate_mask
 
 Blocking = Literal["any_pixel", "footprint"]
 RULES: tuple[str, ...] = ("any_pixel", "footprint")
-_CHUNK = 1 << 24  # cells labelled per ndi.label call (int32 labels: 64 MB)
 
 
 def footprint_area(radius_px: float) -> float:
@@ -63,19 +62,36 @@ def footprint_obstacles(labels: np.ndarray, class_cost_lut: np.ndarray, radius_p
     if radius_px < 0:
         raise ValueError(f"radius_px must be >= 0, got {radius_px}")
     out = impassable(labels, class_cost_lut)
+    for k in range(out.shape[0]):
+        out[k] &= ~specks(out[k], radius_px)
+        out[k] = inflate_mask(out[k], radius_px)
+    return out
+
+
+def specks(blocked: np.ndarray, radius_px: float) -> np.ndarray:
+    """(H, W) bool: the cells of 8-connected blocked regions smaller than the footprint (area < π·r²)."""
+    blocked = np.ascontiguousarray(blocked, dtype=bool)
     area = footprint_area(radius_px)
-    structure = np.zeros((3, 3, 3), bool)
-    structure[1] = True  # 8-connected within a sample, never across samples
-    step = max(1, _CHUNK // max(1, labels.shape[1] * labels.shape[2]))
-    for s0 in range(0, labels.shape[0], step):
-        part = out[s0 : s0 + step]
-        if area > 1:
-            regions, _ = ndi.label(part, structure=structure)
-            small = np.bincount(regions.ravel()) < area
-            small[0] = False
-            part &= ~small[regions]
-        for k in range(part.shape[0]):
-            part[k] = inflate_mask(part[k], radius_px)
+    if area <= 1 or not blocked.any():
+        return np.zeros_like(blocked)
+    # OpenCV's labelling reports region areas directly (scipy's label + bincount is ≈ 3× slower here)
+    _, regions, stats, _ = cv2.connectedComponentsWithStats(blocked.view(np.uint8), connectivity=8)
+    small = stats[:, cv2.CC_STAT_AREA] < area
+    small[0] = False  # the background
+    return small[regions]
+
+
+def footprint_cost(cost: np.ndarray, radius_px: float) -> np.ndarray:
+    """The footprint rule on a planning cost map: specks priced as the dearest finite cell, then inflated by r.
+
+    So the planner, like the per-sample rule, drives over an impassable region smaller than
+    the vehicle (at the price of the slowest ground) and keeps r + 0.5 from the rest.
+    """
+    out = np.array(cost, copy=True)
+    drop = specks(~np.isfinite(out), radius_px)
+    finite = out[np.isfinite(out)]
+    out[drop] = finite.max() if finite.size else 1.0
+    out[inflate_mask(~np.isfinite(out), radius_px)] = np.inf
     return out
 
 
