@@ -205,6 +205,28 @@ class Planning(Section):
     coarsen: int = Field(default=1, ge=1, le=64, description="planning cell = coarsen × coarsen pixels")
 
 
+class Sampling(Section):
+    """How the candidates' efficiency samples are drawn (riskflow.blocking, riskflow.path_samples)."""
+
+    blocking: Literal["any_pixel", "footprint"] = Field(
+        default="footprint", description="when one MC sample blocks a route: any impassable cell, or what stops the vehicle"
+    )
+    passes: int | None = Field(
+        default=None, ge=2, le=10000,
+        description="MC passes S for the efficiencies, rerun only on the tiles the candidates cross (≥ inference.samples; "
+        "default: the inference's T)",
+    )
+
+
+class CostMap(Section):
+    """Which uncertainty the cost maps price (riskflow.cost)."""
+
+    mode: Literal["variance", "p_impassable", "expected"] = Field(
+        default="variance", description="C(l) + λ·Var | C(l) + λ·p_impassable | Σ_c p̄_c·C̃(c) + λ·Var"
+    )
+    impassable_penalty: Positive = Field(default=10.0, description="expected mode: cost per unit impassable probability")
+
+
 class Assignment(Section):
     alphas: list[Alpha] = Field(min_length=1)
     delta: Positive = 0.05
@@ -287,6 +309,8 @@ class Job(Section):
     points: Points | None = None
     planning: Planning | None = None
     assignment: Assignment | None = None
+    sampling: Sampling = Sampling()
+    cost: CostMap = CostMap()
     scheduler: Annotated[str, AfterValidator(_address)] | ClusterScheduler = "threads"
     output: FilePath | None = None
     record: Record = Record()
@@ -305,6 +329,24 @@ class Job(Section):
                 unknown = sorted(set((table or {}).values()) - set(names))
                 if unknown:
                     raise ValueError(f"{key}: class {unknown[0]!r} is not in the class table")
+            finite = [c.cost for c in self.classes if math.isfinite(c.cost)]
+            if self.cost.mode == "expected" and finite and self.cost.impassable_penalty < max(finite):
+                raise ValueError(
+                    f"cost.impassable_penalty: {self.cost.impassable_penalty:g} is below the dearest passable class "
+                    f"({max(finite):g}): sure water would be cheaper than that ground"
+                )
+        if self.sampling.passes is not None and self.sampling.passes < self.inference.samples:
+            raise ValueError(
+                f"sampling.passes: {self.sampling.passes} is fewer than inference.samples ({self.inference.samples}); "
+                "the first T passes are the inference's"
+            )
+        if (
+            self.planning is not None
+            and self.planning.path_sampling == "independent"
+            and "blocking" in self.sampling.model_fields_set
+            and self.sampling.blocking != "any_pixel"
+        ):
+            raise ValueError("sampling.blocking: planning.path_sampling independent draws every pixel alone; use any_pixel")
         if self.points is not None:
             p = self.points
             both = sorted(set(p.vehicles) & set(p.demands))
