@@ -41,6 +41,7 @@ from riskflow.planning import merge_candidates, search_demand, snap_to_passable
 from riskflow.reporting import fig_surprise, fig_total_efficiency, save_figure
 from riskflow.risk import cvar
 from riskflow.seeding import derive_seed, numpy_rng
+from riskflow.tie_breaking import break_ties
 
 VEHICLES, DEMANDS = ("v1", "v2", "v3"), ("d1", "d2")
 SNAP_M = 2.0  # the pipeline's default points.snap_radius_m
@@ -207,14 +208,17 @@ def scenario(s, label, samples, obst, maps, truth_filled, points, configs, alpha
                            "truth_blocked": bool(true_e[k, 0] == 0), "length_m": c.length_m(s.pixel_size)}
                           for k, c in enumerate(cands)]
             solved = sweep(E, veh, dem, nv, nd, alphas, delta, gamma_auto(E, dem, nd))
+            pool = [solved[float(a)].selected for a in alphas]
             for a in alphas:
                 r = solved[float(a)]
-                sel = list(r.selected)
+                tb = break_ties(E, dem, nd, a, [r.selected, *pool])
+                sel = list([r.selected, *pool][tb.index])
                 best = np.zeros(nd)
                 np.maximum.at(best, dem[sel], true_e[sel, 0])
                 assigned.append({
                     "mode": mode, "config": config, "key": key, "alpha": a, "pred_cvar": r.cvar, "pred_mean": r.mean,
-                    "true": float(total_efficiency(true_e, dem, r.selected, nd)[0]), "oracle": oracle,
+                    "true": float(total_efficiency(true_e, dem, sel, nd)[0]), "oracle": oracle,
+                    "true_solver": float(total_efficiency(true_e, dem, r.selected, nd)[0]), "tie_by": tb.by,
                     "unserved": int((best == 0).sum()), "blocked_paths": int(sum(true_e[k, 0] == 0 for k in sel)),
                     "f": r.f.tolist(),
                 })
@@ -244,12 +248,15 @@ def blocking_table(cands: list[dict], modes, configs) -> None:
 def assignment_table(rows: list[dict], modes, configs, alphas, shown, tol: float = 0.01) -> dict:
     """Per cost mode, sampling configuration and α: truth efficiency as a share of the best possible, over scenarios.
 
+    The assignment is the solver's with CVaR ties broken (riskflow.tie_breaking, pool: the solver's answers for
+    every α); the solver's own pick is shown as its mean share.
+
     Also the paired count of scenarios where α's assignment does better / the same / worse on the truth than
     α = 1's (within `tol`), and the scenarios whose best predicted CVaR_α is 0 (every assignment ties at 0).
     """
     print("| cost mode | sampling | α | scenarios | truth / best possible: mean | worst | CVaR_α over scenarios "
-          "| vs α = 1: better / same / worse | ties at CVaR 0 | demands unserved in truth | assigned paths blocked in truth |\n"
-          "|---|---|---|---|---|---|---|---|---|---|---|")
+          "| vs α = 1: better / same / worse | ties at CVaR 0 | solver's pick without tie-breaking: mean "
+          "| demands unserved in truth | assigned paths blocked in truth |\n|---|---|---|---|---|---|---|---|---|---|---|---|")
     out = {}
     for m in modes:
         for c in configs:
@@ -267,6 +274,7 @@ def assignment_table(rows: list[dict], modes, configs, alphas, shown, tol: float
                     continue
                 print(f"| {m} | {config_name(c)} | {a:g} | {t['n']} | {t['mean']:.3f} | {t['worst']:.3f} | {t['cvar']:.3f} "
                       f"| {better} / {len(rs) - better - worse} / {worse} | {ties} ({ties / len(rs):.0%}) "
+                      f"| {np.mean([r['true_solver'] / r['oracle'] for r in rs]):.3f} "
                       f"| {sum(r['unserved'] for r in rs)} | {sum(r['blocked_paths'] for r in rs)} |")
     return out
 
