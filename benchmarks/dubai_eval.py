@@ -19,7 +19,7 @@ from dubai_common import DATA, FIGURES, setup
 from riskflow.classes import NODATA_LABEL
 from riskflow.evaluation import Scores
 from riskflow.mc_dropout import deterministic_predict, mc_dropout
-from riskflow.reporting import fig_class_xent, save_figure
+from riskflow.figures import fig_class_xent, save_figure
 from riskflow.seeding import derive_seed
 
 

@@ -29,7 +29,7 @@ from riskflow.evaluation import path_label_costs, surprise
 from riskflow.mc_dropout import mc_dropout
 from riskflow.path_samples import efficiency, path_weights, sample_costs
 from riskflow.planning import merge_candidates, search_demand, snap_to_passable
-from riskflow.reporting import fig_surprise, fig_total_efficiency, save_figure
+from riskflow.figures import fig_surprise, fig_total_efficiency, save_figure
 from riskflow.risk import cvar
 from riskflow.seeding import derive_seed, numpy_rng
 

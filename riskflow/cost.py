@@ -6,8 +6,12 @@ are per pixel; a step a→b costs |d|·(c_a + c_b)/2 (see riskflow.planning).
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
+
 import cv2
 import numpy as np
+from rasterio.windows import Window
 from skimage.draw import line
 
 from riskflow.classes import NODATA_LABEL
@@ -131,3 +135,28 @@ def coarse_to_fine_path(
         segs_r.append(r[1:])
         segs_c.append(c[1:])
     return np.concatenate(segs_r).astype(np.int32), np.concatenate(segs_c).astype(np.int32)
+
+
+def cost_block(
+    read: Callable[[Window], tuple[np.ndarray, np.ndarray]],
+    window: Window,
+    shape: tuple[int, int],
+    class_cost_lut: np.ndarray,
+    lam: float,
+    radius_px: float,
+) -> np.ndarray:
+    """The inflated risk cost of one window of a raster of `shape`, from read(window) → (label, variance).
+
+    The window is read with a halo of the inflation radius (boundless: label 255, variance NaN outside) so
+    that obstacles just outside it still inflate into it; the raster's border itself is not an obstacle.
+    """
+    halo = int(math.ceil(radius_px)) + 1
+    big = Window(window.col_off - halo, window.row_off - halo, window.width + 2 * halo, window.height + 2 * halo)
+    label, var = read(big)
+    c = risk_cost(label, var, class_cost_lut, lam)
+    rows = np.arange(big.row_off, big.row_off + big.height)
+    cols = np.arange(big.col_off, big.col_off + big.width)
+    outside = ~((rows >= 0) & (rows < shape[0]))[:, None] | ~((cols >= 0) & (cols < shape[1]))[None, :]
+    c[outside] = 1.0
+    c = inflate_obstacles(c, radius_px)
+    return c[halo : halo + int(window.height), halo : halo + int(window.width)]

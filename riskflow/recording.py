@@ -28,35 +28,24 @@ from __future__ import annotations
 
 import json as _json
 import logging
-import math
 import os
 import signal
-import struct
 import threading
 import time
-import zlib
-from collections.abc import Iterator, Mapping, Sequence
-from datetime import datetime, timezone
-from io import BytesIO
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import cv2
 import foxglove
-import mcap.writer
 import numpy as np
-import zstandard
 from foxglove import channels as fch
 from foxglove import messages as fm
 from foxglove.mcap import MCAPCompression, MCAPWriteOptions
-from mcap.data_stream import ReadDataStream
-from mcap.exceptions import McapError
-from mcap.opcode import Opcode
-from mcap.reader import make_reader
-from mcap.records import Attachment, Channel, Chunk, Header, Message, Metadata, Schema
-from mcap.stream_reader import CRCValidationError, breakup_chunk
 
+from riskflow.downsampling import block_nanmean
 from riskflow.jsonable import jsonable
+from riskflow.tiling import thumbnail_factor
 
 if TYPE_CHECKING:
     from affine import Affine
@@ -86,7 +75,15 @@ _LEVELS = {
 }
 _IDENTITY = fm.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
 _SCENE_Z = 0.5  # lines and markers sit just above the grids (z = 0)
-_BAND_CELLS = 1 << 24  # input cells per band when averaging large rasters
+
+
+def lambda_rgba(lambdas: list[float]) -> dict[float, tuple[float, float, float, float]]:
+    """One colour per λ (low λ yellow → high λ purple) for the paths the record shows."""
+    from matplotlib import colormaps
+
+    cmap = colormaps["plasma_r"]
+    n = max(len(lambdas) - 1, 1)
+    return {lam: tuple(float(x) for x in cmap(0.1 + 0.8 * i / n)) for i, lam in enumerate(sorted(lambdas))}
 
 
 class Recorder:
@@ -245,7 +242,7 @@ class Recorder:
             raise ValueError(f"label_grid({topic!r}): expected (H, W) uint8 labels, got {labels.shape} {labels.dtype}")
         if palette.shape != (256, 4) or palette.dtype != np.uint8:
             raise ValueError(f"label_grid({topic!r}): palette must be (256, 4) uint8, got {palette.shape} {palette.dtype}")
-        f = _factor(labels.shape, max_px)
+        f = thumbnail_factor(*labels.shape, max_px)
         rows = np.minimum(np.arange(0, labels.shape[0], f) + f // 2, labels.shape[0] - 1)
         cols = np.minimum(np.arange(0, labels.shape[1], f) + f // 2, labels.shape[1] - 1)
         rgba = palette[labels[np.ix_(rows, cols)]][::-1]
@@ -259,8 +256,8 @@ class Recorder:
         """A Grid with one float32 field: block means ignoring NaN (inf counts as NaN)."""
         if values.ndim != 2:
             raise ValueError(f"float_grid({topic!r}): expected an (H, W) array, got shape {values.shape}")
-        f = _factor(values.shape, max_px)
-        mean = _block_nanmean(values, f)[::-1].astype("<f4")
+        f = thumbnail_factor(*values.shape, max_px)
+        mean = block_nanmean(values, f)[::-1].astype("<f4")
         fields = [fm.PackedElementField(name=field, offset=0, type=fm.PackedElementFieldNumericType.Float32)]
         self._grid(topic, mean, 4, fields, transform, f)
 
@@ -414,33 +411,6 @@ def _color(rgba: Sequence[float]) -> fm.Color:
     return fm.Color(r=r, g=g, b=b, a=a)
 
 
-def _factor(shape: tuple[int, ...], max_px: int) -> int:
-    """Integer downsampling factor so that max(H, W) / factor ≤ max_px."""
-    if max_px < 1:
-        raise ValueError(f"max_px must be ≥ 1, not {max_px}")
-    return max(1, math.ceil(max(shape) / max_px))
-
-
-def _block_nanmean(values: np.ndarray, f: int) -> np.ndarray:
-    """Means of f×f blocks (edge blocks partial) ignoring non-finite cells, in row bands to bound memory."""
-    h_in, w_in = values.shape
-    h, w = -(-h_in // f), -(-w_in // f)
-    out = np.empty((h, w), np.float32)
-    band = max(1, _BAND_CELLS // (f * f * w))
-    for r0 in range(0, h, band):
-        r1 = min(h, r0 + band)
-        src = values[r0 * f : r1 * f]
-        buf = np.full(((r1 - r0) * f, w * f), np.nan, np.float32)
-        buf[: src.shape[0], :w_in] = src
-        finite = np.isfinite(buf)
-        buf[~finite] = 0
-        total = buf.reshape(r1 - r0, f, w, f).sum(axis=3, dtype=np.float64).sum(axis=1)
-        count = finite.reshape(r1 - r0, f, w, f).sum(axis=3).sum(axis=1)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            out[r0:r1] = np.where(count > 0, total / count, np.nan)
-    return out
-
-
 def _derive_schema(value: Any) -> dict[str, Any]:
     """A permissive JSON schema from an example: types of the keys seen, nulls and extra keys allowed."""
     if isinstance(value, dict):
@@ -458,243 +428,3 @@ def _derive_schema(value: Any) -> dict[str, Any]:
     if isinstance(value, str):
         return {"type": ["string", "null"]}
     return {}
-
-
-# --- reading back ---------------------------------------------------------------------------------
-
-
-def is_complete(path: str | os.PathLike[str]) -> bool:
-    """True when the file is MCAP with a readable footer and summary section."""
-    with open(path, "rb") as f:
-        if os.fstat(f.fileno()).st_size < 16:
-            return False
-        f.seek(-8, os.SEEK_END)
-        if f.read(8) != MCAP_MAGIC:
-            return False
-        f.seek(0)
-        try:
-            return make_reader(f).get_summary() is not None
-        except (McapError, ValueError, struct.error, OSError):
-            return False
-
-
-def summarize(path: str | os.PathLike[str]) -> dict[str, Any]:
-    """What an indexed MCAP file holds: header, time range, schemas, channels with message
-    counts, chunk compression, attachment and metadata names, and stage timings from /stages."""
-    if not is_complete(path):
-        raise ValueError(f"{path}: not a complete MCAP file (no summary: a killed writer?); try recover()")
-    with open(path, "rb") as f:
-        reader = make_reader(f)
-        header = reader.get_header()
-        summary = reader.get_summary()
-        assert summary is not None and summary.statistics is not None
-        stats = summary.statistics
-        schemas = summary.schemas
-        stages = []
-        if any(c.topic == STAGES_TOPIC for c in summary.channels.values()):
-            for _, _, msg in reader.iter_messages(topics=[STAGES_TOPIC]):
-                event = _json.loads(msg.data)
-                if event.get("event") == "end":
-                    stages.append({k: v for k, v in event.items() if k != "event"})
-    return {
-        "path": str(path),
-        "size_bytes": os.path.getsize(path),
-        "library": header.library,
-        "profile": header.profile,
-        "start_time": stats.message_start_time,
-        "end_time": stats.message_end_time,
-        "message_count": stats.message_count,
-        "chunk_count": stats.chunk_count,
-        "compression": sorted({c.compression for c in summary.chunk_indexes}),
-        "schemas": [{"id": s.id, "name": s.name, "encoding": s.encoding} for s in schemas.values()],
-        "channels": [
-            {
-                "topic": c.topic,
-                "schema": schemas[c.schema_id].name if c.schema_id in schemas else "",
-                "message_encoding": c.message_encoding,
-                "message_count": stats.channel_message_counts.get(c.id, 0),
-            }
-            for c in sorted(summary.channels.values(), key=lambda c: c.topic)
-        ],
-        "attachments": [a.name for a in summary.attachment_indexes],
-        "metadata": [m.name for m in summary.metadata_indexes],
-        "stages": stages,
-    }
-
-
-def format_summary(d: Mapping[str, Any]) -> str:
-    """A plain aligned text rendering of :func:`summarize`'s dict."""
-
-    def when(ns: int) -> str:
-        return datetime.fromtimestamp(ns / 1e9, timezone.utc).isoformat(timespec="milliseconds")
-
-    span = (d["end_time"] - d["start_time"]) / 1e9
-    out = [
-        f"file         {d['path']} ({d['size_bytes']:,} bytes, {d['library']})",
-        f"time         {when(d['start_time'])} .. {when(d['end_time'])} ({span:.3f} s)",
-        f"messages     {d['message_count']} in {d['chunk_count']} chunks ({', '.join(d['compression']) or 'none'})",
-        f"attachments  {', '.join(d['attachments']) or '-'}",
-        f"metadata     {', '.join(d['metadata']) or '-'}",
-        "",
-    ]
-    out += _table(
-        ["topic", "schema", "encoding", "messages"],
-        [[c["topic"], c["schema"], c["message_encoding"], str(c["message_count"])] for c in d["channels"]],
-        right=[3],
-    )
-    if d["stages"]:
-        out.append("")
-        out += _table(["stage", "seconds"], [[s["stage"], f"{s.get('seconds', float('nan')):.3f}"] for s in d["stages"]], right=[1])
-    return "\n".join(out)
-
-
-def _table(headers: list[str], rows: list[list[str]], right: Sequence[int] = ()) -> list[str]:
-    widths = [max(len(r[i]) for r in [headers, *rows]) for i in range(len(headers))]
-    fmt = [lambda s, w=w, i=i: s.rjust(w) if i in right else s.ljust(w) for i, w in enumerate(widths)]
-    lines = [[f(h) for f, h in zip(fmt, headers)], ["-" * w for w in widths]]
-    lines += [[f(c) for f, c in zip(fmt, r)] for r in rows]
-    return ["  ".join(cells).rstrip() for cells in lines]
-
-
-# --- recovery -------------------------------------------------------------------------------------
-
-
-def recover(path: str | os.PathLike[str], out_path: str | os.PathLike[str]) -> int:
-    """Rewrite an MCAP file left by a killed writer (no summary/footer) as a valid indexed file.
-
-    Keeps every schema, channel, message, attachment and metadata record that reached disk
-    complete, in order, plus the messages that can be decompressed from a final open chunk;
-    a complete chunk that fails its CRC is dropped. Writes with mcap's Writer (zstd, CRCs) to
-    ``out_path`` via a temporary name and returns the number of messages written. Raises
-    ValueError when ``path`` is not MCAP or holds nothing recoverable.
-    """
-    path, out_path = Path(path), Path(out_path)
-    with open(path, "rb") as f:
-        head = f.read(8)
-        if head != MCAP_MAGIC:
-            raise ValueError(f"{path} is not an MCAP file: it starts with {head!r}, not the MCAP magic {MCAP_MAGIC!r}")
-        size = os.fstat(f.fileno()).st_size
-        records = _data_records(f, size)
-        first = next(records, None)
-        if not isinstance(first, Header):
-            raise ValueError(f"{path}: MCAP magic but no complete header record; nothing to recover")
-        tmp = out_path.with_name(out_path.name + ".partial")
-        try:
-            count = _rewrite(first, records, tmp, path)
-        except BaseException:
-            tmp.unlink(missing_ok=True)
-            raise
-    os.replace(tmp, out_path)
-    return count
-
-
-def _rewrite(header: Header, records: Iterator[Any], out: Path, source: Path) -> int:
-    schema_ids: dict[int, int] = {0: 0}
-    channel_ids: dict[int, int] = {}
-    messages = kept = 0
-    with open(out, "wb") as f:
-        writer = mcap.writer.Writer(f, compression=mcap.writer.CompressionType.ZSTD, enable_crcs=True, enable_data_crcs=True)
-        writer.start(profile=header.profile, library=header.library)
-        for rec in records:
-            if isinstance(rec, Schema) and rec.id not in schema_ids:
-                schema_ids[rec.id] = writer.register_schema(rec.name, rec.encoding, rec.data)
-            elif isinstance(rec, Channel) and rec.id not in channel_ids and rec.schema_id in schema_ids:
-                channel_ids[rec.id] = writer.register_channel(
-                    rec.topic, rec.message_encoding, schema_ids[rec.schema_id], dict(rec.metadata)
-                )
-            elif isinstance(rec, Message) and rec.channel_id in channel_ids:
-                writer.add_message(channel_ids[rec.channel_id], rec.log_time, rec.data, rec.publish_time, rec.sequence)
-                messages += 1
-            elif isinstance(rec, Attachment):
-                writer.add_attachment(rec.create_time, rec.log_time, rec.name, rec.media_type, rec.data)
-                kept += 1
-            elif isinstance(rec, Metadata):
-                writer.add_metadata(rec.name, dict(rec.metadata))
-                kept += 1
-        if messages + kept == 0:
-            raise ValueError(f"{source}: an MCAP file with no complete message, attachment or metadata; nothing to recover")
-        writer.add_metadata("riskflow.recovered", {"source": source.name, "messages": str(messages)})
-        writer.finish()
-    return messages
-
-
-def _data_records(f: Any, size: int) -> Iterator[Any]:
-    """Data-section records of an MCAP file, in order, up to DataEnd or the first incomplete record.
-
-    mcap's StreamReader accepts short reads at a truncated end, so record bounds are checked here
-    against the file size and each complete record is parsed with mcap's record classes.
-    """
-    while True:
-        start = f.tell()
-        head = f.read(9)
-        if len(head) < 9:
-            return
-        opcode, length = struct.unpack("<BQ", head)
-        if opcode in (Opcode.DATA_END, Opcode.FOOTER):
-            return
-        if length > size - start - 9:
-            if opcode == Opcode.CHUNK:
-                yield from _salvage_chunk(f.read())
-            return
-        body = f.read(length)
-        stream = ReadDataStream(BytesIO(body))
-        if opcode == Opcode.CHUNK:
-            try:
-                yield from breakup_chunk(Chunk.read(stream), validate_crc=True)
-            except (CRCValidationError, zstandard.ZstdError, McapError, struct.error):
-                continue
-        elif opcode == Opcode.ATTACHMENT:
-            att = Attachment.read(stream)
-            if _attachment_crc_ok(body):
-                yield att
-        elif opcode == Opcode.HEADER:
-            yield Header.read(stream)
-        elif opcode == Opcode.METADATA:
-            yield Metadata.read(stream)
-        else:
-            rec = _read_inner(opcode, length, stream)
-            if rec is not None:
-                yield rec
-
-
-def _read_inner(opcode: int, length: int, stream: ReadDataStream) -> Any:
-    """A Schema, Channel or Message record from its body, else None."""
-    if opcode == Opcode.SCHEMA:
-        return Schema.read(stream)
-    if opcode == Opcode.CHANNEL:
-        return Channel.read(stream)
-    if opcode == Opcode.MESSAGE:
-        return Message.read(stream, length)
-    return None
-
-
-def _attachment_crc_ok(body: bytes) -> bool:
-    (crc,) = struct.unpack("<I", body[-4:])
-    return crc == 0 or crc == zlib.crc32(body[:-4])
-
-
-def _salvage_chunk(data: bytes) -> Iterator[Any]:
-    """The complete Schema/Channel/Message records in the decodable part of a truncated chunk."""
-    if len(data) < 32:
-        return
-    (clen,) = struct.unpack_from("<I", data, 28)
-    compression = data[32 : 32 + clen].decode("utf-8", "replace")
-    payload = data[32 + clen + 8 :]
-    if compression == "zstd":
-        try:
-            inner = zstandard.ZstdDecompressor().decompressobj().decompress(payload)
-        except zstandard.ZstdError:
-            return
-    elif compression == "":
-        inner = payload
-    else:
-        return
-    pos = 0
-    while pos + 9 <= len(inner):
-        opcode, length = struct.unpack_from("<BQ", inner, pos)
-        if length > len(inner) - pos - 9:
-            return
-        rec = _read_inner(opcode, length, ReadDataStream(BytesIO(inner[pos + 9 : pos + 9 + length])))
-        if rec is not None:
-            yield rec
-        pos += 9 + length

@@ -33,6 +33,7 @@ from rasterio.transform import Affine
 from rasterio.windows import Window
 
 from riskflow.classes import NODATA_LABEL, ClassSpec, colormap
+from riskflow.geotiff import gtiff_options
 from riskflow.seeding import derive_seed, numpy_rng
 
 INF = math.inf
@@ -1127,12 +1128,11 @@ def write_scene(
     tag = uuid.uuid4().hex[:12]
     tmp = {n: out / f".{n}.{tag}.tif.tmp" for n in names}
     transform = Affine(pixel_size, 0.0, origin[0], 0.0, -pixel_size, origin[1])  # north up, origin = top-left corner
-    common = dict(driver="GTiff", width=width, height=height, crs=crs_obj, transform=transform, tiled=True,
-                  blockxsize=256, blockysize=256, compress="deflate", predictor=2, bigtiff="if_safer")  # fmt: skip
+    common = dict(width=width, height=height, crs=crs_obj, transform=transform, **gtiff_options("uint8"))
     profiles = {
-        "image": dict(common, count=3, dtype="uint8", photometric="rgb", interleave="pixel"),
-        "labels": dict(common, count=1, dtype="uint8", nodata=NODATA_LABEL),
-        "shift_mask": dict(common, count=1, dtype="uint8"),
+        "image": dict(common, count=3, photometric="rgb", interleave="pixel"),
+        "labels": dict(common, count=1, nodata=NODATA_LABEL),
+        "shift_mask": dict(common, count=1),
     }
     tags = dict(generator="riskflow.synth", seed=str(seed), shift=str(bool(shift)).lower(), classes=_class_table(),
                 class_names=",".join(k.name for k in SYNTH_CLASSES))  # fmt: skip

@@ -48,6 +48,8 @@ def tile_grid(height: int, width: int, tile: int, halo: int) -> list[Tile]:
 
 def thumbnail_factor(height: int, width: int, max_px: int) -> int:
     """The decimation f that brings the longer side to at most max_px (f ≥ 1)."""
+    if max_px < 1:
+        raise ValueError(f"max_px must be ≥ 1, not {max_px}")
     return max(1, -(-max(height, width) // max_px))
 
 

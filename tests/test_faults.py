@@ -25,9 +25,9 @@ import numpy as np
 import pytest
 from helpers import assert_same_raster, make_model, make_scene, read_all, write_job
 
-from riskflow.recording import is_complete, summarize
+from riskflow.record_summary import is_complete, summarize
 from workflow.cli import main
-from workflow.pipeline import STAGES
+from workflow.stages import NAMES as STAGES
 
 INFER = ["label.tif", "variance.tif", "samples.tif", "entropy.tif", "mutual_info.tif", "confidence.tif", "nll.tif"]
 PLAN = ["cost/cost_lambda_0.tif", "cost/cost_lambda_50.tif"]

@@ -11,7 +11,7 @@ import pytest
 import rasterio
 from helpers import assert_same_raster, make_model, make_scene, write_job
 
-from riskflow.reporting import check_geojson
+from riskflow.geojson import check_geojson
 from workflow.cli import main
 
 RASTERS = ["label.tif", "variance.tif", "samples.tif", "entropy.tif", "mutual_info.tif", "confidence.tif", "nll.tif"]

@@ -19,8 +19,11 @@ from mcap.reader import make_reader
 from mcap.stream_reader import StreamReader
 from mcap_protobuf.decoder import DecoderFactory
 
-from riskflow import recording
-from riskflow.recording import Recorder, format_summary, is_complete, recover, summarize
+from riskflow import downsampling, recording
+from riskflow.downsampling import block_nanmean
+from riskflow.record_recovery import recover
+from riskflow.record_summary import format_summary, is_complete, summarize
+from riskflow.recording import Recorder
 
 REPO = Path(__file__).resolve().parents[1]
 TRANSFORM = Affine(0.5, 0.0, 500000.0, 0.0, -0.5, 4_000_000.0)  # UTM-like, 0.5 m pixels
@@ -257,8 +260,8 @@ def test_block_mean_in_bands_matches_direct(monkeypatch: pytest.MonkeyPatch) -> 
     rng = np.random.default_rng(0)
     v = rng.random((53, 47)).astype(np.float32)
     v[rng.random(v.shape) < 0.2] = np.nan
-    monkeypatch.setattr(recording, "_BAND_CELLS", 50)  # forces one output row per band
-    got = recording._block_nanmean(v, 4)
+    monkeypatch.setattr(downsampling, "BAND_CELLS", 50)  # forces one output row per band
+    got = block_nanmean(v, 4)
     pad = np.full((56, 48), np.nan)
     pad[:53, :47] = v
     want = np.nanmean(pad.reshape(14, 4, 12, 4), axis=(1, 3))

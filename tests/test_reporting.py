@@ -1,4 +1,4 @@
-"""Figures, GeoJSON and the summary page of riskflow.reporting."""
+"""Figures, GeoJSON and the summary page of riskflow.figures, riskflow.geojson and riskflow.summary."""
 
 from __future__ import annotations
 
@@ -9,7 +9,9 @@ import struct
 import numpy as np
 import pytest
 
-from riskflow import reporting as rp
+from riskflow import figures as rp
+from riskflow import geojson, summary
+from riskflow.downsampling import block_mean
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 EXTENT = (500_000.0, 500_200.0, 2_700_000.0, 2_700_150.0)  # 200 m × 150 m
@@ -66,11 +68,11 @@ def test_large_rasters_are_block_averaged():
     img = np.zeros((4000, 3000), dtype=np.float32)
     img[:, 1500:] = 1.0
     img[:2, :2] = np.nan
-    out, ext = rp._block_mean(img, (0.0, 3000.0, 0.0, 4000.0), max_px=1000)
+    out, ext = block_mean(img, (0.0, 3000.0, 0.0, 4000.0), max_px=1000)
     assert out.shape == (1000, 750)
     assert ext == (0.0, 3000.0, 0.0, 4000.0)
     assert out[0, 0] == 0.0 and out[0, -1] == 1.0  # NaN ignored, not propagated
-    rgb, ext = rp._block_mean(np.full((1001, 10, 3), 200, np.uint8), (0.0, 10.0, 0.0, 1001.0), max_px=500)
+    rgb, ext = block_mean(np.full((1001, 10, 3), 200, np.uint8), (0.0, 10.0, 0.0, 1001.0), max_px=500)
     assert rgb.dtype == np.uint8 and rgb.shape == (333, 3, 3) and (rgb == 200).all()
     assert ext == (0.0, 9.0, 2.0, 1001.0)  # leftover rows/cols dropped from the bottom/right
 
@@ -128,12 +130,12 @@ def make_geojson() -> dict:
                                   cvar=np.nan, cost_m=np.inf, assigned_alphas=np.array([0.1, 1.0])))]
     points = [dict(name="v1", kind="vehicle", lonlat=(55.27123456789, 25.2), properties={}),
               dict(name="d1", kind="demand", lonlat=np.array([55.273, 25.2015]), properties=dict(priority=1))]
-    return rp.paths_geojson(paths, points, dict(job="demo", nominal_grid=True, alphas=[0.1, 1.0], seed=np.int64(0)))
+    return geojson.paths_geojson(paths, points, dict(job="demo", nominal_grid=True, alphas=[0.1, 1.0], seed=np.int64(0)))
 
 
 def test_paths_geojson_is_valid_rfc7946():
     obj = make_geojson()
-    rp.check_geojson(obj)
+    geojson.check_geojson(obj)
     again = json.loads(json.dumps(obj, allow_nan=False))
     assert again == obj and "crs" not in obj
     assert obj["riskflow"] == dict(job="demo", nominal_grid=True, alphas=[0.1, 1.0], seed=0)
@@ -161,14 +163,14 @@ def test_check_geojson_rejects(break_it, message):
     obj = copy.deepcopy(make_geojson())
     break_it(obj)
     with pytest.raises(ValueError, match=message):
-        rp.check_geojson(obj)
+        geojson.check_geojson(obj)
 
 
 def test_paths_geojson_rejects_bad_input():
     with pytest.raises(ValueError, match="'p'.*non-finite"):
-        rp.paths_geojson([dict(id="p", lonlat=[[55.0, np.nan], [55.1, 25.0]], properties={})], [], {})
+        geojson.paths_geojson([dict(id="p", lonlat=[[55.0, np.nan], [55.1, 25.0]], properties={})], [], {})
     with pytest.raises(ValueError, match="latitude"):
-        rp.paths_geojson([], [dict(name="d", kind="demand", lonlat=(25.2, 95.0), properties={})], {})
+        geojson.paths_geojson([], [dict(name="d", kind="demand", lonlat=(25.2, 95.0), properties={})], {})
 
 
 SUMMARY = {
@@ -195,7 +197,7 @@ SUMMARY = {
 
 
 def test_summary_markdown_reports_the_numbers():
-    md = rp.summary_markdown(SUMMARY)
+    md = summary.summary_markdown(SUMMARY)
     assert md.startswith("# riskflow run: demo")
     assert "NOMINAL GRID — not a real location" in md
     assert "512 × 384 px, 0.5 m/px" in md and "T = 20" in md
@@ -216,6 +218,6 @@ def test_summary_markdown_without_truth_or_nominal_grid():
     s["truth"] = None
     for a in s["alphas"]:
         a["truth"] = None
-    md = rp.summary_markdown(s)
+    md = summary.summary_markdown(s)
     assert "NOMINAL" not in md and "ground truth" not in md.lower()
     assert "CVaR 2.9, mean f 2.9" in md

@@ -60,14 +60,14 @@ def _out_dir(job, args) -> Path:
     return (Path.cwd() / "outputs" / job.name).resolve()
 
 
-def _run_stages(args, only: list[str] | None) -> int:
+def _run_stages(args, command: str) -> int:
     from .pipeline import run_job
 
     job = load_job(args.job)
     out = _out_dir(job, args)
     manifest = run_job(
         job, Path(args.job).resolve(), out, force=getattr(args, "force", False),
-        from_stage=getattr(args, "from_stage", None), quiet=args.quiet, only=only,
+        from_stage=getattr(args, "from_stage", None), quiet=args.quiet, command=command,
     )
     if not args.quiet:
         done = ", ".join(f"{k} {v['seconds']:.1f} s" for k, v in manifest["stages"].items())
@@ -76,15 +76,15 @@ def _run_stages(args, only: list[str] | None) -> int:
 
 
 def _run(args) -> int:
-    return _run_stages(args, None)
+    return _run_stages(args, "run")
 
 
 def _infer(args) -> int:
-    return _run_stages(args, ["synth", "truth", "infer"])
+    return _run_stages(args, "infer")
 
 
 def _plan(args) -> int:
-    return _run_stages(args, ["cost", "plan", "sample", "assign"])
+    return _run_stages(args, "plan")
 
 
 def _train(args) -> int:
@@ -101,7 +101,8 @@ def _train(args) -> int:
 
 
 def _inspect(args) -> int:
-    from riskflow.recording import format_summary, is_complete, recover, summarize
+    from riskflow.record_recovery import recover
+    from riskflow.record_summary import format_summary, is_complete, summarize
 
     path = Path(args.mcap)
     if not path.exists():
@@ -118,7 +119,7 @@ def _inspect(args) -> int:
 
 
 def _report(args) -> int:
-    from .report import report_run_dir
+    from .stages.report import report_run_dir
 
     outs = report_run_dir(Path(args.run_dir))
     print("\n".join(str(o) for o in outs))
@@ -151,9 +152,9 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--quiet", action="store_true", help="no progress bars or chatter (the run log still records progress)")
         p.add_argument("--force", action="store_true", help="rerun every stage even if up to date")
         if run:
-            from .pipeline import STAGES
+            from .stages import NAMES
 
-            p.add_argument("--from", dest="from_stage", choices=STAGES, help="rerun from this stage on")
+            p.add_argument("--from", dest="from_stage", choices=NAMES, help="rerun from this stage on")
         p.set_defaults(func=func)
         return p
 

@@ -22,12 +22,13 @@ import rasterio.shutil
 from affine import Affine
 from rasterio.windows import Window
 
-from riskflow.atomic import writing
+from riskflow.atomic import atomic_path, writing
 from riskflow.classes import NODATA_LABEL, ClassSpec, colormap
+from riskflow.geotiff import cog_options, gtiff_options
 from riskflow.seeding import derive_seed
 from riskflow.tiling import Tile, thumbnail_slices
 
-from .rundir import atomic_path
+from .artefacts import ALL_CORES, GDAL_ENV
 
 # name -> (dtype, nodata, overview resampling)
 RASTERS = {
@@ -39,7 +40,6 @@ RASTERS = {
     "confidence": ("float32", np.nan, "average"),
     "nll": ("float32", np.nan, "average"),
 }
-GDAL_ENV = {"GDAL_CACHEMAX": 128, "GDAL_NUM_THREADS": 1}  # per task; stitching (driver only) compresses on every core
 MOSAIC_PREVIEW_PX = 2048  # longer side of mosaic_preview.tif, enough for the record and the figures
 
 
@@ -212,23 +212,8 @@ def assemble(
         for n in names:
             dtype, nodata, _ = RASTERS[n]
             dsts[n] = rasterio.open(
-                work / f"{n}.tif",
-                "w",
-                driver="GTiff",
-                width=width,
-                height=height,
-                count=samples if n == "samples" else 1,
-                dtype=dtype,
-                nodata=nodata,
-                crs=grid_crs,
-                transform=grid_transform,
-                tiled=True,
-                blockxsize=256,
-                blockysize=256,
-                compress="deflate",
-                predictor=3 if dtype == "float32" else 2,
-                bigtiff="IF_SAFER",
-                num_threads="ALL_CPUS",
+                work / f"{n}.tif", "w", width=width, height=height, count=samples if n == "samples" else 1, nodata=nodata,
+                crs=grid_crs, transform=grid_transform, **gtiff_options(dtype), **ALL_CORES,
             )
         f = thumb_factor
         thumb = np.zeros((3, height // f, width // f), np.uint8)
@@ -252,8 +237,8 @@ def assemble(
                 d.close()
         with atomic_path(out_dir / "mosaic_preview.tif") as tmp:
             with rasterio.open(
-                tmp, "w", driver="GTiff", width=thumb.shape[2], height=thumb.shape[1], count=3, dtype="uint8",
-                crs=grid_crs, transform=grid_transform * Affine.scale(f), photometric="RGB", compress="deflate",
+                tmp, "w", width=thumb.shape[2], height=thumb.shape[1], count=3, crs=grid_crs,
+                transform=grid_transform * Affine.scale(f), photometric="RGB", **gtiff_options("uint8"),
             ) as d:
                 d.write(thumb)
                 d.update_tags(**tags, riskflow_raster="mosaic_preview", riskflow_decimation=str(f))
@@ -261,17 +246,7 @@ def assemble(
         for n in names:
             final = out_dir / f"{n}.tif"
             with atomic_path(final) as tmp:
-                rasterio.shutil.copy(
-                    work / f"{n}.tif",
-                    tmp,
-                    driver="COG",
-                    compress="DEFLATE",
-                    predictor="YES",
-                    blocksize=512,
-                    overview_resampling=RASTERS[n][2],
-                    bigtiff="IF_SAFER",
-                    num_threads="ALL_CPUS",
-                )
+                rasterio.shutil.copy(work / f"{n}.tif", tmp, **cog_options(RASTERS[n][2]), **ALL_CORES)
             written.append(final.name)
     shutil.rmtree(work, ignore_errors=True)
     return written

@@ -1,4 +1,4 @@
-"""Reporting: the paper's figures, the routes as GeoJSON and a summary page for responders.
+"""The paper's figures: candidate paths over the mosaic, uncertainty, efficiency distributions, CVaR, surprise.
 
 Figure functions return matplotlib Figure objects (Agg, no pyplot global state);
 save_figure writes one as PNG atomically. Efficiencies are e = 1000/cost, i.e. per
@@ -7,7 +7,6 @@ cost-weighted km (cost = metres × cell cost); 0 marks a path blocked in that MC
 
 from __future__ import annotations
 
-import math
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -21,7 +20,8 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
 from riskflow.atomic import atomic_path
-from riskflow.jsonable import jsonable
+from riskflow.downsampling import block_mean
+from riskflow.summary import format_lambdas
 
 DPI = 120
 MAX_DISPLAY_PX = 1600  # longest side of a raster as drawn
@@ -29,7 +29,6 @@ EFFICIENCY_LABEL = "path efficiency e = 1000 / cost  (per cost-weighted km)"
 _CASING = "white"  # path outline: visible on dark variance maps and on imagery
 _OUTLINE = [pe.Stroke(linewidth=3.2, foreground=_CASING), pe.Normal()]
 _TEXT_HALO = [pe.withStroke(linewidth=3, foreground="white")]
-
 
 # ---------------------------------------------------------------- helpers
 
@@ -43,36 +42,6 @@ def save_figure(fig: Figure, path: str | os.PathLike) -> Path:
     finally:
         fig.clear()
     return path
-
-
-def _block_mean(image: np.ndarray, extent: Sequence[float],
-                max_px: int = MAX_DISPLAY_PX) -> tuple[np.ndarray, tuple[float, float, float, float]]:
-    """Image (h, w[, b]) reduced by an integer factor to ≤ max_px a side by NaN-aware block means, and its extent.
-
-    Rows and columns past the last whole block are dropped and the extent shrinks to match.
-    """
-    left, right, bottom, top = (float(v) for v in extent)
-    h, w = image.shape[:2]
-    k = max(1, math.ceil(max(h, w) / max_px))
-    if k == 1:
-        return image, (left, right, bottom, top)
-    hk, wk = h // k, w // k
-    crop = image[: hk * k, : wk * k]
-    blocks = crop.reshape(hk, k, wk, k, *image.shape[2:])
-    if np.issubdtype(image.dtype, np.integer):
-        out = blocks.mean(axis=(1, 3), dtype=np.float32).round().astype(image.dtype)
-    else:
-        valid = np.isfinite(blocks)
-        total = np.where(valid, blocks, 0).sum(axis=(1, 3), dtype=np.float64)
-        count = valid.sum(axis=(1, 3))
-        out = np.full(total.shape, np.nan, dtype=np.float32)
-        np.divide(total, count, out=out, where=count > 0, casting="unsafe")
-    dx, dy = (right - left) / w, (top - bottom) / h
-    return out, (left, left + wk * k * dx, top - hk * k * dy, top)
-
-
-def _fmt_lams(lams: Sequence[float]) -> str:
-    return ", ".join(f"{float(v):g}" for v in lams)
 
 
 def _lambda_colors(lambdas: Sequence[float]) -> dict[float, Any]:
@@ -96,9 +65,9 @@ def _draw_paths(ax: Axes, paths: Sequence[Mapping], lambdas: Sequence[float]) ->
         ax.plot(xy[:, 0], xy[:, 1], color=color, lw=width, solid_capstyle="round", zorder=3 if alphas else 2,
                 path_effects=[pe.Stroke(linewidth=width + 2, foreground=_CASING), pe.Normal()])
         if alphas:
-            label = f"{p['vehicle']}→{p['demand']}, λ = {_fmt_lams(lams)} — assigned at α = {_fmt_lams(alphas)}"
+            label = f"{p['vehicle']}→{p['demand']}, λ = {format_lambdas(lams)} — assigned at α = {format_lambdas(alphas)}"
         else:
-            label = f"candidate, λ = {_fmt_lams(lams)}"
+            label = f"candidate, λ = {format_lambdas(lams)}"
         if label not in handles:
             handles[label] = Line2D([], [], color=color, lw=width, path_effects=_OUTLINE, label=label)
     cand = sorted((h for h in handles.values() if h.get_label().startswith("candidate")), key=lambda h: h.get_label())
@@ -156,7 +125,7 @@ def fig_paths(mosaic_rgb: np.ndarray, extent: Sequence[float], paths: Sequence[M
     mosaic_rgb = np.asarray(mosaic_rgb)
     if mosaic_rgb.ndim != 3 or mosaic_rgb.shape[2] != 3:
         raise ValueError(f"mosaic_rgb must be (h, w, 3), got {mosaic_rgb.shape}")
-    img, ext = _block_mean(mosaic_rgb, extent)
+    img, ext = block_mean(mosaic_rgb, extent, MAX_DISPLAY_PX)
     fig = _map_figure(extent)
     ax = fig.add_subplot()
     ax.imshow(img, extent=ext, origin="upper", interpolation="antialiased", zorder=0)
@@ -177,7 +146,7 @@ def fig_variance(variance: np.ndarray, extent: Sequence[float], paths: Sequence[
     variance = np.asarray(variance, dtype=np.float32)
     if variance.ndim != 2:
         raise ValueError(f"variance must be (h, w), got {variance.shape}")
-    img, ext = _block_mean(variance, extent)
+    img, ext = block_mean(variance, extent, MAX_DISPLAY_PX)
     finite = img[np.isfinite(img)]
     vmax = float(np.percentile(finite, 99.5)) if finite.size else 1.0
     cmap = colormaps["gray"].with_extremes(bad="#8fbc8f")
@@ -235,9 +204,9 @@ def fig_demand_efficiency(demand: str, paths: Sequence[Mapping], assigned: Mappi
             ax.plot([i], [e.mean()], "o", mfc="white", mec="black", ms=7, zorder=4)
             top = max(top, float(e.max()))
         if chosen:
-            ax.annotate(f"assigned\nα = {_fmt_lams(chosen)}", (i, float(ok.max()) if ok.size else 0.0), xytext=(0, 6),
+            ax.annotate(f"assigned\nα = {format_lambdas(chosen)}", (i, float(ok.max()) if ok.size else 0.0), xytext=(0, 6),
                         textcoords="offset points", ha="center", va="bottom", fontsize=8, fontweight="bold")
-    ax.set_xticks(range(len(paths)), [f"{p['vehicle']}\nλ = {_fmt_lams(p['lambdas'])}\nblocked {_blocked_pct(p)}"
+    ax.set_xticks(range(len(paths)), [f"{p['vehicle']}\nλ = {format_lambdas(p['lambdas'])}\nblocked {_blocked_pct(p)}"
                                       for p in paths])
     ax.set_xlim(-0.7, max(len(paths), 1) - 0.3)
     ax.set_ylim(-0.05 * (top or 1.0), 1.25 * (top or 1.0))
@@ -360,249 +329,3 @@ def fig_class_xent(names: Sequence[str], xent: Sequence[float], train_pixels: Se
         ax.text(0.01, 0.01, "no test pixels: " + ", ".join(missing), transform=ax.transAxes, fontsize=8, va="bottom")
     ax.grid(alpha=0.3, which="both")
     return fig
-
-
-# ---------------------------------------------------------------- GeoJSON
-
-
-def _positions(lonlat: Any, what: str) -> list[list[float]]:
-    arr = np.asarray(lonlat, dtype=float)
-    if arr.ndim != 2 or arr.shape[1] != 2:
-        raise ValueError(f"{what}: lonlat must be (n, 2), got {arr.shape}")
-    if not np.isfinite(arr).all():
-        raise ValueError(f"{what}: lonlat has non-finite coordinates")
-    return np.round(arr, 7).tolist()
-
-
-def paths_geojson(paths: Sequence[Mapping], points: Sequence[Mapping], properties: Mapping) -> dict:
-    """RFC 7946 FeatureCollection: a LineString per path, a Point per start/demand, with a bbox.
-
-    paths: dicts with id, lonlat (n, 2), properties; points: dicts with name, kind, lonlat (2,),
-    properties. Coordinates are [lon, lat] rounded to 1e-7°. The run's properties go into a
-    top-level "riskflow" foreign member. Raises ValueError on invalid input.
-    """
-    features = []
-    for p in paths:
-        coords = _positions(p["lonlat"], f"path {p['id']!r}")
-        props = {"feature": "path", "id": p["id"], **dict(p.get("properties") or {})}
-        features.append({"type": "Feature", "id": jsonable(p["id"]),
-                         "geometry": {"type": "LineString", "coordinates": coords}, "properties": jsonable(props)})
-    for pt in points:
-        (coord,) = _positions(np.reshape(np.asarray(pt["lonlat"], dtype=float), (1, -1)), f"point {pt['name']!r}")
-        props = {"feature": pt["kind"], "name": pt["name"], **dict(pt.get("properties") or {})}
-        features.append({"type": "Feature", "id": jsonable(pt["name"]),
-                         "geometry": {"type": "Point", "coordinates": coord}, "properties": jsonable(props)})
-    all_xy = [c for f in features for c in (f["geometry"]["coordinates"] if f["geometry"]["type"] == "LineString"
-                                            else [f["geometry"]["coordinates"]])]
-    obj: dict[str, Any] = {"type": "FeatureCollection", "features": features, "riskflow": jsonable(properties)}
-    if all_xy:
-        a = np.asarray(all_xy)
-        obj["bbox"] = [float(v) for v in (*a.min(axis=0), *a.max(axis=0))]
-    check_geojson(obj)
-    return obj
-
-
-def _check_position(pos: Any, where: str) -> None:
-    if not isinstance(pos, (list, tuple)) or len(pos) not in (2, 3):
-        raise ValueError(f"{where}: a position is 2 or 3 numbers, got {pos!r}")
-    for v in pos:
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise ValueError(f"{where}: position has a non-finite or non-numeric value {v!r}")
-    lon, lat = pos[0], pos[1]
-    if not -180 <= lon <= 180:
-        raise ValueError(f"{where}: longitude {lon} outside [-180, 180]")
-    if not -90 <= lat <= 90:
-        raise ValueError(f"{where}: latitude {lat} outside [-90, 90]")
-
-
-def _check_geometry(geom: Any, where: str) -> list:
-    """Validate one geometry; returns its positions."""
-    if not isinstance(geom, Mapping):
-        raise ValueError(f"{where}: geometry must be an object or null")
-    if "crs" in geom:
-        raise ValueError(f"{where}: RFC 7946 forbids a 'crs' member")
-    kind = geom.get("type")
-    if kind == "GeometryCollection":
-        if not isinstance(geom.get("geometries"), list):
-            raise ValueError(f"{where}: GeometryCollection needs a 'geometries' array")
-        return [p for i, g in enumerate(geom["geometries"]) for p in _check_geometry(g, f"{where}.geometries[{i}]")]
-    coords = geom.get("coordinates")
-    depth = {"Point": 0, "MultiPoint": 1, "LineString": 1, "MultiLineString": 2, "Polygon": 2, "MultiPolygon": 3}
-    if kind not in depth:
-        raise ValueError(f"{where}: unknown geometry type {kind!r}")
-
-    def flatten(c: Any, d: int) -> list:
-        if d == 0:
-            return [c]
-        if not isinstance(c, list):
-            raise ValueError(f"{where}: {kind} coordinates are nested wrongly")
-        return [p for x in c for p in flatten(x, d - 1)]
-
-    positions = flatten(coords, depth[kind])
-    for pos in positions:
-        _check_position(pos, f"{where} ({kind})")
-    lines = [coords] if kind == "LineString" else coords if kind == "MultiLineString" else []
-    if any(len(line) < 2 for line in lines):
-        raise ValueError(f"{where}: a LineString needs at least 2 positions")
-    rings = coords if kind == "Polygon" else [r for poly in coords for r in poly] if kind == "MultiPolygon" else []
-    if any(len(r) < 4 or list(r[0]) != list(r[-1]) for r in rings):
-        raise ValueError(f"{where}: a polygon ring needs ≥ 4 positions, first equal to last")
-    return positions
-
-
-def _check_finite(value: Any, where: str) -> None:
-    if isinstance(value, float) and not math.isfinite(value):
-        raise ValueError(f"{where}: {value} is not valid JSON")
-    if isinstance(value, Mapping):
-        for k, v in value.items():
-            _check_finite(v, f"{where}.{k}")
-    elif isinstance(value, (list, tuple)):
-        for i, v in enumerate(value):
-            _check_finite(v, f"{where}[{i}]")
-
-
-def check_geojson(obj: Any) -> None:
-    """Raise ValueError where obj breaks RFC 7946 in ways we care about.
-
-    Checks: FeatureCollection/Feature/geometry types and required members, no 'crs'
-    anywhere, positions of 2–3 finite numbers with lon ∈ [-180, 180] and lat ∈ [-90, 90],
-    ≥ 2 positions per LineString, closed rings, Feature ids string or number, a bbox of
-    2·dim finite numbers that contains every position, and no NaN/inf anywhere.
-    """
-    if not isinstance(obj, Mapping) or obj.get("type") != "FeatureCollection":
-        raise ValueError("top level must be an object with type 'FeatureCollection'")
-    _check_finite(obj, "$")
-    if "crs" in obj:
-        raise ValueError("RFC 7946 forbids a 'crs' member")
-    features = obj.get("features")
-    if not isinstance(features, list):
-        raise ValueError("'features' must be an array")
-    positions = []
-    for i, f in enumerate(features):
-        where = f"features[{i}]"
-        if not isinstance(f, Mapping) or f.get("type") != "Feature":
-            raise ValueError(f"{where}: type must be 'Feature'")
-        if "crs" in f:
-            raise ValueError(f"{where}: RFC 7946 forbids a 'crs' member")
-        if "geometry" not in f or "properties" not in f:
-            raise ValueError(f"{where}: a Feature needs 'geometry' and 'properties' members")
-        if f["properties"] is not None and not isinstance(f["properties"], Mapping):
-            raise ValueError(f"{where}: properties must be an object or null")
-        if "id" in f and (isinstance(f["id"], bool) or not isinstance(f["id"], (str, int, float))):
-            raise ValueError(f"{where}: id must be a string or a number")
-        if f["geometry"] is not None:
-            positions += _check_geometry(f["geometry"], f"{where}.geometry")
-    if "bbox" in obj:
-        bbox = obj["bbox"]
-        if not isinstance(bbox, list) or len(bbox) not in (4, 6) or not all(
-                isinstance(v, (int, float)) and not isinstance(v, bool) for v in bbox):
-            raise ValueError("bbox must be 4 or 6 numbers")
-        n = len(bbox) // 2
-        west, south, east, north = bbox[0], bbox[1], bbox[n], bbox[n + 1]
-        if south > north:
-            raise ValueError(f"bbox south {south} > north {north}")
-        for pos in positions:
-            inside_lon = west <= pos[0] <= east if west <= east else (pos[0] >= west or pos[0] <= east)
-            if not (inside_lon and south <= pos[1] <= north):
-                raise ValueError(f"position {pos} lies outside bbox {bbox}")
-
-
-# ---------------------------------------------------------------- summary page
-
-
-def _num(x: Any, digits: int = 4) -> str:
-    """A number for the page: 4 significant digits, ∞ for inf, — for missing."""
-    if x is None or math.isnan(x := float(x)):
-        return "—"
-    if math.isinf(x):
-        return "∞" if x > 0 else "−∞"
-    return f"{x:.{digits}g}"
-
-
-def _pct(p: Any) -> str:
-    return "—" if p is None else f"{100 * float(p):.1f}%"
-
-
-def _duration(seconds: float) -> str:
-    s = float(seconds)
-    if s < 60:
-        return f"{s:.1f} s"
-    m, s = divmod(round(s), 60)
-    return f"{m} min {s} s" if m < 60 else f"{m // 60} h {m % 60} min"
-
-
-def _cell(text: Any) -> str:
-    return str(text).replace("|", "\\|").replace("\n", " ")
-
-
-def summary_markdown(summary: Mapping) -> str:
-    """The responder's one-page summary of a run, as Markdown.
-
-    Keys read (optional ones may be missing or None):
-
-        name: str                                   job name
-        mosaic: str (optional)                      input mosaic path
-        grid: {nominal: bool, crs: str, width: int, height: int, pixel_size_m: float}
-        samples: int                                MC passes T
-        lambdas: list[float]
-        stages: [{name: str, seconds: float}]       what ran and how long
-        alphas: [{alpha: float, cvar: float, mean: float,
-                  truth: float | None,              f(S) of this assignment on ground truth
-                  assignment: [{vehicle: str, demand: str, path: str, lambdas: list[float],
-                                p_blocked: float}]}]  P(blocked) over the MC samples, 0–1
-        demands: list[str] (optional)               to list demands no vehicle serves
-        truth: None | {miou: float, calibration_error: float,   (ECE, 0–1)
-                       surprise: [{lam: float, median: float, paths: int, blocked: int}]}
-        figures: [{file: str, caption: str}]        file relative to the run folder
-
-    Efficiencies are per cost-weighted km; surprise in metres·cost.
-    """
-    grid = summary["grid"]
-    out = [f"# riskflow run: {summary['name']}", ""]
-    if grid.get("nominal"):
-        out += ["> **NOMINAL GRID — not a real location.** The mosaic has no trustworthy georeference: "
-                "coordinates, distances and the GeoJSON positions are placeholders. Do not navigate by them.", ""]
-    out.append(f"- Grid: {grid['width']} × {grid['height']} px, {_num(grid['pixel_size_m'])} m/px, "
-               f"CRS {grid.get('crs') or 'none'}" + (" (nominal)" if grid.get("nominal") else ""))
-    if summary.get("mosaic"):
-        out.append(f"- Mosaic: `{summary['mosaic']}`")
-    out.append(f"- MC-dropout samples T = {summary['samples']}; λ = {_fmt_lams(summary['lambdas'])}")
-    stages = summary.get("stages") or []
-    if stages:
-        total = sum(float(s["seconds"]) for s in stages)
-        out.append("- Ran: " + ", ".join(f"{s['name']} {_duration(s['seconds'])}" for s in stages)
-                   + f" — total {_duration(total)}")
-    out += ["", "## Assignments", "",
-            "Efficiency e = 1000 / cost (per cost-weighted km); f = Σ over demands of the best assigned path's e. "
-            "CVaR_α is the mean of f over the worst α share of the MC samples: small α = plan for the bad case.", ""]
-    demands = list(summary.get("demands") or [])
-    for a in summary["alphas"]:
-        line = f"### α = {_num(a['alpha'])}: CVaR {_num(a['cvar'])}, mean f {_num(a['mean'])}"
-        if a.get("truth") is not None:
-            line += f", on ground truth {_num(a['truth'])}"
-        out += [line, "", "| vehicle | → demand | path | λ | P(blocked) |", "|---|---|---|---|---|"]
-        for r in a["assignment"]:
-            out.append(f"| {_cell(r['vehicle'])} | {_cell(r['demand'])} | {_cell(r['path'])} | "
-                       f"{_fmt_lams(r['lambdas'])} | {_pct(r.get('p_blocked'))} |")
-        unserved = [d for d in demands if d not in {r["demand"] for r in a["assignment"]}]
-        if unserved:
-            out += ["", f"**Not served at this α:** {', '.join(unserved)}"]
-        out.append("")
-    truth = summary.get("truth")
-    if truth:
-        out += ["## Against ground truth", "",
-                f"- Segmentation mIoU {_num(truth['miou'], 3)}; calibration error (ECE) {_num(truth['calibration_error'], 3)}"]
-        rows = truth.get("surprise") or []
-        if rows:
-            out += ["", "Surprise = ground-truth cost − predicted cost along a path (m·cost; lower is better).", "",
-                    "| λ | median surprise | paths | blocked in truth |", "|---|---|---|---|"]
-            out += [f"| {_num(r['lam'])} | {_num(r['median'])} | {int(r['paths'])} | {int(r['blocked'])} |" for r in rows]
-        with_truth = [a for a in summary["alphas"] if a.get("truth") is not None]
-        if with_truth:
-            out += ["", "| α | f on ground truth | predicted CVaR | predicted mean |", "|---|---|---|---|"]
-            out += [f"| {_num(a['alpha'])} | {_num(a['truth'])} | {_num(a['cvar'])} | {_num(a['mean'])} |" for a in with_truth]
-        out.append("")
-    figures = summary.get("figures") or []
-    if figures:
-        out += ["## Figures", ""] + [f"- [{_cell(f['caption'])}]({f['file']})" for f in figures] + [""]
-    return "\n".join(out)

@@ -1,0 +1,245 @@
+"""Typed readers and writers of the run folder's files.
+
+Stages hand each other files, not memory: plan/candidates.json,
+plan/samples.npz, assignment.json and evaluation.json are parsed here into
+dataclasses once per call site; rasters are read and written window by window
+(memory ∝ the window, not the mosaic) with the creation options of
+riskflow.geotiff.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Iterator
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import rasterio
+import rasterio.shutil
+from affine import Affine
+from rasterio.windows import Window, subdivide
+
+from riskflow.atomic import atomic_path, writing
+from riskflow.geo import Grid
+from riskflow.geotiff import cog_options, gtiff_options
+from riskflow.path_samples import path_weights
+from riskflow.geojson import paths_geojson
+from riskflow.tiling import thumbnail_factor
+
+from .rundir import write_json
+
+BLOCK = 1024  # pixels a side of the windows that whole-raster stages work through (memory ∝ BLOCK², not mosaic)
+GDAL_ENV = {"GDAL_CACHEMAX": 128, "GDAL_NUM_THREADS": 1}  # per task; the driver's own writes compress on every core
+ALL_CORES = {"num_threads": "ALL_CPUS"}  # stitching and cost maps run in the driver, which is idle otherwise
+
+CANDIDATES = "plan/candidates.json"
+SAMPLES = "plan/samples.npz"
+ASSIGNMENT = "assignment.json"
+EVALUATION = "evaluation.json"
+
+
+# --- rasters -----------------------------------------------------------------
+
+
+def blocks(grid: Grid, size: int = BLOCK) -> Iterator[Window]:
+    """Windows of at most size × size covering the grid, row-major."""
+    return iter(subdivide(Window(0, 0, grid.width, grid.height), size, size))
+
+
+def labels_at(path: Path, pixels: np.ndarray, width: int, block: int = 512) -> np.ndarray:
+    """(bands, N) values of a raster at flat pixel indices, read block by block (memory ∝ block, not mosaic)."""
+    rows, cols = pixels // width, pixels % width
+    with rasterio.open(path) as ds:
+        out = np.empty((ds.count, pixels.size), dtype=ds.dtypes[0])
+        keys = (rows // block) * (ds.width // block + 1) + cols // block
+        order = np.argsort(keys, kind="stable")
+        bounds = np.flatnonzero(np.diff(keys[order])) + 1
+        for group in np.split(order, bounds):
+            if group.size == 0:
+                continue
+            r0, c0 = (rows[group[0]] // block) * block, (cols[group[0]] // block) * block
+            win = Window(c0, r0, min(block, ds.width - c0), min(block, ds.height - r0))
+            a = ds.read(window=win)
+            out[:, group] = a[:, rows[group] - r0, cols[group] - c0]
+    return out
+
+
+def write_float_cog(path: Path, grid: Grid, fill: Callable[[Window], np.ndarray]) -> None:
+    """Write a float32 COG block by block from fill(window), through a tiled working GeoTIFF."""
+    work = path.with_name(f".{path.stem}.strips.tif")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with rasterio.Env(**GDAL_ENV), writing(work):
+        with rasterio.open(work, "w", width=grid.width, height=grid.height, count=1, crs=grid.crs, transform=grid.transform,
+                           **gtiff_options("float32"), **ALL_CORES) as dst:  # fmt: skip
+            for win in blocks(grid):
+                dst.write(fill(win)[None], window=win)
+        with atomic_path(path) as tmp:
+            rasterio.shutil.copy(work, tmp, **cog_options("average"), **ALL_CORES)
+    work.unlink()
+
+
+def decimated(path: Path, max_px: int, band: int | None = 1) -> tuple[np.ndarray, Affine]:
+    """A band (or all bands) read through the COG overviews at most max_px a side, and the transform of that grid."""
+    with rasterio.open(path) as ds:
+        f = thumbnail_factor(ds.height, ds.width, max_px)
+        h, w = max(1, ds.height // f), max(1, ds.width // f)
+        a = ds.read(band, out_shape=(h, w))
+        return a, ds.transform @ Affine.scale(ds.width / w, ds.height / h)
+
+
+# --- plan/candidates.json ----------------------------------------------------
+
+
+@dataclass(frozen=True)
+class CandidatePath:
+    """One candidate path: a least-cost route from a vehicle to a demand at one or more λ."""
+
+    id: str
+    vehicle: str
+    demand: str
+    lambdas: list[float]
+    predicted_cost_m: dict[str, float]  # by λ as "%g"
+    length_m: float
+    rows: list[int]
+    cols: list[int]
+
+
+@dataclass(frozen=True)
+class Candidates:
+    """The plan stage's output: snapped points, candidate paths and the pairs with no path."""
+
+    points: dict[str, dict[str, list[int]]]  # "vehicles" / "demands" → name → (row, col)
+    snapped: dict[str, dict]
+    unreachable: list[dict]
+    candidates: list[CandidatePath]
+
+
+def write_candidates(run_dir: Path, plan: Candidates) -> str:
+    write_json(run_dir / CANDIDATES, asdict(plan))
+    return CANDIDATES
+
+
+def load_candidates(run_dir: Path) -> Candidates:
+    d = json.loads((run_dir / CANDIDATES).read_text())
+    return Candidates(d["points"], d["snapped"], d["unreachable"], [CandidatePath(**c) for c in d["candidates"]])
+
+
+def path_matrix(grid: Grid, paths: list[CandidatePath]):
+    """The sparse (paths × pixels) step-weight matrix of the candidates and the pixels it touches."""
+    return path_weights([(np.asarray(c.rows), np.asarray(c.cols)) for c in paths], grid.shape)
+
+
+# --- plan/samples.npz --------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class PathSamples:
+    """Per path × MC sample: cost (m) and efficiency (1000 / cost, 0 = blocked); P(blocked) per path."""
+
+    cost_m: np.ndarray
+    efficiency: np.ndarray
+    p_blocked: np.ndarray
+
+
+def write_samples(run_dir: Path, s: PathSamples) -> str:
+    with atomic_path(run_dir / SAMPLES) as tmp:
+        with open(tmp, "wb") as f:
+            np.savez(f, cost_m=s.cost_m, efficiency=s.efficiency, p_blocked=s.p_blocked)
+    return SAMPLES
+
+
+def load_samples(run_dir: Path) -> PathSamples:
+    with np.load(run_dir / SAMPLES) as z:
+        return PathSamples(z["cost_m"], z["efficiency"], z["p_blocked"])
+
+
+# --- assignment.json ---------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class AlphaAssignment:
+    """The assignment chosen for one α: its paths, τ, CVaR, mean and total efficiency per MC sample."""
+
+    alpha: float
+    solver: str
+    tau: float
+    cvar: float
+    h_grid: Any
+    mean: float
+    assignment: list[dict]  # {vehicle, demand, path, lambdas}
+    f_samples: list[float]
+
+
+@dataclass(frozen=True)
+class Assignments:
+    gamma: float
+    delta: float
+    rounds: Any
+    alphas: list[AlphaAssignment]
+
+    def paths_by_alpha(self) -> dict[float, list[str]]:
+        return {r.alpha: [a["path"] for a in r.assignment] for r in self.alphas}
+
+    def alphas_by_path(self) -> dict[str, list[float]]:
+        out: dict[str, list[float]] = {}
+        for r in self.alphas:
+            for s in r.assignment:
+                out.setdefault(s["path"], []).append(r.alpha)
+        return out
+
+
+def write_assignment(run_dir: Path, a: Assignments) -> str:
+    write_json(run_dir / ASSIGNMENT, asdict(a))
+    return ASSIGNMENT
+
+
+def load_assignment(run_dir: Path) -> Assignments:
+    d = json.loads((run_dir / ASSIGNMENT).read_text())
+    return Assignments(d["gamma"], d["delta"], d["rounds"], [AlphaAssignment(**r) for r in d["alphas"]])
+
+
+# --- evaluation.json ---------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """Scores against ground truth: segmentation, per path (surprise) and per α assignment."""
+
+    segmentation: dict
+    paths: list[dict]
+    assignment: list[dict]
+
+
+def write_evaluation(run_dir: Path, e: Evaluation) -> str:
+    write_json(run_dir / EVALUATION, asdict(e))
+    return EVALUATION
+
+
+def load_evaluation(run_dir: Path) -> Evaluation:
+    return Evaluation(**json.loads((run_dir / EVALUATION).read_text()))
+
+
+# --- paths.geojson -----------------------------------------------------------
+
+
+def paths_feature_collection(grid: Grid, plan: Candidates, job_name: str, stats: dict[str, dict] | None = None) -> dict:
+    """RFC 7946 FeatureCollection (WGS84) of candidate paths, starts and demands.
+
+    stats (by path id) replaces each path's properties with its cost/efficiency statistics and assigned α.
+    """
+    paths = []
+    for c in plan.candidates:
+        x, y = grid.xy(c.rows, c.cols)
+        lon, lat = grid.lonlat(x, y)
+        props = {k: v for k, v in (stats or {}).get(c.id, {"vehicle": c.vehicle, "demand": c.demand, "lambdas": c.lambdas}).items() if k != "id"}
+        paths.append({"id": c.id, "lonlat": np.column_stack([lon, lat]), "properties": props})
+    points = []
+    for kind, pts in plan.points.items():
+        for name, (r, col) in pts.items():
+            x, y = grid.xy([r], [col])
+            lon, lat = grid.lonlat(x, y)
+            props = {"pixel_row": r, "pixel_col": col, "snapped": plan.snapped.get(name)}
+            points.append({"name": name, "kind": kind[:-1], "lonlat": (lon[0], lat[0]), "properties": props})
+    return paths_geojson(paths, points, {"job": job_name, "crs_of_mosaic": grid.crs.to_string()})

@@ -1,0 +1,130 @@
+"""The infer stage: MC-dropout inference per tile on the job's scheduler, stitched into the label/variance COGs.
+
+Finished tiles are durable files under tiles/ (the stage's scratch folder), so
+a killed run resumes with the tiles it has; they are dropped once the stitched
+COGs exist.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from riskflow.classes import palette
+from riskflow.tiling import thumbnail_factor, tile_grid
+
+from .. import infer as infer_mod
+from ..artefacts import decimated
+from ..memory import release_free_heap
+from ..run import Run, Stage, grid_tags, section
+
+TILES = "tiles"
+
+
+def run(run: Run) -> tuple[list[str], dict]:
+    job, grid = run.job, run.grid
+    inf = job.inference
+    tiles = tile_grid(grid.height, grid.width, inf.tile, inf.halo)
+    tile_dir = run.dir.file(TILES)
+    stamp = tile_dir / "FINGERPRINT"
+    if stamp.exists() and stamp.read_text() != run.fps["infer"]:
+        for p in tile_dir.glob("*.npz"):
+            p.unlink()
+    tile_dir.mkdir(parents=True, exist_ok=True)
+    stamp.write_text(run.fps["infer"])
+    device = infer_mod.resolve_device(job.model.device)
+    chunk = inf.samples if device == "cuda" else inf.chunk
+    spec = infer_mod.InferSpec(
+        mosaic=str(run.mosaic),
+        labels=str(run.labels) if run.labels else None,
+        checkpoint=str(job.model.checkpoint),
+        class_names=tuple(c.name for c in job.classes),
+        samples=inf.samples,
+        chunk=chunk,
+        seed=job.seed,
+        device=device,
+        precision=job.model.precision,
+        tile_dir=str(tile_dir),
+        height=grid.height,
+        width=grid.width,
+        preview_px=64,
+        thumb_factor=thumbnail_factor(grid.height, grid.width, infer_mod.MOSAIC_PREVIEW_PX),
+        scale=run.checked.scale,
+    )
+    done = [t for t in tiles if infer_mod.tile_path(tile_dir, t).exists()]
+    todo = [t for t in tiles if not infer_mod.tile_path(tile_dir, t).exists()]
+    core_mp = grid.width * grid.height / 1e6
+    run.progress.start("infer", len(tiles), unit="tile", done=len(done))
+    run.rec.log("infer", "info", f"{len(tiles)} tiles ({len(done)} already done), T={inf.samples}, device {device}")
+    # label thumbnails for the record from up to tile_previews tiles spread evenly over those computed now
+    n_previews = min(job.record.tile_previews, len(todo)) if job.record.mcap else 0
+    with_preview = set(np.linspace(0, len(todo) - 1, n_previews).round().astype(int).tolist()) if n_previews else set()
+    pal = palette(job.class_specs)
+    t0 = time.perf_counter()
+
+    def on_done(i: int, result: dict) -> None:
+        run.progress.advance(fresh=not result.get("cached"))
+        run.rec.json("/infer/tiles", {k: v for k, v in result.items() if k != "preview"}, "riskflow.TileDone")
+        if "preview" in result:
+            run.rec.image("/infer/tile_preview", pal[result["preview"]][..., :3], max_px=spec.preview_px, fmt="png")
+
+    resources = {"GPU": 1} if device == "cuda" and run.sched.distributed else None
+    run.sched.map(
+        infer_mod.infer_tile, [(spec, t, i in with_preview) for i, t in enumerate(todo)], on_done=on_done, name="infer-tile", resources=resources
+    )
+    run.progress.finish()
+    seconds = time.perf_counter() - t0
+    release_free_heap()  # the worker threads' arenas, before assembly allocates in the main thread
+    run.progress.say(f"infer: stitching {len(tiles)} tiles into COGs")
+    names = infer_mod.assemble(
+        tiles,
+        tile_dir,
+        run.dir.path,
+        mosaic=run.mosaic,
+        grid_crs=grid.crs,
+        grid_transform=grid.transform,
+        samples=inf.samples,
+        classes=job.class_specs,
+        with_nll=run.labels is not None,
+        thumb_factor=spec.thumb_factor,
+        extra_tags=grid_tags(grid),
+    )
+    return names, {
+        "tiles": len(tiles),
+        "tiles_computed": len(todo),
+        "tiles_resumed": len(done),
+        "megapixels": round(core_mp, 3),
+        "mp_per_s": round(core_mp * len(todo) / max(len(tiles), 1) / seconds, 4) if todo else None,
+        "device": device,
+    }
+
+
+def settings(run: Run) -> tuple:
+    job = run.job
+    return (
+        run.input_hash(run.mosaic),
+        run.input_hash(run.labels),
+        run.input_hash(job.model.checkpoint),
+        section(job.inference),
+        job.seed,
+        [c.name for c in job.classes],
+        infer_mod.resolve_device(job.model.device),
+        job.model.precision,
+        section(job.input.nominal_grid),
+        run.checked.scale,
+    )
+
+
+def record(run: Run) -> None:
+    rec, job, max_px = run.rec, run.job, run.job.record.preview_max_px
+    rgb = decimated(run.dir.file("mosaic_preview.tif"), max_px, band=None)[0]
+    rec.image("/input/mosaic", np.moveaxis(rgb, 0, -1), max_px=max_px)
+    labels, t = decimated(run.dir.file("label.tif"), max_px)
+    rec.label_grid("/maps/label", labels, palette(job.class_specs), t, max_px=max_px)
+    for name in ("variance", "entropy", "mutual_info"):
+        a, t = decimated(run.dir.file(f"{name}.tif"), max_px)
+        rec.float_grid(f"/maps/{name}", a, t, max_px=max_px, field=name)
+
+
+STAGE = Stage("infer", run, settings, commands=frozenset({"run", "infer"}), record=record, scratch=TILES)
