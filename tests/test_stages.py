@@ -1,0 +1,80 @@
+"""Stages called on their own, on a tiny run folder made here, without the command line or the driver."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import rasterio
+from helpers import make_model, make_scene, write_job
+
+from riskflow.classes import class_costs
+from workflow.artefacts import PathSamples, load_assignment, load_candidates, write_samples
+from workflow.checks import check_job
+from workflow.job import load_job
+from workflow.progress import Progress
+from workflow.run import NullRecorder, Run, cost_map_name
+from workflow.rundir import RunDir
+from workflow.schedulers import Scheduler
+from workflow.stages import assign, cost, plan
+
+
+@pytest.fixture
+def run(tmp_path):
+    """A run of a 64² scene whose run folder holds a label and a variance raster written here."""
+    make_scene(tmp_path / "scene", size=64)
+    make_model(tmp_path / "model.pt")
+    path = write_job(tmp_path, points={"vehicles": {"v1": [2, 2], "v2": [2, 60]}, "demands": {"d1": [60, 60]}},
+                     planning={"lambdas": [0, 50], "vehicle_radius_m": 0.0})  # fmt: skip
+    job = load_job(path)
+    rd = RunDir(tmp_path / "out")
+    with Scheduler("synchronous") as sched:
+        r = Run(job, path, rd, sched, Progress(rd.file("run.log"), quiet=True), NullRecorder(), check_job(job, path, "run"))
+        g = r.grid
+        rng = np.random.default_rng(0)
+        label = rng.integers(0, len(job.classes), (g.height, g.width)).astype(np.uint8)
+        var = rng.random((g.height, g.width)).astype(np.float32) * 0.1
+        for name, a in (("label.tif", label), ("variance.tif", var)):
+            with rasterio.open(rd.file(name), "w", driver="GTiff", width=g.width, height=g.height, count=1, dtype=a.dtype,
+                               crs=g.crs, transform=g.transform) as ds:  # fmt: skip
+                ds.write(a[None])
+        yield r, label, var
+
+
+def test_cost_stage_writes_class_cost_plus_lambda_variance(run):
+    r, label, var = run
+    outs, info = cost.run(r)
+    assert outs == [cost_map_name(0), cost_map_name(50)] and info["vehicle_radius_px"] == 0
+    lut = class_costs(r.job.class_specs)
+    for lam, name in zip([0, 50], outs):
+        with rasterio.open(r.dir.file(name)) as ds:
+            np.testing.assert_allclose(ds.read(1), (lut[label] + lam * var).astype(np.float32), rtol=1e-6)
+
+
+def test_plan_stage_finds_a_path_from_every_vehicle_to_the_demand(run):
+    r, _, _ = run
+    cost.run(r)
+    outs, info = plan.run(r)
+    cands = load_candidates(r.dir.path)
+    assert outs == ["plan/candidates.json"] and info["searches"] == 2 and info["unreachable"] == 0
+    assert {c.vehicle for c in cands.candidates} == {"v1", "v2"}
+    for c in cands.candidates:
+        start = cands.points["vehicles"][c.vehicle]
+        assert [c.rows[0], c.cols[0]] == start and [c.rows[-1], c.cols[-1]] == cands.points["demands"]["d1"]
+        assert c.length_m >= np.hypot(60 - start[0], 60 - start[1]) * r.grid.pixel_size - 1e-9
+
+
+def test_assign_stage_picks_the_best_mean_path_at_alpha_one(run):
+    r, _, _ = run
+    cost.run(r)
+    plan.run(r)
+    n = len(load_candidates(r.dir.path).candidates)
+    E = np.random.default_rng(1).random((n, 8))
+    E[n - 1] += 2.0  # the last candidate is best in every sample
+    write_samples(r.dir.path, PathSamples(1000 / E, E, np.zeros(n)))
+    outs, _ = assign.run(r)
+    assert outs == ["assignment.json", "assignment.csv"]
+    a = {x.alpha: x for x in load_assignment(r.dir.path).alphas}
+    best = load_candidates(r.dir.path).candidates[n - 1].id
+    assert best in [s["path"] for s in a[1.0].assignment]
+    np.testing.assert_allclose(a[1.0].cvar, np.mean(a[1.0].f_samples), rtol=1e-9)
+    assert r.dir.file("assignment.csv").read_text().count("\n") == 1 + sum(len(x.assignment) for x in a.values())
