@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import json as _json
+import json
 import os
 import struct
 from collections.abc import Mapping, Sequence
@@ -45,7 +45,7 @@ def summarize(path: str | os.PathLike[str]) -> dict[str, Any]:
         stages = []
         if any(c.topic == STAGES_TOPIC for c in summary.channels.values()):
             for _, _, msg in reader.iter_messages(topics=[STAGES_TOPIC]):
-                event = _json.loads(msg.data)
+                event = json.loads(msg.data)
                 if event.get("event") == "end":
                     stages.append({k: v for k, v in event.items() if k != "event"})
     return {

@@ -26,7 +26,7 @@ large CRS offsets back. The origin is recorded as metadata "riskflow.map_frame".
 
 from __future__ import annotations
 
-import json as _json
+import json
 import logging
 import os
 import signal
@@ -205,7 +205,7 @@ class Recorder:
         if not isinstance(obj, Mapping):
             raise TypeError(f"json({topic!r}): a message must be a mapping, not {type(obj).__name__}")
         payload = jsonable(obj)
-        data = _json.dumps(payload, allow_nan=False, separators=(",", ":")).encode()
+        data = json.dumps(payload, allow_nan=False, separators=(",", ":")).encode()
 
         def make() -> foxglove.Channel:
             js = dict(schema) if schema is not None else _derive_schema(payload)
@@ -340,7 +340,7 @@ class Recorder:
         """A foxglove GeoJSON message (WGS84 lon/lat) for the Map panel."""
         if "type" not in feature_collection:
             raise ValueError(f"geojson({topic!r}): not a GeoJSON object (no 'type')")
-        text = _json.dumps(jsonable(feature_collection), allow_nan=False)
+        text = json.dumps(jsonable(feature_collection), allow_nan=False)
         with self._lock:
             self._typed(topic, fch.GeoJsonChannel).log(fm.GeoJson(geojson=text), log_time=self._now())
 
