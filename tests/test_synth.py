@@ -152,7 +152,7 @@ def test_failed_write_leaves_nothing_behind(tmp_path, monkeypatch):
     def fail(*args, **kwargs):
         raise RuntimeError("boom")
 
-    monkeypatch.setattr(synth, "_render", fail)
+    monkeypatch.setattr(synth, "render", fail)
     with pytest.raises(RuntimeError, match="boom"):
         write_scene(tmp_path, 64, 48, 0, shift=True)
     assert list(tmp_path.iterdir()) == []
