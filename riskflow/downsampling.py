@@ -14,21 +14,27 @@ from riskflow.tiling import thumbnail_factor
 BAND_CELLS = 1 << 24  # input cells per band when averaging large rasters
 
 
-def block_nanmean(values: np.ndarray, f: int) -> np.ndarray:
-    """Means of f×f blocks (edge blocks partial) ignoring non-finite cells, in row bands to bound memory."""
-    h_in, w_in = values.shape
+def block_nanmean(values: np.ndarray, f: int, *, whole_blocks: bool = False) -> np.ndarray:
+    """float32 means of f×f blocks of (h, w[, bands]) ignoring non-finite cells, in row bands to bound memory.
+
+    Edge blocks are partial, or dropped with whole_blocks; a block with no finite cell is NaN.
+    """
+    if whole_blocks:
+        values = values[: values.shape[0] // f * f, : values.shape[1] // f * f]
+    h_in, w_in = values.shape[:2]
+    rest = values.shape[2:]
     h, w = -(-h_in // f), -(-w_in // f)
-    out = np.empty((h, w), np.float32)
-    band = max(1, BAND_CELLS // (f * f * w))
+    out = np.empty((h, w, *rest), np.float32)
+    band = max(1, BAND_CELLS // (f * f * w * int(np.prod(rest, dtype=np.int64))))
     for r0 in range(0, h, band):
         r1 = min(h, r0 + band)
         src = values[r0 * f : r1 * f]
-        buf = np.full(((r1 - r0) * f, w * f), np.nan, np.float32)
+        buf = np.full(((r1 - r0) * f, w * f, *rest), np.nan, np.float32)
         buf[: src.shape[0], :w_in] = src
         finite = np.isfinite(buf)
         buf[~finite] = 0
-        total = buf.reshape(r1 - r0, f, w, f).sum(axis=3, dtype=np.float64).sum(axis=1)
-        count = finite.reshape(r1 - r0, f, w, f).sum(axis=3).sum(axis=1)
+        total = buf.reshape(r1 - r0, f, w, f, *rest).sum(axis=3, dtype=np.float64).sum(axis=1)
+        count = finite.reshape(r1 - r0, f, w, f, *rest).sum(axis=3).sum(axis=1)
         with np.errstate(invalid="ignore", divide="ignore"):
             out[r0:r1] = np.where(count > 0, total / count, np.nan)
     return out
@@ -46,15 +52,8 @@ def block_mean(image: np.ndarray, extent: Sequence[float],
     if k == 1:
         return image, (left, right, bottom, top)
     hk, wk = h // k, w // k
-    crop = image[: hk * k, : wk * k]
-    blocks = crop.reshape(hk, k, wk, k, *image.shape[2:])
+    out = block_nanmean(image, k, whole_blocks=True)
     if np.issubdtype(image.dtype, np.integer):
-        out = blocks.mean(axis=(1, 3), dtype=np.float32).round().astype(image.dtype)
-    else:
-        valid = np.isfinite(blocks)
-        total = np.where(valid, blocks, 0).sum(axis=(1, 3), dtype=np.float64)
-        count = valid.sum(axis=(1, 3))
-        out = np.full(total.shape, np.nan, dtype=np.float32)
-        np.divide(total, count, out=out, where=count > 0, casting="unsafe")
+        out = out.round().astype(image.dtype)
     dx, dy = (right - left) / w, (top - bottom) / h
     return out, (left, left + wk * k * dx, top - hk * k * dy, top)

@@ -225,10 +225,22 @@ def load_evaluation(run_dir: Path) -> Evaluation:
 
 
 def paths_feature_collection(grid: Grid, plan: Candidates, job_name: str, stats: dict[str, dict] | None = None) -> dict:
-    """RFC 7946 FeatureCollection (WGS84) of candidate paths, starts and demands.
+    """The routes, starts and demands as a FeatureCollection: RFC 7946 (WGS84) on a real grid.
 
     stats (by path id) replaces each path's properties with its cost/efficiency statistics and assigned α.
+    On a nominal grid the routes are in local metres, GeoJSON-shaped but deliberately not WGS84, without points.
     """
+    if grid.nominal:
+        feats = []
+        for c in plan.candidates:
+            x, y = grid.xy(c.rows, c.cols)
+            feats.append({"type": "Feature", "id": c.id, "geometry": {"type": "LineString", "coordinates": np.round(np.column_stack([x, y]), 3).tolist()},
+                          "properties": {"vehicle": c.vehicle, "demand": c.demand, "lambdas": c.lambdas}})  # fmt: skip
+        return {
+            "type": "FeatureCollection",
+            "riskflow": {"grid": "NOMINAL: local metres on a nominal grid, NOT a real location and NOT WGS84"},
+            "features": feats,
+        }
     paths = []
     for c in plan.candidates:
         x, y = grid.xy(c.rows, c.cols)

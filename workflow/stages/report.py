@@ -75,31 +75,13 @@ def map_inputs(run: Run, plan: Candidates, assignment: Assignments):
     return rgb, (left, right, bottom, top), paths, points
 
 
-def nominal_paths(run: Run, plan: Candidates) -> dict:
-    """Paths on a nominal grid in local metres: GeoJSON-shaped, but deliberately not WGS84."""
-    feats = []
-    for c in plan.candidates:
-        x, y = run.grid.xy(c.rows, c.cols)
-        feats.append({"type": "Feature", "id": c.id, "geometry": {"type": "LineString", "coordinates": np.round(np.column_stack([x, y]), 3).tolist()},
-                      "properties": {"vehicle": c.vehicle, "demand": c.demand, "lambdas": c.lambdas}})
-    return {
-        "type": "FeatureCollection",
-        "riskflow": {"grid": "NOMINAL: local metres on a nominal grid, NOT a real location and NOT WGS84"},
-        "features": feats,
-    }
-
-
 def write_report(run: Run) -> list[str]:
     job = run.job
     plan, s, assignment = load_candidates(run.dir.path), load_samples(run.dir.path), load_assignment(run.dir.path)
     stats = path_stats(run, plan, s, assignment)
-    outs = []
-    if run.grid.nominal:
-        write_json(run.dir.file("paths_nominal_grid.json"), nominal_paths(run, plan))
-        outs.append("paths_nominal_grid.json")
-    else:
-        write_json(run.dir.file("paths.geojson"), paths_feature_collection(run.grid, plan, job.name, {p["id"]: p for p in stats}))
-        outs.append("paths.geojson")
+    routes = "paths_nominal_grid.json" if run.grid.nominal else "paths.geojson"
+    write_json(run.dir.file(routes), paths_feature_collection(run.grid, plan, job.name, {p["id"]: p for p in stats}))
+    outs = [routes]
     figures = []
     fig_dir = "figures"
 
