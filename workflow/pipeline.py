@@ -84,7 +84,7 @@ def run_job(
                 progress.event(event="dashboard", url=sched.dashboard)
             rerun = force
             for i, stage in enumerate(stages):
-                if stage.name != "synth" and run.checked.grid is None:
+                if stage.needs_grid and run.checked.grid is None:
                     run.checked = check_job(scene_job(job, run_dir), job_path, command)
                 stage_fingerprints(run, stages[: i + 1])
                 rerun = rerun or stage.name == from_stage

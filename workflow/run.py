@@ -22,9 +22,6 @@ from .progress import Progress
 from .rundir import RunDir, file_hash
 from .schedulers import Scheduler
 
-ALL_COMMANDS = frozenset({"run", "infer", "plan"})
-
-
 class NullRecorder:
     """Stands in for the recorder when the job turns MCAP off (or a report is regenerated): every call does nothing."""
 
@@ -90,10 +87,11 @@ class Stage:
     name: str
     run: Callable[[Run], tuple[list[str], dict]]  # work → (outputs relative to the run folder, info for the manifest)
     settings: Callable[[Run], tuple]  # what its fingerprint hashes besides the code version and the stage before
-    commands: frozenset[str] = ALL_COMMANDS  # `riskflow run` / `infer` / `plan` membership
+    commands: frozenset[str]  # the commands that plan it: `riskflow run` / `infer` / `plan`
     record: Callable[[Run], None] = no_record  # what it publishes to MCAP, read from its files
     applies: Callable[[Job], bool] = always  # e.g. evaluate only with ground truth
     scratch: str | None = None  # a folder kept until the stage completes (dropped on --force / --from)
+    needs_grid: bool = True  # checks the job's mosaic before it runs (not synth, which writes the mosaic)
 
 
 def scene_job(job: Job, run_dir: RunDir) -> Job:
