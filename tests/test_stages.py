@@ -78,3 +78,22 @@ def test_assign_stage_picks_the_best_mean_path_at_alpha_one(run):
     assert best in [s["path"] for s in a[1.0].assignment]
     np.testing.assert_allclose(a[1.0].cvar, np.mean(a[1.0].f_samples), rtol=1e-9)
     assert r.dir.file("assignment.csv").read_text().count("\n") == 1 + sum(len(x.assignment) for x in a.values())
+
+
+def test_a_synth_job_writes_its_scene_before_the_mosaic_is_checked(tmp_path):
+    """input.synth: the synth stage needs no grid; the stages after it check the scene it wrote."""
+    import json
+
+    import yaml
+
+    from workflow.cli import main
+
+    make_model(tmp_path / "model.pt")
+    path = write_job(tmp_path, points={"vehicles": {"v1": [5, 5]}, "demands": {"d1": [60, 60]}}, record={"mcap": False})
+    job = yaml.safe_load(path.read_text())
+    job["input"] = {"synth": {"width": 64, "height": 64, "seed": 4, "shift": True}}
+    path.write_text(yaml.safe_dump(job, sort_keys=False))
+    assert main(["run", str(path), "--quiet"]) == 0
+    stages = json.loads((tmp_path / "out/manifest.json").read_text())["stages"]
+    assert list(stages)[:2] == ["synth", "infer"] and "evaluate" in stages  # the scene's labels are its ground truth
+    assert (tmp_path / "out/scene/shift_mask.tif").exists()
