@@ -38,7 +38,7 @@ from riskflow.evaluation import auroc, path_label_costs, surprise, truth_shares
 from riskflow.mc_dropout import first_argmax, mc_dropout, sample_generators
 from riskflow.path_samples import efficiency, independent_sample_costs, path_weights, sample_costs
 from riskflow.planning import merge_candidates, search_demand, snap_to_passable
-from riskflow.reporting import fig_surprise, fig_total_efficiency, save_figure
+from riskflow.figures import fig_surprise, fig_total_efficiency, save_figure
 from riskflow.risk import cvar
 from riskflow.seeding import derive_seed, numpy_rng
 from riskflow.tie_breaking import break_ties
