@@ -20,10 +20,12 @@ cells that makes the answer there the same as on the whole raster.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Literal
 
 import cv2
 import numpy as np
+from rasterio.windows import Window
 
 from riskflow.cost import inflate_mask
 
@@ -102,3 +104,40 @@ def obstacles(labels: np.ndarray, class_cost_lut: np.ndarray, radius_px: float, 
     if rule == "footprint":
         return footprint_obstacles(labels, class_cost_lut, radius_px)
     raise ValueError(f"blocking rule must be one of {', '.join(RULES)}, got {rule!r}")
+
+
+def blocked_at(
+    read: Callable[[Window], np.ndarray],
+    pixels: np.ndarray,
+    shape: tuple[int, int],
+    class_cost_lut: np.ndarray,
+    radius_px: float,
+    rule: Blocking,
+    block: int = 512,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(labels (S, N) uint8, blocked (S, N) bool) of every MC sample at flat pixel indices into `shape`.
+
+    read(window) → (S, h, w) labels, boundless, outside the raster (or where no sample was drawn,
+    farther than window_margin from every pixel) a passable label: the raster's border is no
+    obstacle. Pixels are taken block by block, each block read with the rule's margin, so memory
+    is ∝ S·block², not the raster.
+    """
+    pixels = np.asarray(pixels, dtype=np.int64)
+    rows, cols = pixels // shape[1], pixels % shape[1]
+    m = window_margin(radius_px) if rule == "footprint" else 0
+    keys = (rows // block) * (shape[1] // block + 1) + cols // block
+    order = np.argsort(keys, kind="stable")
+    labels = blocked = None
+    for group in np.split(order, np.flatnonzero(np.diff(keys[order])) + 1):
+        if group.size == 0:
+            continue
+        r0, c0 = (rows[group[0]] // block) * block - m, (cols[group[0]] // block) * block - m
+        a = read(Window(c0, r0, block + 2 * m, block + 2 * m))
+        if labels is None:
+            labels = np.empty((a.shape[0], pixels.size), np.uint8)
+            blocked = np.empty((a.shape[0], pixels.size), bool)
+        labels[:, group] = a[:, rows[group] - r0, cols[group] - c0]
+        blocked[:, group] = obstacles(a, class_cost_lut, radius_px, rule)[:, rows[group] - r0, cols[group] - c0]
+    if labels is None:
+        raise ValueError("blocked_at needs at least one pixel")
+    return labels, blocked

@@ -16,7 +16,6 @@ are per pixel; a step a→b costs |d|·(c_a + c_b)/2 (see riskflow.planning).
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 
 import cv2
@@ -204,25 +203,24 @@ def coarse_to_fine_path(
 
 
 def cost_block(
-    read: Callable[[Window], tuple[np.ndarray, np.ndarray]],
+    price: Callable[[Window], np.ndarray],
     window: Window,
     shape: tuple[int, int],
-    class_cost_lut: np.ndarray,
-    lam: float,
-    radius_px: float,
+    finish: Callable[[np.ndarray], np.ndarray],
+    halo: int,
 ) -> np.ndarray:
-    """The inflated risk cost of one window of a raster of `shape`, from read(window) → (label, variance).
+    """The finished cost of one window of a raster of `shape`: price(window grown by halo), then finish it.
 
-    The window is read with a halo of the inflation radius (boundless: label 255, variance NaN outside) so
-    that obstacles just outside it still inflate into it; the raster's border itself is not an obstacle.
+    price reads boundless (nodata outside the raster) and returns the cell costs (+inf impassable);
+    finish inflates obstacles (e.g. inflate_obstacles, or riskflow.blocking.footprint_cost), which is
+    why the halo: obstacles just outside the window still reach into it. The raster's border itself
+    is not an obstacle.
     """
-    halo = int(math.ceil(radius_px)) + 1
     big = Window(window.col_off - halo, window.row_off - halo, window.width + 2 * halo, window.height + 2 * halo)
-    label, var = read(big)
-    c = risk_cost(label, var, class_cost_lut, lam)
+    c = price(big)
     rows = np.arange(big.row_off, big.row_off + big.height)
     cols = np.arange(big.col_off, big.col_off + big.width)
     outside = ~((rows >= 0) & (rows < shape[0]))[:, None] | ~((cols >= 0) & (cols < shape[1]))[None, :]
     c[outside] = 1.0
-    c = inflate_obstacles(c, radius_px)
+    c = finish(c)
     return c[halo : halo + int(window.height), halo : halo + int(window.width)]

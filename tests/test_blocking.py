@@ -82,3 +82,26 @@ def test_a_window_with_the_margin_decides_like_the_whole_raster():
 def test_unknown_rule_is_refused():
     with pytest.raises(ValueError, match="blocking rule"):
         obstacles(road()[None], LUT, R, "detour")
+
+
+def test_blocked_at_reads_block_by_block_like_the_whole_raster():
+    from rasterio.windows import Window
+
+    from riskflow.blocking import blocked_at
+
+    rng = np.random.default_rng(1)
+    s = (rng.random((4, 90, 70)) < 0.1).astype(np.uint8)
+    s[:, 30:50, 20:40] = WATER
+    pixels = np.sort(rng.choice(90 * 70, 300, replace=False))
+
+    def read(win: Window) -> np.ndarray:  # boundless, road outside
+        out = np.zeros((4, int(win.height), int(win.width)), np.uint8)
+        r0, c0 = int(win.row_off), int(win.col_off)
+        rs, cs = slice(max(r0, 0), min(r0 + int(win.height), 90)), slice(max(c0, 0), min(c0 + int(win.width), 70))
+        out[:, rs.start - r0 : rs.stop - r0, cs.start - c0 : cs.stop - c0] = s[:, rs, cs]
+        return out
+
+    for rule in ("any_pixel", "footprint"):
+        labels, blocked = blocked_at(read, pixels, (90, 70), LUT, R, rule, block=32)
+        np.testing.assert_array_equal(labels, s.reshape(4, -1)[:, pixels])
+        np.testing.assert_array_equal(blocked, obstacles(s, LUT, R, rule).reshape(4, -1)[:, pixels])

@@ -1,41 +1,74 @@
-"""The cost stage: Ĉ = C(label) + λ·Var per λ, obstacles inflated by the vehicle radius, as float32 COGs."""
+"""The cost stage: one cost map per λ in the job's cost mode, obstacles inflated by the vehicle radius, as float32 COGs.
+
+cost.mode variance is the paper's C(label) + λ·Var; p_impassable and expected use the
+share of the T MC samples whose label is each class (samples.tif), see riskflow.cost.
+Under sampling.blocking footprint, impassable specks smaller than the vehicle are
+dropped from the map before inflation, as the per-sample rule drops them
+(riskflow.blocking.footprint_cost), so planner and samples agree on what blocks.
+"""
 
 from __future__ import annotations
+
+import functools
+import math
 
 import numpy as np
 import rasterio
 from rasterio.windows import Window
 
+from riskflow.blocking import footprint_cost, window_margin
 from riskflow.classes import class_costs
-from riskflow.cost import cost_block
+from riskflow.cost import cost_block, expected_cost, impassable_probability, inflate_obstacles, risk_cost, sample_frequencies
 
 from ..artefacts import decimated, write_float_cog
 from ..run import Run, Stage, cost_map_name
 
 
+def read(run: Run, name: str, win: Window, fill) -> np.ndarray:
+    """A boundless read of every band of a run-folder raster (fill outside it)."""
+    with rasterio.open(run.dir.file(name)) as ds:
+        return ds.read(window=win, boundless=True, fill_value=fill)
+
+
+def pricer(run: Run, lam: float):
+    """price(window) → the cell costs of the job's cost mode at λ, before inflation."""
+    job = run.job
+    lut = class_costs(job.class_specs)
+    mode, n = job.cost.mode, len(job.class_specs)
+
+    def price(win: Window) -> np.ndarray:
+        var = read(run, "variance.tif", win, np.nan)[0]
+        if mode == "variance":
+            return risk_cost(read(run, "label.tif", win, 255)[0], var, lut, lam)
+        p = sample_frequencies(read(run, "samples.tif", win, 255), n)
+        if mode == "p_impassable":
+            return risk_cost(read(run, "label.tif", win, 255)[0], impassable_probability(p, lut), lut, lam)
+        return expected_cost(p, var, lut, job.cost.impassable_penalty, lam)
+
+    return price
+
+
 def run(run: Run) -> tuple[list[str], dict]:
     job, grid = run.job, run.grid
-    lut = class_costs(job.class_specs)
     radius_px = job.planning.vehicle_radius_m / grid.pixel_size
-
-    def read(big: Window) -> tuple[np.ndarray, np.ndarray]:
-        with rasterio.open(run.dir.file("label.tif")) as ds:
-            label = ds.read(1, window=big, boundless=True, fill_value=255)
-        with rasterio.open(run.dir.file("variance.tif")) as ds:
-            var = ds.read(1, window=big, boundless=True, fill_value=np.nan)
-        return label, var
-
+    if job.sampling.blocking == "footprint":
+        finish, halo = functools.partial(footprint_cost, radius_px=radius_px), window_margin(radius_px)
+    else:
+        finish, halo = functools.partial(inflate_obstacles, radius_px=radius_px), int(math.ceil(radius_px)) + 1
     outs = []
     for lam in job.planning.lambdas:
         name = cost_map_name(lam)
-        write_float_cog(run.dir.file(name), grid, lambda win, lam=lam: cost_block(read, win, grid.shape, lut, lam, radius_px))
+        price = pricer(run, lam)
+        write_float_cog(run.dir.file(name), grid, lambda win, price=price: cost_block(price, win, grid.shape, finish, halo))
         outs.append(name)
-    return outs, {"lambdas": job.planning.lambdas, "vehicle_radius_px": radius_px}
+    return outs, {"lambdas": job.planning.lambdas, "vehicle_radius_px": radius_px, "mode": job.cost.mode}
 
 
 def settings(run: Run) -> tuple:
-    p = run.job.planning
-    return ([c.cost for c in run.job.class_specs], p.lambdas, p.vehicle_radius_m)
+    job = run.job
+    p = job.planning
+    penalty = job.cost.impassable_penalty if job.cost.mode == "expected" else None
+    return ([c.cost for c in job.class_specs], p.lambdas, p.vehicle_radius_m, job.cost.mode, penalty, job.sampling.blocking)
 
 
 def record(run: Run) -> None:

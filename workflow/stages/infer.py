@@ -22,6 +22,29 @@ from ..run import Run, Stage, grid_tags, section
 TILES = "tiles"
 
 
+def infer_spec(run: Run, samples: int, tile_dir, with_labels: bool) -> infer_mod.InferSpec:
+    """What a tile task of this run needs for `samples` MC passes into tile_dir (the sample stage reruns tiles with it)."""
+    job, grid = run.job, run.grid
+    device = infer_mod.resolve_device(job.model.device)
+    return infer_mod.InferSpec(
+        mosaic=str(run.mosaic),
+        labels=str(run.labels) if run.labels and with_labels else None,
+        checkpoint=str(job.model.checkpoint),
+        class_names=tuple(c.name for c in job.classes),
+        samples=samples,
+        chunk=samples if device == "cuda" else job.inference.chunk,
+        seed=job.seed,
+        device=device,
+        precision=job.model.precision,
+        tile_dir=str(tile_dir),
+        height=grid.height,
+        width=grid.width,
+        preview_px=64,
+        thumb_factor=thumbnail_factor(grid.height, grid.width, infer_mod.MOSAIC_PREVIEW_PX),
+        scale=run.checked.scale,
+    )
+
+
 def run(run: Run) -> tuple[list[str], dict]:
     job, grid = run.job, run.grid
     inf = job.inference
@@ -33,25 +56,8 @@ def run(run: Run) -> tuple[list[str], dict]:
             p.unlink()
     tile_dir.mkdir(parents=True, exist_ok=True)
     stamp.write_text(run.fps["infer"])
-    device = infer_mod.resolve_device(job.model.device)
-    chunk = inf.samples if device == "cuda" else inf.chunk
-    spec = infer_mod.InferSpec(
-        mosaic=str(run.mosaic),
-        labels=str(run.labels) if run.labels else None,
-        checkpoint=str(job.model.checkpoint),
-        class_names=tuple(c.name for c in job.classes),
-        samples=inf.samples,
-        chunk=chunk,
-        seed=job.seed,
-        device=device,
-        precision=job.model.precision,
-        tile_dir=str(tile_dir),
-        height=grid.height,
-        width=grid.width,
-        preview_px=64,
-        thumb_factor=thumbnail_factor(grid.height, grid.width, infer_mod.MOSAIC_PREVIEW_PX),
-        scale=run.checked.scale,
-    )
+    spec = infer_spec(run, inf.samples, tile_dir, with_labels=True)
+    device = spec.device
     done = [t for t in tiles if infer_mod.tile_path(tile_dir, t).exists()]
     todo = [t for t in tiles if not infer_mod.tile_path(tile_dir, t).exists()]
     core_mp = grid.width * grid.height / 1e6

@@ -1,16 +1,37 @@
-"""The sample stage: each candidate path's cost and efficiency under every MC sample (sample s = MC pass s everywhere)."""
+"""The sample stage: each candidate path's cost and efficiency under every MC sample (sample s = MC pass s everywhere).
+
+A route is blocked in a sample by the job's rule (sampling.blocking, riskflow.blocking). With
+sampling.passes S above the inference's T, the tiles the routes cross are rerun with S passes
+(workflow.resample), the first T of them samples.tif's; otherwise samples.tif is the sample.
+"""
 
 from __future__ import annotations
 
-import numpy as np
+import time
 
+import numpy as np
+import rasterio
+from rasterio.windows import Window
+
+from riskflow.blocking import blocked_at, window_margin
 from riskflow.classes import class_costs
 from riskflow.path_samples import efficiency, independent_sample_costs, p_blocked, sample_costs
 from riskflow.risk import cvar
 from riskflow.seeding import numpy_rng
 
 from ..artefacts import PathSamples, labels_at, load_candidates, load_samples, path_matrix, write_samples
+from ..resample import PassWindows, resample
 from ..run import Run, Stage
+
+
+def samples_tif_reader(run: Run, fill: int):
+    """read(window) → (T, h, w) labels of samples.tif, `fill` outside the raster."""
+
+    def read(win: Window) -> np.ndarray:
+        with rasterio.open(run.dir.file("samples.tif")) as ds:
+            return ds.read(window=win, boundless=True, fill_value=fill)
+
+    return read
 
 
 def run(run: Run) -> tuple[list[str], dict]:
@@ -18,22 +39,36 @@ def run(run: Run) -> tuple[list[str], dict]:
     cands = load_candidates(run.dir.path).candidates
     lut = class_costs(job.class_specs)
     W, pixels = path_matrix(grid, cands)
-    if cands:
+    T, S = job.inference.samples, job.sampling.passes or job.inference.samples
+    info = {"paths": len(cands), "pixels": int(pixels.size), "blocking": job.sampling.blocking, "resampled_tiles": 0}
+    if not cands:
+        costs = np.zeros((0, S))
+    elif job.planning.path_sampling == "independent":
         at = labels_at(run.dir.file("samples.tif"), pixels, grid.width)
-        if job.planning.path_sampling == "joint":
-            costs = sample_costs(W, at, lut, grid.pixel_size)
-        else:
-            rng = numpy_rng(job.seed, "sample", "independent")
-            costs = independent_sample_costs(W, at, lut, grid.pixel_size, job.planning.independent_samples, rng)
+        rng = numpy_rng(job.seed, "sample", "independent")
+        costs = independent_sample_costs(W, at, lut, grid.pixel_size, job.planning.independent_samples, rng)
+        info["blocking"] = "any_pixel (independent pixels)"
     else:
-        costs = np.zeros((0, job.inference.samples))
+        radius_px = job.planning.vehicle_radius_m / grid.pixel_size
+        fill = int(np.argmin(lut))  # the cheapest class: outside the raster is no obstacle
+        read = samples_tif_reader(run, fill)
+        if S > T:
+            t0 = time.perf_counter()
+            margin = window_margin(radius_px) if job.sampling.blocking == "footprint" else 0
+            folder, tiles, computed = resample(run, pixels, S, margin)
+            read = PassWindows(folder, tiles, S, fill).read
+            info.update(resampled_tiles=len(tiles), resample_seconds=round(time.perf_counter() - t0, 2), tiles_computed=computed)
+        labels, blocked = blocked_at(read, pixels, grid.shape, lut, radius_px, job.sampling.blocking, block=job.inference.tile)
+        costs = sample_costs(W, labels, lut, grid.pixel_size, blocked)
     out = write_samples(run.dir.path, PathSamples(costs, efficiency(costs), p_blocked(costs) if len(cands) else np.zeros(0)))
-    return [out], {"paths": len(cands), "samples": int(costs.shape[1]), "pixels": int(pixels.size)}
+    return [out], {**info, "samples": int(costs.shape[1])}
 
 
 def settings(run: Run) -> tuple:
-    p = run.job.planning
-    return (p.path_sampling, p.independent_samples, run.job.seed)
+    job = run.job
+    p = job.planning
+    return (p.path_sampling, p.independent_samples, job.seed, job.sampling.blocking, job.sampling.passes, p.vehicle_radius_m,
+            [c.cost for c in job.class_specs])
 
 
 def record(run: Run) -> None:
