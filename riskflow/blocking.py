@@ -49,7 +49,7 @@ def window_margin(radius_px: float) -> int:
 
 def impassable(labels: np.ndarray, class_cost_lut: np.ndarray) -> np.ndarray:
     """Cells whose label is an impassable class (cost +inf, nodata included)."""
-    return ~np.isfinite(np.asarray(class_cost_lut, dtype=np.float64)[labels])
+    return (~np.isfinite(np.asarray(class_cost_lut, dtype=np.float64)))[labels]  # a bool table: 8× less memory traffic
 
 
 def footprint_obstacles(labels: np.ndarray, class_cost_lut: np.ndarray, radius_px: float) -> np.ndarray:
