@@ -97,3 +97,32 @@ def test_a_synth_job_writes_its_scene_before_the_mosaic_is_checked(tmp_path):
     stages = json.loads((tmp_path / "out/manifest.json").read_text())["stages"]
     assert list(stages)[:2] == ["synth", "infer"] and "evaluate" in stages  # the scene's labels are its ground truth
     assert (tmp_path / "out/scene/shift_mask.tif").exists()
+
+
+def test_assign_stage_breaks_ties_at_cvar_zero_by_the_mean(run):
+    from riskflow.assignment import Assignment, total_efficiency
+
+    r, _, _ = run
+    cost.run(r)
+    plan.run(r)
+    cands = load_candidates(r.dir.path).candidates
+    n = len(cands)
+    E = np.random.default_rng(2).random((n, 8)) + 0.1
+    E[0] += 2.0  # candidate 0 is best on average
+    E[:, 0] = 0.0  # every route blocked in sample 0: at α = 0.1 (0.8 samples) every assignment has CVaR 0
+    write_samples(r.dir.path, PathSamples(np.where(E > 0, 1000 / np.maximum(E, 1e-12), np.inf), E, (E == 0).mean(1)))
+    assign.run(r)
+    a = {x.alpha: x for x in load_assignment(r.dir.path).alphas}
+    assert a[0.1].cvar == 0.0 and a[1.0].cvar > 0
+    assert a[0.1].mean == pytest.approx(a[1.0].mean)  # the tie goes to the best mean: α = 1's assignment
+    assert a[0.1].tie_break["all_at_zero"] and a[1.0].tie_break is None
+    # a solver pick that is tied at 0 but worse on average is replaced, and the record says so
+    dem = np.zeros(n, dtype=np.int64)
+    veh = np.array([["v1", "v2"].index(c.vehicle) for c in cands])
+    worst = tuple(int(np.argmin(np.where(veh == v, E.mean(1), np.inf))) for v in range(2))
+    f = total_efficiency(E, dem, worst, 1)
+    picked = Assignment(worst, 0.0, 0.0, float("nan"), float(f.mean()), f, "sga", 0.1)
+    best = tuple(int(np.argmax(np.where(veh == v, E.mean(1), -np.inf))) for v in range(2))
+    out = assign.tie_broken(E, dem, 1, 0.1, picked, [worst, best], cands)
+    assert out.tie_break == {"tied": 2, "all_at_zero": True, "by": "mean", "solver_pick": [cands[k].id for k in worst]}
+    assert sorted(s["path"] for s in out.assignment) == sorted(cands[k].id for k in best) and out.solver == "sga+tie-break"

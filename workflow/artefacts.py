@@ -170,6 +170,7 @@ class AlphaAssignment:
     mean: float
     assignment: list[dict]  # {vehicle, demand, path, lambdas}
     f_samples: list[float]
+    tie_break: dict | None = None  # {tied, by, solver_pick} when other assignments reached the same CVaR_α
 
 
 @dataclass(frozen=True)
