@@ -46,10 +46,16 @@ def summary_markdown(summary: Mapping) -> str:
         mosaic: str (optional)                      input mosaic path
         grid: {nominal: bool, crs: str, width: int, height: int, pixel_size_m: float}
         samples: int                                MC passes T
+        sampling: {blocking: str, samples: int, vehicle_radius_m: float, cost_mode: str, resampled_tiles: int} (optional)
+        warnings: list[str] (optional)              e.g. α·S < 5 (riskflow.caveats.tail_warnings)
+        no_route: [{vehicle, demand, lambdas, cause}] (optional)   pairs without any route
+        blocking_score: {auroc_p_blocked, truth_blocked, truth_passable, ...} | None   (evaluation)
+        truth_share: {alpha: share of the best possible on ground truth} | None
         lambdas: list[float]
         stages: [{name: str, seconds: float}]       what ran and how long
         alphas: [{alpha: float, cvar: float, mean: float,
                   truth: float | None,              f(S) of this assignment on ground truth
+                  tie_break: None | {tied, all_at_zero, by, solver_pick},
                   assignment: [{vehicle: str, demand: str, path: str, lambdas: list[float],
                                 p_blocked: float}]}]  P(blocked) over the MC samples, 0–1
         demands: list[str] (optional)               to list demands no vehicle serves
@@ -69,6 +75,15 @@ def summary_markdown(summary: Mapping) -> str:
     if summary.get("mosaic"):
         out.append(f"- Mosaic: `{summary['mosaic']}`")
     out.append(f"- MC-dropout samples T = {summary['samples']}; λ = {format_lambdas(summary['lambdas'])}")
+    sampling = summary.get("sampling")
+    if sampling:
+        rule = {"footprint": f"footprint (a sample blocks a route only where the vehicle of radius {_num(sampling['vehicle_radius_m'])} m "
+                "cannot pass: impassable regions smaller than its footprint are dropped, the rest inflated by its radius)",
+                "any_pixel": "any_pixel (a sample blocks a route at any impassable cell)"}.get(sampling["blocking"], sampling["blocking"])
+        extra = f", {sampling['resampled_tiles']} tiles rerun for them" if sampling.get("resampled_tiles") else ""
+        out.append(f"- Efficiency samples S = {sampling['samples']}{extra}; blocking rule {rule}; cost mode {sampling['cost_mode']}")
+    for w in summary.get("warnings") or []:
+        out += ["", f"> **Warning:** {w}"]
     stages = summary.get("stages") or []
     if stages:
         total = sum(float(s["seconds"]) for s in stages)
@@ -86,9 +101,20 @@ def summary_markdown(summary: Mapping) -> str:
         for r in a["assignment"]:
             out.append(f"| {_cell(r['vehicle'])} | {_cell(r['demand'])} | {_cell(r['path'])} | "
                        f"{format_lambdas(r['lambdas'])} | {_pct(r.get('p_blocked'))} |")
+        tb = a.get("tie_break")
+        if tb:
+            why = ("every assignment has CVaR 0 here" if tb.get("all_at_zero") else f"{tb['tied']} assignments compared tie")
+            by = {"mean": "the highest mean f", "p_blocked": "equal means, then the lowest P(blocked)",
+                  "order": "equal means and P(blocked): the solver's pick", "cvar": "the highest mean f (the solver's own pick)"}
+            out += ["", f"Tie: {why}; chosen by {by.get(tb['by'], tb['by'])} among the solver's answers for every α."]
         unserved = [d for d in demands if d not in {r["demand"] for r in a["assignment"]}]
         if unserved:
             out += ["", f"**Not served at this α:** {', '.join(unserved)}"]
+        out.append("")
+    no_route = summary.get("no_route") or []
+    if no_route:
+        out += ["## Pairs without any route", "", "| vehicle | demand | λ | cause |", "|---|---|---|---|"]
+        out += [f"| {_cell(r['vehicle'])} | {_cell(r['demand'])} | {format_lambdas(r['lambdas'])} | {_cell(r['cause'])} |" for r in no_route]
         out.append("")
     truth = summary.get("truth")
     if truth:
@@ -99,10 +125,17 @@ def summary_markdown(summary: Mapping) -> str:
             out += ["", "Surprise = ground-truth cost − predicted cost along a path (m·cost; lower is better).", "",
                     "| λ | median surprise | paths | blocked in truth |", "|---|---|---|---|"]
             out += [f"| {_num(r['lam'])} | {_num(r['median'])} | {int(r['paths'])} | {int(r['blocked'])} |" for r in rows]
+        score = summary.get("blocking_score")
+        if score:
+            out.append(f"- P(blocked) against the truth: AUROC {_num(score['auroc_p_blocked'], 3)} over "
+                       f"{score['truth_blocked']} truth-blocked and {score['truth_passable']} truth-passable candidates "
+                       "(0.5 = says nothing, 1 = separates them)")
         with_truth = [a for a in summary["alphas"] if a.get("truth") is not None]
         if with_truth:
-            out += ["", "| α | f on ground truth | predicted CVaR | predicted mean |", "|---|---|---|---|"]
-            out += [f"| {_num(a['alpha'])} | {_num(a['truth'])} | {_num(a['cvar'])} | {_num(a['mean'])} |" for a in with_truth]
+            share = summary.get("truth_share") or {}
+            out += ["", "| α | f on ground truth | share of the best possible | predicted CVaR | predicted mean |", "|---|---|---|---|---|"]
+            out += [f"| {_num(a['alpha'])} | {_num(a['truth'])} | {_pct(share.get(a['alpha']))} | {_num(a['cvar'])} | {_num(a['mean'])} |"
+                    for a in with_truth]
         out.append("")
     figures = summary.get("figures") or []
     if figures:

@@ -193,7 +193,13 @@ SUMMARY = {
               "surprise": [{"lam": 10.0, "median": 35.25, "paths": 6, "blocked": 1},
                            {"lam": 50.0, "median": 8.125, "paths": 6, "blocked": 0}]},
     "figures": [{"file": "figures/paths.png", "caption": "Candidate paths over the mosaic"}],
+    "sampling": {"blocking": "footprint", "samples": 20, "vehicle_radius_m": 1.0, "cost_mode": "variance", "resampled_tiles": 0},
+    "warnings": ["α = 0.1 with 20 samples: CVaR_α is the worst 2 samples (α·S = 2 < 5)"],
+    "no_route": [{"vehicle": "v3", "demand": "d2", "lambdas": [10.0, 50.0], "cause": "v3 is cut off by predicted-impassable ground"}],
+    "blocking_score": {"auroc_p_blocked": 0.8125, "truth_blocked": 1, "truth_passable": 11},
+    "truth_share": {0.1: 1.0, 1.0: 0.7252},
 }
+SUMMARY["alphas"][0]["tie_break"] = {"tied": 3, "all_at_zero": True, "by": "mean", "solver_pick": ["v1-d1-l10"]}
 
 
 def test_summary_markdown_reports_the_numbers():
@@ -208,7 +214,12 @@ def test_summary_markdown_reports_the_numbers():
     assert "**Not served at this α:** d2" in md and "**Not served at this α:** d1" in md
     assert "mIoU 0.741" in md and "(ECE) 0.0312" in md
     assert "| 10 | 35.25 | 6 | 1 |" in md and "| 50 | 8.125 | 6 | 0 |" in md
-    assert "| 1 | 1.77 | 2.9 | 2.9 |" in md
+    assert "| 1 | 1.77 | 72.5% | 2.9 | 2.9 |" in md and "| 0.1 | 2.441 | 100.0% |" in md
+    assert "Efficiency samples S = 20; blocking rule footprint (a sample blocks a route only where the vehicle of radius 1 m" in md
+    assert "> **Warning:** α = 0.1 with 20 samples: CVaR_α is the worst 2 samples" in md
+    assert "Tie: every assignment has CVaR 0 here; chosen by the highest mean f" in md
+    assert "## Pairs without any route" in md and "| v3 | d2 | 10, 50 | v3 is cut off by predicted-impassable ground |" in md
+    assert "AUROC 0.812 over 1 truth-blocked and 11 truth-passable candidates" in md
     assert "- [Candidate paths over the mosaic](figures/paths.png)" in md
 
 
@@ -221,3 +232,20 @@ def test_summary_markdown_without_truth_or_nominal_grid():
     md = summary.summary_markdown(s)
     assert "NOMINAL" not in md and "ground truth" not in md.lower()
     assert "CVaR 2.9, mean f 2.9" in md
+
+
+def test_caveats_say_thin_tails_and_why_pairs_got_no_route():
+    from riskflow.caveats import no_route_causes, tail_warnings
+
+    w = tail_warnings([0.01, 0.1, 0.5], 20)
+    assert len(w) == 2 and "the single worst sample" in w[0] and "at least 500" in w[0] and "the worst 2 samples" in w[1]
+    assert tail_warnings([0.05], 200) == []
+    unreachable = [{"vehicle": "v3", "demand": d, "lambda": lam} for d in ("d1", "d2") for lam in (0.0, 50.0)]
+    unreachable += [{"vehicle": "v1", "demand": "d2", "lambda": 50.0}]  # found at λ = 0: not a pair without route
+    found = [{"vehicle": v, "demand": d} for v in ("v1", "v2") for d in ("d1", "d2")]
+    rows = no_route_causes(unreachable, found, ["v1", "v2", "v3"], ["d1", "d2"], {"v3": {"moved_m": 1.5}}, {"v3": "water"})
+    assert [(r["vehicle"], r["demand"], r["lambdas"]) for r in rows] == [("v3", "d1", [0.0, 50.0]), ("v3", "d2", [0.0, 50.0])]
+    assert rows[0]["cause"].startswith("v3 is cut off") and "v3 stood on predicted-impassable ground (water), snapped 1.5 m" in rows[0]["cause"]
+    cut_d = no_route_causes([{"vehicle": v, "demand": "d2", "lambda": 0.0} for v in ("v1", "v2")],
+                            [{"vehicle": "v1", "demand": "d1"}, {"vehicle": "v2", "demand": "d1"}], ["v1", "v2"], ["d1", "d2"])
+    assert [r["cause"] for r in cut_d] == ["d2 is cut off by predicted-impassable ground (no vehicle reaches it)"] * 2

@@ -206,11 +206,13 @@ def load_assignment(run_dir: Path) -> Assignments:
 
 @dataclass(frozen=True)
 class Evaluation:
-    """Scores against ground truth: segmentation, per path (surprise) and per α assignment."""
+    """Scores against ground truth: segmentation, per path (surprise), per α assignment (truth share of the best
+    possible), and whether P(blocked) predicts the ground."""
 
     segmentation: dict
     paths: list[dict]
     assignment: list[dict]
+    blocking: dict | None = None  # AUROC of P(blocked) for truth-blocked against truth-passable candidates
 
 
 def write_evaluation(run_dir: Path, e: Evaluation) -> str:

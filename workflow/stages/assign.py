@@ -12,6 +12,7 @@ from dataclasses import asdict
 import numpy as np
 
 from riskflow.assignment import gamma_auto, sweep, total_efficiency
+from riskflow.caveats import tail_warnings
 from riskflow.risk import value_at_risk
 from riskflow.tie_breaking import break_ties
 
@@ -31,6 +32,10 @@ def run(run: Run) -> tuple[list[str], dict]:
     veh = np.array([vehicles.index(c.vehicle) for c in cands], dtype=np.int64)
     dem = np.array([demands.index(c.demand) for c in cands], dtype=np.int64)
     gamma = gamma_auto(E, dem, len(demands)) if a.gamma == "auto" else a.gamma
+    for w in tail_warnings(a.alphas, E.shape[1]) if cands else []:
+        run.progress.event(event="warning", stage="assign", message=w)
+        run.progress.say(f"warning: {w}")
+        run.rec.log("assign", "warning", w)
     # α = 1 as well: the best mean, which wins any tie at CVaR 0 (where every assignment ties)
     solved = sweep(E, veh, dem, len(vehicles), len(demands), sorted({*a.alphas, 1.0}), a.delta, gamma, rounds=a.rounds, solver=a.solver)
     pool = [solved[float(alpha)].selected for alpha in sorted({*a.alphas, 1.0})]

@@ -9,9 +9,20 @@ import rasterio
 
 from riskflow.checkpoint import load_checkpoint
 from riskflow.classes import class_costs
-from riskflow.evaluation import Scores, path_label_costs, surprise
+from riskflow.assignment import sweep
+from riskflow.evaluation import Scores, auroc, path_label_costs, surprise
 
-from ..artefacts import Evaluation, blocks, labels_at, load_assignment, load_candidates, load_evaluation, path_matrix, write_evaluation
+from ..artefacts import (
+    Evaluation,
+    blocks,
+    labels_at,
+    load_assignment,
+    load_candidates,
+    load_evaluation,
+    load_samples,
+    path_matrix,
+    write_evaluation,
+)
 from ..run import Run, Stage
 
 
@@ -62,14 +73,45 @@ def evaluate(run: Run) -> Evaluation:
             )
     demands = list(job.points.demands)
     ids = {c.id: i for i, c in enumerate(cands)}
+    best = best_possible(run, cands, truth_eff)
     per_alpha = []
     for r in load_assignment(run.dir.path).alphas:
-        best = np.zeros(len(demands))
+        got = np.zeros(len(demands))
         for s in r.assignment:
             j = demands.index(s["demand"])
-            best[j] = max(best[j], truth_eff[ids[s["path"]]])
-        per_alpha.append({"alpha": r.alpha, "truth_total_efficiency": float(best.sum()), "predicted_cvar": r.cvar, "predicted_mean": r.mean})
-    return Evaluation(seg, paths, per_alpha)
+            got[j] = max(got[j], truth_eff[ids[s["path"]]])
+        per_alpha.append({
+            "alpha": r.alpha, "truth_total_efficiency": float(got.sum()), "best_possible": best,
+            "truth_share": float(got.sum() / best) if best > 0 else None, "demands_unserved_in_truth": int((got == 0).sum()),
+            "predicted_cvar": r.cvar, "predicted_mean": r.mean, "tied_at_cvar_zero": r.cvar == 0,
+            "tie_break": r.tie_break,
+        })
+    return Evaluation(seg, paths, per_alpha, blocking_score(run, paths))
+
+
+def best_possible(run: Run, cands, truth_eff: np.ndarray) -> float:
+    """The best ground-truth total efficiency any feasible choice of the candidates reaches (exact solver)."""
+    if not cands:
+        return 0.0
+    vehicles, demands = list(run.job.points.vehicles), list(run.job.points.demands)
+    veh = np.array([vehicles.index(c.vehicle) for c in cands], dtype=np.int64)
+    dem = np.array([demands.index(c.demand) for c in cands], dtype=np.int64)
+    res = sweep(truth_eff[:, None], veh, dem, len(vehicles), len(demands), [1.0], rounds=run.job.assignment.rounds, solver="exact")
+    return float(res[1.0].mean)
+
+
+def blocking_score(run: Run, paths: list[dict]) -> dict:
+    """Does P(blocked) predict the ground? Its AUROC for truth-blocked against truth-passable candidates."""
+    samples = load_samples(run.dir.path)
+    pb = samples.p_blocked
+    bad = np.array([p["crosses_impassable"] for p in paths], dtype=bool)
+    return {
+        "rule": run.job.sampling.blocking, "samples": int(samples.efficiency.shape[1]),
+        "auroc_p_blocked": auroc(pb, bad) if len(paths) else float("nan"),
+        "truth_blocked": int(bad.sum()), "truth_passable": int((~bad).sum()),
+        "mean_p_blocked_truth_blocked": float(pb[bad].mean()) if bad.any() else None,
+        "mean_p_blocked_truth_passable": float(pb[~bad].mean()) if (~bad).any() else None,
+    }
 
 
 def run(run: Run) -> tuple[list[str], dict]:

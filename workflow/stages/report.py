@@ -10,8 +10,11 @@ import math
 from pathlib import Path
 
 import numpy as np
+import rasterio
+from rasterio.windows import Window
 
 from riskflow.figures import fig_class_xent, fig_demand_efficiency, fig_paths, fig_surprise, fig_total_efficiency, fig_variance, save_figure
+from riskflow.caveats import no_route_causes, tail_warnings
 from riskflow.risk import cvar
 from riskflow.summary import summary_markdown
 
@@ -56,6 +59,18 @@ def path_stats(run: Run, plan: Candidates, s: PathSamples, assignment: Assignmen
             }
         )
     return rows
+
+
+def snapped_classes(run: Run, plan: Candidates) -> dict[str, str]:
+    """The predicted class each snapped point stood on before it was moved."""
+    names = [c.name for c in run.job.class_specs]
+    out = {}
+    with rasterio.open(run.dir.file("label.tif")) as ds:
+        for name, s in plan.snapped.items():
+            r, c = s["from"]
+            v = int(ds.read(1, window=Window(c, r, 1, 1), boundless=True, fill_value=255)[0, 0])
+            out[name] = names[v] if v < len(names) else "nodata"
+    return out
 
 
 def map_inputs(run: Run, plan: Candidates, assignment: Assignments):
@@ -132,6 +147,8 @@ def write_report(run: Run) -> list[str]:
             ],
         }
     pb = {p["id"]: p["p_blocked"] for p in stats}
+    sample_info = run.dir.manifest["stages"].get("sample", {})
+    n_samples = int(s.efficiency.shape[1]) if s.efficiency.ndim == 2 and s.efficiency.shape[1] else sample_info.get("samples")
     summary = {
         "name": job.name,
         "mosaic": str(run.mosaic),
@@ -143,12 +160,18 @@ def write_report(run: Run) -> list[str]:
             "pixel_size_m": run.grid.pixel_size,
         },
         "samples": job.inference.samples,
+        "sampling": {
+            "blocking": sample_info.get("blocking", job.sampling.blocking), "samples": n_samples,
+            "vehicle_radius_m": job.planning.vehicle_radius_m, "cost_mode": job.cost.mode,
+            "resampled_tiles": sample_info.get("resampled_tiles", 0),
+        },
+        "warnings": tail_warnings(job.assignment.alphas, n_samples) if n_samples else [],
         "lambdas": job.planning.lambdas,
         "stages": [{"name": k, "seconds": v["seconds"]} for k, v in run.dir.manifest["stages"].items()],
         "demands": list(job.points.demands),
         "alphas": [
             {
-                "alpha": r.alpha, "cvar": r.cvar, "mean": r.mean, "tau": r.tau, "solver": r.solver,
+                "alpha": r.alpha, "cvar": r.cvar, "mean": r.mean, "tau": r.tau, "solver": r.solver, "tie_break": r.tie_break,
                 "truth": truth_by_alpha.get(r.alpha) if truth_by_alpha else None,
                 "assignment": [{**a, "p_blocked": pb[a["path"]]} for a in r.assignment],
             }
@@ -156,8 +179,12 @@ def write_report(run: Run) -> list[str]:
         ],
         "paths": stats,
         "unreachable": plan.unreachable,
+        "no_route": no_route_causes(plan.unreachable, [{"vehicle": c.vehicle, "demand": c.demand} for c in plan.candidates],
+                                    list(job.points.vehicles), list(job.points.demands), plan.snapped, snapped_classes(run, plan)),
         "truth": truth_summary,
         "evaluation": evaluation.segmentation if evaluation else None,
+        "blocking_score": evaluation.blocking if evaluation else None,
+        "truth_share": {r["alpha"]: r.get("truth_share") for r in evaluation.assignment} if evaluation else None,
         "figures": figures,
     }
     write_json(run.dir.file("summary.json"), summary)
