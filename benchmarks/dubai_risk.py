@@ -109,11 +109,12 @@ def perceive(s, im, T: int, S: int, cache: Path | None) -> dict:
     The S passes are the shipped mc_dropout's (same seed: the first T are the inference's); cached on disk by
     (tile, image, T, S, model) when `cache` is given, so other settings rerun only planning and assignment.
     """
-    key = f"{Path(im.name).stem}_T{T}_S{S}_{hash_model(s)}"
-    path = cache / f"tile{s.tile}_{key}.npz" if cache else None
-    if path and path.exists():
-        with np.load(path) as z:
-            return {k: z[k] for k in z.files}
+    stem, model = f"tile{s.tile}_{Path(im.name).stem}_T{T}", hash_model(s)
+    path = cache / f"{stem}_S{S}_{model}.npz" if cache else None
+    for have in sorted(cache.glob(f"{stem}_S*_{model}.npz")) if cache else []:
+        if int(have.stem.split("_S")[-1].split("_")[0]) >= S:  # more passes than asked: their first S are the same
+            with np.load(have) as z:
+                return {**{k: z[k] for k in z.files}, "samples": z["samples"][:S]}
     image, _ = im.read(0, 0, *im.shape)
     seed = derive_seed(s.seed, "dubai_risk", im.name)
     t0 = time.perf_counter()

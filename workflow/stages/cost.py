@@ -16,7 +16,7 @@ import numpy as np
 import rasterio
 from rasterio.windows import Window
 
-from riskflow.blocking import footprint_cost, window_margin
+from riskflow.blocking import footprint_area, footprint_cost, window_margin
 from riskflow.classes import class_costs
 from riskflow.cost import cost_block, expected_cost, impassable_probability, inflate_obstacles, risk_cost, sample_frequencies
 
@@ -65,10 +65,16 @@ def run(run: Run) -> tuple[list[str], dict]:
 
 
 def settings(run: Run) -> tuple:
+    """The map's settings; those added since a job without them enter only off their neutral value,
+    so run folders whose maps would not change keep their fingerprints."""
     job = run.job
     p = job.planning
-    penalty = job.cost.impassable_penalty if job.cost.mode == "expected" else None
-    return ([c.cost for c in job.class_specs], p.lambdas, p.vehicle_radius_m, job.cost.mode, penalty, job.sampling.blocking)
+    out = ([c.cost for c in job.class_specs], p.lambdas, p.vehicle_radius_m)
+    if job.cost.mode != "variance":
+        out += (job.cost.mode, job.cost.impassable_penalty if job.cost.mode == "expected" else None)
+    if job.sampling.blocking == "footprint" and footprint_area(p.vehicle_radius_m / run.grid.pixel_size) > 1:
+        out += ("footprint specks dropped",)
+    return out
 
 
 def record(run: Run) -> None:

@@ -65,10 +65,16 @@ def run(run: Run) -> tuple[list[str], dict]:
 
 
 def settings(run: Run) -> tuple:
+    """The sampling settings; blocking and passes enter only off their neutral value (any_pixel or a zero
+    radius; S = T), so run folders whose samples would not change keep their fingerprints."""
     job = run.job
     p = job.planning
-    return (p.path_sampling, p.independent_samples, job.seed, job.sampling.blocking, job.sampling.passes, p.vehicle_radius_m,
-            [c.cost for c in job.class_specs])
+    out = (p.path_sampling, p.independent_samples, job.seed)
+    if job.sampling.blocking == "footprint" and p.vehicle_radius_m > 0 and p.path_sampling == "joint":
+        out += ("footprint",)
+    if (job.sampling.passes or job.inference.samples) > job.inference.samples:
+        out += (job.sampling.passes,)
+    return out
 
 
 def record(run: Run) -> None:
