@@ -114,7 +114,7 @@ def perceive(s, im, T: int, S: int, cache: Path | None) -> dict:
     for have in sorted(cache.glob(f"{stem}_S*_{model}.npz")) if cache else []:
         if int(have.stem.split("_S")[-1].split("_")[0]) >= S:  # more passes than asked: their first S are the same
             with np.load(have) as z:
-                return {**{k: z[k] for k in z.files}, "samples": z["samples"][:S]}
+                return {**{k: z[k] for k in z.files}, "samples": z["samples"][:S], "cached": np.array(True)}
     image, _ = im.read(0, 0, *im.shape)
     seed = derive_seed(s.seed, "dubai_risk", im.name)
     t0 = time.perf_counter()
@@ -338,7 +338,8 @@ def main() -> None:
             crossed |= t
         tiles[0] += len(crossed)
         tiles[1] += -(-im.shape[0] // TILE_PX) * -(-im.shape[1] // TILE_PX)
-        print(f"{im.name}: {im.shape[0]}×{im.shape[1]}, T = {T} passes {times[-1][0]:.1f} s, S = {S} passes {times[-1][1]:.1f} s, "
+        made = " (cached: times of the run that made it)" if "cached" in stats else ""
+        print(f"{im.name}: {im.shape[0]}×{im.shape[1]}{made}, T = {T} passes {times[-1][0]:.1f} s, S passes {times[-1][1]:.1f} s, "
               f"blocking masks {t3 - t2:.1f} s, labels of {float(stats['mismatch']):.1e} of the first T differ, routes cross {len(crossed)} of its {TILE_PX}² tiles", flush=True)
     seconds = time.perf_counter() - t_all
     tT, tS, tB = np.sum(times, axis=0)
