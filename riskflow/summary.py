@@ -82,13 +82,13 @@ def summary_markdown(summary: Mapping) -> str:
                 "any_pixel": "any_pixel (a sample blocks a route at any impassable cell)"}.get(sampling["blocking"], sampling["blocking"])
         extra = f", {sampling['resampled_tiles']} tiles rerun for them" if sampling.get("resampled_tiles") else ""
         out.append(f"- Efficiency samples S = {sampling['samples']}{extra}; blocking rule {rule}; cost mode {sampling['cost_mode']}")
-    for w in summary.get("warnings") or []:
-        out += ["", f"> **Warning:** {w}"]
     stages = summary.get("stages") or []
     if stages:
         total = sum(float(s["seconds"]) for s in stages)
         out.append("- Ran: " + ", ".join(f"{s['name']} {_duration(s['seconds'])}" for s in stages)
                    + f" — total {_duration(total)}")
+    for w in summary.get("warnings") or []:
+        out += ["", f"> **Warning:** {w}"]
     out += ["", "## Assignments", "",
             "Efficiency e = 1000 / cost (per cost-weighted km); f = Σ over demands of the best assigned path's e. "
             "CVaR_α is the mean of f over the worst α share of the MC samples: small α = plan for the bad case.", ""]
@@ -127,6 +127,7 @@ def summary_markdown(summary: Mapping) -> str:
             out += [f"| {_num(r['lam'])} | {_num(r['median'])} | {int(r['paths'])} | {int(r['blocked'])} |" for r in rows]
         score = summary.get("blocking_score")
         if score:
+            out.append("")
             out.append(f"- P(blocked) against the truth: AUROC {_num(score['auroc_p_blocked'], 3)} over "
                        f"{score['truth_blocked']} truth-blocked and {score['truth_passable']} truth-passable candidates "
                        "(0.5 = says nothing, 1 = separates them)")
