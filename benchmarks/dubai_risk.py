@@ -31,7 +31,7 @@ from dubai_common import DATA, FIGURES, setup
 from scipy import ndimage as ndi
 
 from riskflow.assignment import gamma_auto, sweep, total_efficiency
-from riskflow.blocking import footprint_cost, obstacles
+from riskflow.blocking import footprint_cost, obstacles, probability_obstacles, sample_levels
 from riskflow.classes import NODATA_LABEL
 from riskflow.cost import expected_cost, impassable_probability, inflate_obstacles, risk_cost, sample_frequencies
 from riskflow.evaluation import auroc, path_label_costs, surprise, truth_shares
@@ -286,6 +286,8 @@ def main() -> None:
     ap.add_argument("--tile", type=int, default=6, help="5 validates (choose here), 6 tests (report)")
     ap.add_argument("--scenarios", type=int, default=3, help="scenarios (3 vehicles, 2 demands) per image")
     ap.add_argument("--modes", nargs="+", default=list(MODES), choices=MODES)
+    ap.add_argument("--rules", nargs="+", default=["any_pixel", "footprint", "independent", "probability"],
+                    choices=["any_pixel", "footprint", "independent", "probability"], help="per-sample blocking rules compared")
     ap.add_argument("--lambdas", type=float, nargs="+", default=[0, 50, 200, 1000], help="λ of cost mode variance")
     ap.add_argument("--p-lambdas", type=float, nargs="+", default=[0, 2, 5, 20], help="λ of the p_impassable modes")
     ap.add_argument("--e-lambdas", type=float, nargs="+", default=[0, 200, 1000], help="λ of cost mode expected")
@@ -310,7 +312,9 @@ def main() -> None:
     lambdas = {"variance": args.lambdas, "p_impassable": args.p_lambdas, "p_impassable_votes": args.p_lambdas,
                "expected": args.e_lambdas}
     lambdas = {m: sorted({0.0, *map(float, lambdas[m])}) for m in args.modes}
-    configs = [("any_pixel", T), ("footprint", T), ("any_pixel", S), ("footprint", S), ("independent", S)]
+    all_configs = {"any_pixel": [("any_pixel", T), ("any_pixel", S)], "footprint": [("footprint", T), ("footprint", S)],
+                   "independent": [("independent", S)], "probability": [("probability", S)]}
+    configs = [c for rule in args.rules for c in all_configs[rule]]
     radius_px = args.radius_m / s.pixel_size
     images = s.images[: args.images]
     cands, assigned, missing, fig9, times, tiles = [], [], [], [], [], [0, 0]
@@ -319,7 +323,10 @@ def main() -> None:
         _, truth = im.read(0, 0, *im.shape)
         stats = perceive(s, im, T, S, args.cache)
         t2 = time.perf_counter()
-        obst = {rule: obstacles(stats["samples"], s.lut, radius_px, rule) for rule in ("any_pixel", "footprint")}
+        obst = {rule: obstacles(stats["samples"], s.lut, radius_px, rule) for rule in ("any_pixel", "footprint") if rule in args.rules}
+        if "probability" in args.rules:
+            levels = sample_levels(S, numpy_rng(s.seed, "dubai_risk", "levels", im.name))
+            obst["probability"] = probability_obstacles(impassable_probability(stats["probs"], s.lut), levels, radius_px)
         t3 = time.perf_counter()
         times.append((*stats["seconds"], t3 - t2))
         maps = cost_maps(s, stats, T, lambdas, args.penalty, radius_px, args.plan)

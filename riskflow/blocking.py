@@ -61,13 +61,33 @@ def footprint_obstacles(labels: np.ndarray, class_cost_lut: np.ndarray, radius_p
     labels = np.asarray(labels)
     if labels.ndim != 3:
         raise ValueError(f"labels must be (S, H, W), got shape {labels.shape}")
+    return footprint_mask(impassable(labels, class_cost_lut), radius_px)
+
+
+def footprint_mask(blocked: np.ndarray, radius_px: float) -> np.ndarray:
+    """The footprint rule on per-sample masks (S, H, W) bool, in place: specks dropped, the rest inflated by r."""
     if radius_px < 0:
         raise ValueError(f"radius_px must be >= 0, got {radius_px}")
-    out = impassable(labels, class_cost_lut)
-    for k in range(out.shape[0]):
-        out[k] &= ~specks(out[k], radius_px)
-        out[k] = inflate_mask(out[k], radius_px)
-    return out
+    for k in range(blocked.shape[0]):
+        blocked[k] &= ~specks(blocked[k], radius_px)
+        blocked[k] = inflate_mask(blocked[k], radius_px)
+    return blocked
+
+
+def sample_levels(samples: int, rng: np.random.Generator) -> np.ndarray:
+    """(S,) levels u_s: the stratified quantiles (k + ½)/S in an order drawn from rng (one per sample)."""
+    return (rng.permutation(samples) + 0.5) / samples
+
+
+def probability_obstacles(p_impassable: np.ndarray, levels: np.ndarray, radius_px: float) -> np.ndarray:
+    """(S, H, W) bool: sample s blocks where the mean impassable probability exceeds its level u_s, by the footprint rule.
+
+    One level per sample, shared by every cell: a region whose impassable probability is p blocks
+    the share p of the samples, as one region (a channel the network gives 30% water cuts the road
+    in 30% of the samples), where one MC pass's argmax almost never flips on a confident error.
+    """
+    p = np.nan_to_num(np.asarray(p_impassable, dtype=np.float32), nan=1.0)  # nodata is impassable
+    return footprint_mask(p[None] > np.asarray(levels, np.float32)[:, None, None], radius_px)
 
 
 def specks(blocked: np.ndarray, radius_px: float) -> np.ndarray:
