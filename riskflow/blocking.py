@@ -12,6 +12,10 @@ The rules (job key ``sampling.blocking``):
   cost stage inflates the predicted map (riskflow.cost.inflate_mask: centre distance
   ≤ r + 0.5). So a wall across the road still blocks (it is long, whatever its width),
   and so does a gap narrower than the vehicle. With r = 0 it is ``any_pixel``.
+- ``probability``: sample s blocks where the mean impassable probability p_imp exceeds the
+  sample's level u_s (stratified, one per sample, shared by every cell), by the footprint rule:
+  a region the network gives probability p of water blocks the share p of the samples, where
+  an MC pass's argmax almost never flips on the confident errors that block routes.
 
 Both see a window of the raster; :func:`window_margin` is the halo around a route's
 cells that makes the answer there the same as on the whole raster.
@@ -29,8 +33,8 @@ from rasterio.windows import Window
 
 from riskflow.cost import inflate_mask
 
-Blocking = Literal["any_pixel", "footprint"]
-RULES: tuple[str, ...] = ("any_pixel", "footprint")
+Blocking = Literal["any_pixel", "footprint", "probability"]
+RULES: tuple[str, ...] = ("any_pixel", "footprint", "probability")
 
 
 def footprint_area(radius_px: float) -> float:
@@ -123,7 +127,7 @@ def obstacles(labels: np.ndarray, class_cost_lut: np.ndarray, radius_px: float, 
         return impassable(labels, class_cost_lut)
     if rule == "footprint":
         return footprint_obstacles(labels, class_cost_lut, radius_px)
-    raise ValueError(f"blocking rule must be one of {', '.join(RULES)}, got {rule!r}")
+    raise ValueError(f"blocking rule must be any_pixel or footprint (probability needs p_impassable), got {rule!r}")
 
 
 def blocked_at(
@@ -134,17 +138,22 @@ def blocked_at(
     radius_px: float,
     rule: Blocking,
     block: int = 512,
+    read_p_impassable: Callable[[Window], np.ndarray] | None = None,
+    levels: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(labels (S, N) uint8, blocked (S, N) bool) of every MC sample at flat pixel indices into `shape`.
 
     read(window) → (S, h, w) labels, boundless, outside the raster (or where no sample was drawn,
     farther than window_margin from every pixel) a passable label: the raster's border is no
-    obstacle. Pixels are taken block by block, each block read with the rule's margin, so memory
-    is ∝ S·block², not the raster.
+    obstacle. Rule ``probability`` blocks by read_p_impassable(window) → (h, w) (0 outside) and
+    the samples' `levels` instead of the labels. Pixels are taken block by block, each block
+    read with the rule's margin, so memory is ∝ S·block², not the raster.
     """
+    if rule not in RULES:
+        raise ValueError(f"blocking rule must be one of {', '.join(RULES)}, got {rule!r}")
     pixels = np.asarray(pixels, dtype=np.int64)
     rows, cols = pixels // shape[1], pixels % shape[1]
-    m = window_margin(radius_px) if rule == "footprint" else 0
+    m = window_margin(radius_px) if rule != "any_pixel" else 0
     keys = (rows // block) * (shape[1] // block + 1) + cols // block
     order = np.argsort(keys, kind="stable")
     labels = blocked = None
@@ -152,12 +161,17 @@ def blocked_at(
         if group.size == 0:
             continue
         r0, c0 = (rows[group[0]] // block) * block - m, (cols[group[0]] // block) * block - m
-        a = read(Window(c0, r0, block + 2 * m, block + 2 * m))
+        win = Window(c0, r0, block + 2 * m, block + 2 * m)
+        a = read(win)
         if labels is None:
             labels = np.empty((a.shape[0], pixels.size), np.uint8)
             blocked = np.empty((a.shape[0], pixels.size), bool)
-        labels[:, group] = a[:, rows[group] - r0, cols[group] - c0]
-        blocked[:, group] = obstacles(a, class_cost_lut, radius_px, rule)[:, rows[group] - r0, cols[group] - c0]
+        at = (slice(None), rows[group] - r0, cols[group] - c0)
+        labels[:, group] = a[at]
+        if rule == "probability":
+            blocked[:, group] = probability_obstacles(read_p_impassable(win), levels, radius_px)[at]
+        else:
+            blocked[:, group] = obstacles(a, class_cost_lut, radius_px, rule)[at]
     if labels is None:
         raise ValueError("blocked_at needs at least one pixel")
     return labels, blocked

@@ -105,3 +105,18 @@ def test_blocked_at_reads_block_by_block_like_the_whole_raster():
         labels, blocked = blocked_at(read, pixels, (90, 70), LUT, R, rule, block=32)
         np.testing.assert_array_equal(labels, s.reshape(4, -1)[:, pixels])
         np.testing.assert_array_equal(blocked, obstacles(s, LUT, R, rule).reshape(4, -1)[:, pixels])
+
+
+def test_probability_rule_blocks_a_region_in_the_share_of_samples_it_is_likely_impassable():
+    from riskflow.blocking import probability_obstacles, sample_levels
+
+    p = np.full((31, 60), 0.02, np.float32)  # sure road
+    p[:, 30:34] = 0.3  # a channel across the road the network gives 30% water
+    p[ROW, 10] = 0.9  # a one-cell speck: never blocks (smaller than the footprint)
+    levels = sample_levels(100, np.random.default_rng(0))
+    assert sorted(levels) == list((np.arange(100) + 0.5) / 100)
+    out = probability_obstacles(p, levels, R)
+    blocked_on_route = out[:, ROW, :].any(axis=1)
+    assert blocked_on_route.mean() == pytest.approx(0.3)  # exactly the samples whose level is below 0.3
+    np.testing.assert_array_equal(blocked_on_route, levels < 0.3)
+    assert not out[levels > 0.3][:, ROW, 10].any()

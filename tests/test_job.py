@@ -83,7 +83,7 @@ BAD = [
     ("name: t", "name: t\nname: u", "line 2, column 1: duplicate key 'name'"),
     ("name: t", "name: t\nextra: &a [1, 2]\nmore: *a", "aliases (*name) are not allowed"),
     ("name: t", "name: t\n\tseed: 1", "job.yaml: line"),
-    ("scheduler: threads", "sampling: {blocking: detour}\nscheduler: threads", "sampling.blocking: input should be 'any_pixel' or"),
+    ("scheduler: threads", "sampling: {blocking: detour}\nscheduler: threads", "sampling.blocking: input should be 'any_pixel', 'footprint' or 'probability'"),
     ("scheduler: threads", "sampling: {passes: 4}\nscheduler: threads", "sampling.passes: 4 is fewer than inference.samples (8)"),
     ("scheduler: threads", "cost: {mode: entropy}\nscheduler: threads", "cost.mode: input should be 'variance'"),
     ("scheduler: threads", "cost: {mode: expected, impassable_penalty: 2}\nscheduler: threads",

@@ -208,8 +208,10 @@ class Planning(Section):
 class Sampling(Section):
     """How the candidates' efficiency samples are drawn (riskflow.blocking, riskflow.path_samples)."""
 
-    blocking: Literal["any_pixel", "footprint"] = Field(
-        default="footprint", description="when one MC sample blocks a route: any impassable cell, or what stops the vehicle"
+    blocking: Literal["any_pixel", "footprint", "probability"] = Field(
+        default="footprint",
+        description="when one MC sample blocks a route: any impassable cell, what stops the vehicle, or where the mean "
+        "impassable probability exceeds the sample's level (riskflow.blocking)",
     )
     passes: int | None = Field(
         default=None, ge=2, le=10000,

@@ -2,7 +2,7 @@
 
 cost.mode variance is the paper's C(label) + λ·Var; p_impassable and expected use the
 share of the T MC samples whose label is each class (samples.tif), see riskflow.cost.
-Under sampling.blocking footprint, impassable specks smaller than the vehicle are
+Under sampling.blocking footprint (or probability), impassable specks smaller than the vehicle are
 dropped from the map before inflation, as the per-sample rule drops them
 (riskflow.blocking.footprint_cost), so planner and samples agree on what blocks.
 """
@@ -51,7 +51,7 @@ def pricer(run: Run, lam: float):
 def run(run: Run) -> tuple[list[str], dict]:
     job, grid = run.job, run.grid
     radius_px = job.planning.vehicle_radius_m / grid.pixel_size
-    if job.sampling.blocking == "footprint":
+    if job.sampling.blocking != "any_pixel":  # footprint, and probability (which blocks by the footprint rule)
         finish, halo = functools.partial(footprint_cost, radius_px=radius_px), window_margin(radius_px)
     else:
         finish, halo = functools.partial(inflate_obstacles, radius_px=radius_px), int(math.ceil(radius_px)) + 1
@@ -72,7 +72,7 @@ def settings(run: Run) -> tuple:
     out = ([c.cost for c in job.class_specs], p.lambdas, p.vehicle_radius_m)
     if job.cost.mode != "variance":
         out += (job.cost.mode, job.cost.impassable_penalty if job.cost.mode == "expected" else None)
-    if job.sampling.blocking == "footprint" and footprint_area(p.vehicle_radius_m / run.grid.pixel_size) > 1:
+    if job.sampling.blocking != "any_pixel" and footprint_area(p.vehicle_radius_m / run.grid.pixel_size) > 1:
         out += ("footprint specks dropped",)
     return out
 

@@ -13,8 +13,9 @@ import numpy as np
 import rasterio
 from rasterio.windows import Window
 
-from riskflow.blocking import blocked_at, window_margin
+from riskflow.blocking import blocked_at, sample_levels, window_margin
 from riskflow.classes import class_costs
+from riskflow.cost import impassable_probability, sample_frequencies
 from riskflow.path_samples import efficiency, independent_sample_costs, p_blocked, sample_costs
 from riskflow.risk import cvar
 from riskflow.seeding import numpy_rng
@@ -30,6 +31,27 @@ def samples_tif_reader(run: Run, fill: int):
     def read(win: Window) -> np.ndarray:
         with rasterio.open(run.dir.file("samples.tif")) as ds:
             return ds.read(window=win, boundless=True, fill_value=fill)
+
+    return read
+
+
+def p_impassable_reader(run: Run):
+    """read(window) → (h, w) mean impassable probability: p_impassable.tif where the inference wrote one, else the
+    share of the T samples (samples.tif) whose label is impassable; 0 outside the raster."""
+    lut = class_costs(run.job.class_specs)
+    n = len(run.job.class_specs)
+    own = run.dir.file("p_impassable.tif")
+
+    def read(win: Window) -> np.ndarray:
+        if own.exists():
+            with rasterio.open(own) as ds:
+                return ds.read(1, window=win, boundless=True, fill_value=0.0)
+        with rasterio.open(run.dir.file("samples.tif")) as ds:
+            p = impassable_probability(sample_frequencies(ds.read(window=win, boundless=True, fill_value=255), n), lut)
+        rows = np.arange(win.row_off, win.row_off + win.height)
+        cols = np.arange(win.col_off, win.col_off + win.width)
+        p[~((rows >= 0) & (rows < ds.height))[:, None] | ~((cols >= 0) & (cols < ds.width))[None, :]] = 0.0
+        return p
 
     return read
 
@@ -54,11 +76,16 @@ def run(run: Run) -> tuple[list[str], dict]:
         read = samples_tif_reader(run, fill)
         if S > T:
             t0 = time.perf_counter()
-            margin = window_margin(radius_px) if job.sampling.blocking == "footprint" else 0
+            margin = window_margin(radius_px) if job.sampling.blocking != "any_pixel" else 0
             folder, tiles, computed = resample(run, pixels, S, margin)
             read = PassWindows(folder, tiles, S, fill).read
             info.update(resampled_tiles=len(tiles), resample_seconds=round(time.perf_counter() - t0, 2), tiles_computed=computed)
-        labels, blocked = blocked_at(read, pixels, grid.shape, lut, radius_px, job.sampling.blocking, block=job.inference.tile)
+        extra = {}
+        if job.sampling.blocking == "probability":
+            levels = sample_levels(S, numpy_rng(job.seed, "sample", "levels"))
+            extra = {"read_p_impassable": p_impassable_reader(run), "levels": levels}
+            info["p_impassable"] = "p_impassable.tif" if run.dir.file("p_impassable.tif").exists() else "samples.tif votes"
+        labels, blocked = blocked_at(read, pixels, grid.shape, lut, radius_px, job.sampling.blocking, block=job.inference.tile, **extra)
         costs = sample_costs(W, labels, lut, grid.pixel_size, blocked)
     out = write_samples(run.dir.path, PathSamples(costs, efficiency(costs), p_blocked(costs) if len(cands) else np.zeros(0)))
     return [out], {**info, "samples": int(costs.shape[1])}
@@ -70,8 +97,8 @@ def settings(run: Run) -> tuple:
     job = run.job
     p = job.planning
     out = (p.path_sampling, p.independent_samples, job.seed)
-    if job.sampling.blocking == "footprint" and p.vehicle_radius_m > 0 and p.path_sampling == "joint":
-        out += ("footprint",)
+    if p.path_sampling == "joint" and (job.sampling.blocking == "probability" or (job.sampling.blocking == "footprint" and p.vehicle_radius_m > 0)):
+        out += (job.sampling.blocking,)
     if (job.sampling.passes or job.inference.samples) > job.inference.samples:
         out += (job.sampling.passes,)
     return out
