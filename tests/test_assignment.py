@@ -1,4 +1,4 @@
-"""Risk-aware assignment: SGA against a plain greedy, its guarantee, exact solvers, the default's optimality."""
+"""Risk-aware assignment: SGA against a plain greedy, its guarantee, exact solvers, the default's certificate."""
 
 from __future__ import annotations
 
@@ -10,6 +10,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from riskflow.assignment import (
+    CvarMilp,
+    Problem,
     curvature,
     exact_bruteforce,
     exact_milp,
@@ -19,6 +21,7 @@ from riskflow.assignment import (
     sga_bound,
     solve,
     sweep,
+    tail_warning,
     tau_grid,
     total_efficiency,
 )
@@ -95,8 +98,8 @@ def test_sga_is_the_plain_greedy(rounds, discrete):
         got = sga(E, v, d, N, M, alpha, delta=0.25, rounds=rounds)
         n_picks = N if rounds == "vehicles" else min(N, M)
         h, tau, S = reference_sga(E, v, d, M, alpha, tau_grid(0.25, gamma_auto(E, d, M)), n_picks)
-        assert got.selected == S
-        assert got.tau == tau
+        assert got.selected == tuple(sorted(S, key=lambda k: (v[k], k)))  # reported in vehicle order
+        assert got.tau_grid == tau
         assert got.h_grid == pytest.approx(h, abs=1e-12)
 
 
@@ -118,19 +121,62 @@ def test_sga_guarantee_and_optimality_rate():
     assert optimal / runs >= 0.85  # measured 0.91–0.93 on such instances
 
 
-def test_default_is_near_optimal():
+ISSUE_CASE = (  # α = 1, one path per pair, 2 samples: no move of one or two vehicles improves the SGA's set
+    np.array([[4, 1], [4, 4], [0, 1], [3, 2], [1, 1], [2, 3]], dtype=float),  # v0→d0, v0→d1, v1→d0, ...
+    np.array([0, 0, 1, 1, 2, 2]),
+    np.array([0, 1, 0, 1, 0, 1]),
+)
+
+
+def test_the_three_vehicle_trap():
+    E, v, d = ISSUE_CASE
+    assert solve(E, v, d, 3, 2, 1.0, solver="sga").cvar == 5.0
+    for kw in ({}, {"solver": "heuristic"}, {"max_enumerated": 0}, {"solver": "exact"}):
+        got = solve(E, v, d, 3, 2, 1.0, **kw)
+        assert got.selected == (0, 3, 5) and got.cvar == 5.5  # v0→d0, v1→d1, v2→d1
+    assert solve(E, v, d, 3, 2, 1.0).optimal and not solve(E, v, d, 3, 2, 1.0, solver="sga").optimal
+
+
+def sized_instances(n, stage, max_vehicles=5, max_samples=200):
+    """n instances of 2–5 vehicles, 1–3 demands, 1–3 paths per pair, 50–200 samples (the issue's sizes)."""
+    for i in range(n):
+        rng = numpy_rng(0, stage, i)
+        N, M, P = int(rng.integers(2, max_vehicles + 1)), int(rng.integers(1, 4)), int(rng.integers(1, 4))
+        E, v, d = random_instance(rng, N, M, P, int(rng.integers(50, max_samples + 1)))
+        yield rng, N, M, E, v, d
+
+
+def test_default_and_heuristic_against_bruteforce():
+    """Up to 5 × 3 × 3 × 200: the default proves the optimum; the heuristic alone rarely misses, never by 2%."""
     ratios = []
-    for rng, N, M, E, v, d in small_instances(120, "default"):
-        for alpha in (0.05, 0.3):
-            for rounds in ("vehicles", "demands"):
-                got = solve(E, v, d, N, M, alpha, rounds=rounds)
-                opt = exact_bruteforce(E, v, d, N, M, alpha, rounds)
-                assert got.solver == "sga+local"
-                assert got.cvar <= opt.cvar + 1e-12
-                ratios.append(got.cvar / opt.cvar if opt.cvar > 0 else 1.0)
+    alphas = [0.05, 0.1, 0.3, 1.0]
+    for rng, N, M, E, v, d in sized_instances(24, "vs-bruteforce"):
+        rounds = str(rng.choice(["vehicles", "demands"]))
+        default = sweep(E, v, d, N, M, alphas, rounds=rounds)
+        found = sweep(E, v, d, N, M, alphas, rounds=rounds, solver="heuristic")
+        for a in alphas:
+            opt = exact_bruteforce(E, v, d, N, M, a, rounds, max_assignments=10**6)
+            assert default[a].optimal and default[a].cvar == pytest.approx(opt.cvar, rel=1e-12)
+            assert found[a].cvar <= opt.cvar + 1e-12 <= found[a].bound + 2e-12  # the per-sample bound holds
+            ratios.append(found[a].cvar / opt.cvar)
     ratios = np.array(ratios)
-    assert (ratios >= 1 - 1e-9).mean() >= 0.99
-    assert ratios.min() >= 0.98
+    assert (ratios >= 1 - 1e-9).mean() >= 0.95 and ratios.min() >= 0.98
+
+
+def test_milp_certificate_bounds_the_optimum():
+    """Warm-started, time-limited or not: the MILP's answer never loses to its start and its bound is ≥ the optimum."""
+    for rng, N, M, E, v, d in sized_instances(6, "milp-bound", max_vehicles=4, max_samples=60):
+        p = Problem(E, v, d, N, M)
+        milp = CvarMilp(p)
+        for a in (0.1, 1.0):
+            opt = exact_bruteforce(E, v, d, N, M, a)
+            start = sga(E, v, d, N, M, a)
+            for limit in (0.05, 30.0):
+                got = milp.solve(a, start, time_limit=limit)
+                assert start.cvar <= got.cvar <= opt.cvar + 1e-9
+                assert got.bound >= opt.cvar - 1e-7 * max(1.0, opt.cvar)
+                assert got.gap == 0.0 if got.optimal else got.gap > 0
+            assert got.optimal and got.cvar == pytest.approx(opt.cvar, rel=1e-9)
 
 
 @pytest.mark.parametrize("rounds", ["vehicles", "demands"])
@@ -142,13 +188,13 @@ def test_bruteforce_equals_milp_and_enumeration(rounds):
         assert mi.cvar == pytest.approx(bf.cvar, rel=1e-7, abs=1e-9)
         best = max(cvar(total_efficiency(E, d, S, M), alpha) for S in feasible(v, d, M, rounds))
         assert bf.cvar == pytest.approx(best, rel=1e-12)
-        assert (bf.solver, mi.solver) == ("bruteforce", "milp")
+        assert (bf.solver, mi.solver, bf.optimal, mi.optimal) == ("enumeration", "milp", True, True)
 
 
 def test_alpha_one_maximises_the_mean():
     for rng, N, M, E, v, d in small_instances(20, "mean"):
         best_mean = max(total_efficiency(E, d, S, M).mean() for S in feasible(v, d, M, "vehicles"))
-        for solver in ("exact", "default"):
+        for solver in ("exact", "default", "heuristic"):
             got = solve(E, v, d, N, M, 1.0, solver=solver)
             assert got.mean == pytest.approx(best_mean, rel=1e-12)
             assert got.cvar == pytest.approx(got.mean, rel=1e-12)
@@ -216,7 +262,7 @@ def test_output_is_in_the_partition_matroid(seed, N, M, P, rounds, alpha, drop_v
         keep = v != N - 1
         E, v, d = E[keep], v[keep], d[keep]
     have = np.unique(v).size
-    for solver in ("sga", "default", "exact"):
+    for solver in ("sga", "heuristic", "default", "exact"):
         got = solve(E, v, d, N, M, alpha, rounds=rounds, solver=solver)
         sel = list(got.selected)
         assert len(set(sel)) == len(sel) and all(0 <= k < len(E) for k in sel)
@@ -232,7 +278,7 @@ def test_output_is_in_the_partition_matroid(seed, N, M, P, rounds, alpha, drop_v
 def test_demands_rounds_pick_at_most_the_demands():
     rng = np.random.default_rng(7)
     E, v, d = random_instance(rng, 5, 2, 2, 30)
-    for solver in ("sga", "default", "exact"):
+    for solver in ("sga", "heuristic", "default", "exact"):
         got = solve(E, v, d, 5, 2, 0.2, rounds="demands", solver=solver)
         assert len(got.selected) == 2
         assert len(solve(E, v, d, 5, 2, 0.2, rounds="vehicles", solver=solver).selected) == 5
@@ -242,7 +288,7 @@ def test_deterministic_and_sweep_matches_solve():
     rng = np.random.default_rng(8)
     E, v, d = random_instance(rng, 6, 3, 2, 100)
     alphas = [0.05, 0.2, 1.0]
-    for solver in ("sga", "default"):
+    for solver in ("sga", "heuristic", "default"):
         swept = sweep(E, v, d, 6, 3, alphas, solver=solver)
         assert list(swept) == alphas
         for a in alphas:
@@ -251,13 +297,13 @@ def test_deterministic_and_sweep_matches_solve():
             assert once.cvar == swept[a].cvar and once.tau == swept[a].tau
 
 
-def test_local_search_ends_in_a_two_exchange_optimum():
-    for rng, N, M, E, v, d in small_instances(10, "local"):
+def test_local_search_ends_in_a_three_exchange_optimum():
+    for rng, N, M, E, v, d in sized_instances(10, "local", max_vehicles=4, max_samples=60):
         start = sga(E, v, d, N, M, 0.1)
         got = local_search(E, v, d, N, M, 0.1, start)
         assert got.cvar >= start.cvar
         for S in feasible(v, d, M, "vehicles"):
-            if len(set(S) - set(got.selected)) <= 2:  # at most two vehicles changed
+            if len(set(S) - set(got.selected)) <= 3:  # at most three vehicles changed
                 assert cvar(total_efficiency(E, d, S, M), 0.1) <= got.cvar + 1e-9
 
 
@@ -277,6 +323,12 @@ def test_guarantee_pieces():
     assert sga_bound(10.0, 0.5, 0.0, 20.0, 0.1) == 9.5
     assert sga_bound(10.0, 0.0, 1.0, 2.0, 0.5) == pytest.approx(5.0 - 1.0)
     assert len(tau_grid(0.05, 1.0)) == 21 and len(tau_grid(gamma / 99, gamma)) == 100
+    assert tau_grid(0.3, 1.0)[-1] == pytest.approx(1.2)  # i up to ⌈Γ/Δ⌉: the grid reaches Γ
+
+
+def test_tail_warning():
+    assert tail_warning(0.01, 100) is not None and "α·S = 1" in tail_warning(0.01, 100)
+    assert tail_warning(0.05, 100) is None
 
 
 def test_refuses_bad_input_and_too_large_instances():
@@ -292,7 +344,10 @@ def test_refuses_bad_input_and_too_large_instances():
         solve(E, v, d, 4, 2, 0.1, solver="best")
     with pytest.raises(ValueError, match=r"256 assignments exceed the limit of 100"):
         exact_bruteforce(E, v, d, 4, 2, 0.1, max_assignments=100)
-    with pytest.raises(ValueError, match=r"187 variables \(K=16 candidates, S=10 samples\) exceed the limit of 100"):
+    n_var = 16 + np.count_nonzero(E) + 10 + 1  # x, w where E > 0, u, τ
+    with pytest.raises(ValueError, match=rf"{n_var} variables \(K=16 candidates, S=10 samples\) exceed the limit of 100"):
         exact_milp(E, v, d, 4, 2, 0.1, max_variables=100)
+    with pytest.raises(ValueError, match=r"gamma: Γ = 0.5 is below the largest total efficiency"):
+        sweep(E, v, d, 4, 2, [0.1], gamma=0.5)
     with pytest.raises(ValueError, match="not a feasible"):
         local_search(E, v, d, 4, 2, 0.1, sga(E, v, d, 4, 2, 0.1, rounds="demands"))

@@ -1,0 +1,29 @@
+"""Risk-aware assignment of vehicles to demands: maximise CVaR_α of f(S) over a partition matroid.
+
+problem: the instance, f(S, s), the answer and its certificate; sequential_greedy:
+the paper's SGA; guarantee: its bound and curvature; enumeration and milp: the
+exact solvers; local_search: the heuristic's moves; dispatch: `solve` / `sweep`.
+"""
+
+from riskflow.assignment.dispatch import TIME_LIMIT, Solver, check_gamma, heuristic, solve, sweep
+from riskflow.assignment.enumeration import ENUMERATION_LIMIT, enumerate_optima, exact_bruteforce
+from riskflow.assignment.guarantee import curvature, sga_bound
+from riskflow.assignment.local_search import improve, local_search
+from riskflow.assignment.milp import MILP_LIMIT, CvarMilp, exact_milp
+from riskflow.assignment.problem import (
+    MIN_TAIL_SAMPLES,
+    Assignment,
+    Problem,
+    Rounds,
+    gamma_auto,
+    tail_warning,
+    total_efficiency,
+)
+from riskflow.assignment.sequential_greedy import MAX_TAUS, GreedyRuns, sga, tau_count, tau_grid
+
+__all__ = [
+    "ENUMERATION_LIMIT", "MAX_TAUS", "MILP_LIMIT", "MIN_TAIL_SAMPLES", "TIME_LIMIT", "Assignment", "CvarMilp",
+    "GreedyRuns", "Problem", "Rounds", "Solver", "check_gamma", "curvature", "enumerate_optima", "exact_bruteforce",
+    "exact_milp", "gamma_auto", "heuristic", "improve", "local_search", "sga", "sga_bound", "solve", "sweep",
+    "tail_warning", "tau_count", "tau_grid", "total_efficiency",
+]

@@ -1,0 +1,180 @@
+"""Local search on the exact CVaR: re-optimise one, two or three vehicles at a time with the rest fixed.
+
+Neighbourhoods, tried in this order until one improves (variable neighbourhood
+descent): a move (one vehicle changes its candidate), a swap (two vehicles at
+different demands exchange demands, each on any of its paths there), a pair
+move (two vehicles change at once) and a triple move (three at once), the last
+two only while the scan has at most `budget` samples of f to evaluate.  With
+"demands" a vehicle's slot may also pass to an unassigned vehicle.  Each step
+takes the best neighbour (the first in scan order among equals) while CVaR
+rises by more than 1e-12 relative, so the search ends in a local optimum.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+
+from riskflow.assignment.problem import CHUNK, Assignment, Problem
+from riskflow.risk import check_alpha, cvar
+
+NEIGHBOURHOOD_BUDGET = 20_000_000  # samples of f one pair- or triple-move scan may evaluate
+
+
+class Selection:
+    """The current set, one slot per assigned vehicle, and how to score changes of some slots."""
+
+    def __init__(self, p: Problem, selected):
+        self.p = p
+        self.sel = [int(k) for k in selected]
+        assigned = {int(p.vehicle[k]) for k in self.sel}
+        self.free = np.concatenate([o for v, o in enumerate(p.owners) if v not in assigned] + [np.zeros(0, np.int64)])
+        self.best = np.zeros((p.n_demands, p.n_samples))  # per demand: best of the selection
+        for k in self.sel:
+            np.maximum(self.best[p.demand[k]], p.E[k], out=self.best[p.demand[k]])
+        self.f = self.best.sum(axis=0)
+        self.without = [self._best_without(p.demand[k], (a,)) for a, k in enumerate(self.sel)]
+
+    def _best_without(self, j: int, slots) -> np.ndarray:
+        """Best of demand j over the selection minus `slots`."""
+        out = np.zeros(self.p.n_samples)
+        for a, k in enumerate(self.sel):
+            if a not in slots and self.p.demand[k] == j:
+                np.maximum(out, self.p.E[k], out=out)
+        return out
+
+    def options(self, a: int) -> np.ndarray:
+        """What slot a may hold: its current candidate first, then its vehicle's others, then free vehicles'."""
+        own = self.p.owners[self.p.vehicle[self.sel[a]]]
+        return np.concatenate(([self.sel[a]], own[own != self.sel[a]], self.free))
+
+    def score(self, slots, combos: np.ndarray, alpha: float) -> np.ndarray:
+        """CVaR_α of the selection with slots[r] holding combos[:, r], per row (−inf where a vehicle repeats)."""
+        p, S = self.p, self.p.n_samples
+        js = [int(p.demand[self.sel[a]]) for a in slots]
+        rest = {j: self.without[a] if js.count(j) == 1 else self._best_without(j, slots) for a, j in zip(slots, js)}
+        base = self.f - sum(self.best[j] - r for j, r in rest.items())
+        out = np.empty(len(combos))
+        if combos.shape[1] == 1:  # one slot: each row meets one demand
+            ref = self.best.copy()
+            for j, r in rest.items():
+                ref[j] = r
+            c = combos[:, 0]
+            gain = np.maximum(p.E[c], ref[p.demand[c]]) - ref[p.demand[c]]
+            return cvar(gain + base, alpha)
+        step = max(1, CHUNK // (S * (len(slots) + 1)))
+        for lo in range(0, len(combos), step):
+            c = combos[lo : lo + step]
+            e, dm = p.E[c], p.demand[c]  # (n, r, S), (n, r)
+            vals = np.broadcast_to(base, (len(c), S)).copy()
+            for j in np.unique(dm):
+                ref = rest.get(int(j), self.best[j])
+                top = np.where((dm == j)[..., None], e, 0.0).max(axis=1)
+                np.maximum(top, ref, out=top)
+                top -= ref
+                vals += top
+            out[lo : lo + len(c)] = cvar(vals, alpha)
+        veh = p.vehicle[combos]
+        for r, q in itertools.combinations(range(combos.shape[1]), 2):
+            out[veh[:, r] == veh[:, q]] = -np.inf
+        return out
+
+    def swaps(self):
+        """(slots, combos) of two vehicles at different demands exchanging demands, on any of their paths there."""
+        p = self.p
+        for a, b in itertools.combinations(range(len(self.sel)), 2):
+            ka, kb = self.sel[a], self.sel[b]
+            if p.demand[ka] != p.demand[kb]:
+                oa, ob = p.owners[p.vehicle[ka]], p.owners[p.vehicle[kb]]
+                ca, cb = oa[p.demand[oa] == p.demand[kb]], ob[p.demand[ob] == p.demand[ka]]
+                if ca.size and cb.size:
+                    yield (a, b), _product(ca, cb)
+
+    def group_moves(self, r: int):
+        """(slots, combos) of every change of r vehicles at once (their current candidates included)."""
+        for slots in itertools.combinations(range(len(self.sel)), r):
+            yield slots, _product(*(self.options(a) for a in slots))
+
+    def group_size(self, r: int) -> int:
+        """Samples of f a scan of all r-vehicle changes evaluates."""
+        n = [self.options(a).size for a in range(len(self.sel))]
+        return sum(int(np.prod(c)) for c in itertools.combinations(n, r)) * self.p.n_samples
+
+
+def _product(*arrays) -> np.ndarray:
+    """Rows of the Cartesian product of candidate arrays, the first array slowest."""
+    grids = np.meshgrid(*arrays, indexing="ij")
+    return np.stack([g.ravel() for g in grids], axis=1)
+
+
+def improve(p: Problem, alpha: float, selected, budget: int = NEIGHBOURHOOD_BUDGET, visited=None) -> list[int]:
+    """Variable neighbourhood descent from a feasible set; returns the local optimum reached.
+
+    Moves go slot by slot, each slot taking its best move at once when it
+    improves; the other neighbourhoods take their best neighbour.
+    visited: {set: local optimum it leads to}, shared between descents from
+    several starts (the descent is deterministic, so a set met again ends alike).
+    """
+    visited = {} if visited is None else visited
+    sel = [int(k) for k in selected]
+    path = []
+    while True:
+        key = frozenset(sel)
+        if key in visited:
+            sel = list(visited[key])
+            break
+        path.append(key)
+        cur = cvar(p.f(sel), alpha)
+        moved = False
+        for a in range(len(sel)):
+            here = Selection(p, sel)
+            combos = here.options(a)[1:, None]  # one-vehicle changes of slot a
+            if len(combos):
+                vals = here.score((a,), combos, alpha)
+                i = int(np.argmax(vals))
+                if vals[i] > cur + 1e-12 * max(1.0, abs(cur)):
+                    sel[a], cur, moved = int(combos[i, 0]), float(vals[i]), True
+        if moved:
+            continue
+        here = Selection(p, sel)
+        scans = [here.swaps] + [
+            (lambda r=r: here.group_moves(r)) for r in (2, 3) if r <= len(sel) and here.group_size(r) <= budget
+        ]
+        best, change = cur + 1e-12 * max(1.0, abs(cur)), None
+        for scan in scans:
+            for slots, combos in scan():
+                vals = here.score(slots, combos, alpha)
+                i = int(np.argmax(vals))
+                if vals[i] > best:
+                    best, change = float(vals[i]), (slots, combos[i])
+            if change is not None:
+                break
+        if change is None:
+            break
+        for a, k in zip(*change):
+            sel[a] = int(k)
+    for key in path:
+        visited[key] = tuple(sel)
+    return sel
+
+
+def local_search(
+    E: np.ndarray,
+    vehicle: np.ndarray,
+    demand: np.ndarray,
+    n_vehicles: int,
+    n_demands: int,
+    alpha: float,
+    start: Assignment,
+    rounds="vehicles",
+    budget: int = NEIGHBOURHOOD_BUDGET,
+) -> Assignment:
+    """The local optimum :func:`improve` reaches from a feasible start (solver "<start>+local")."""
+    p = Problem(E, vehicle, demand, n_vehicles, n_demands, rounds)
+    alpha = check_alpha(alpha)
+    try:
+        p.check_feasible(start.selected)
+    except ValueError as e:
+        raise ValueError(f"start {e}") from None
+    return p.answer(improve(p, alpha, start.selected, budget), alpha, f"{start.solver}+local")
