@@ -57,6 +57,9 @@ BAD = [
     ("delta: 0.05", "delta: .nan", "assignment.delta"),
     ("gamma: auto", "gamma: -1", "assignment.gamma"),
     ("gamma: auto", "gamma: .inf", "assignment.gamma"),
+    ("gamma: auto", "gamma: auto, time_limit_s: -1", "assignment.time_limit_s: input should be greater than or equal to 0"),
+    ("gamma: auto", "gamma: auto, time_limit_s: .inf", "assignment.time_limit_s"),
+    ("gamma: auto", "gamma: auto, solver: best", "assignment.solver"),
     ("samples: 8", "samples: 1", "inference.samples: input should be greater than or equal to 2"),
     ("samples: 8", "samples: 2.5", "inference.samples: input should be a valid integer"),
     ("tile: 128", "tile: 0", "inference.tile"),
@@ -116,3 +119,23 @@ def test_missing_file(tmp_path):
 def test_absent_sections_are_allowed(tmp_path):
     job = load_job(write(tmp_path, "name: only\n"))
     assert job.model is None and job.points is None
+
+
+def test_gamma_and_tau_count_checked_against_the_samples(tmp_path):
+    import numpy as np
+
+    from workflow.checks import check_assignment_samples
+
+    E = np.array([[1.0, 3.0], [2.0, 0.5]])  # v1→d1, v2→d1: the largest f is 3
+    v, d = np.array([0, 1]), np.array([0, 0])
+    for text, message in (("gamma: auto", None), ("gamma: 3", None), ("gamma: 2.5", "assignment.gamma: Γ = 2.5 is below"),
+                          ):
+        job = load_job(write(tmp_path, GOOD.replace("gamma: auto", text)))
+        if message is None:
+            check_assignment_samples(job, "job.yaml", E, v, d)
+        else:
+            with pytest.raises(JobError, match=message):
+                check_assignment_samples(job, "job.yaml", E, v, d)
+    fine = load_job(write(tmp_path, GOOD.replace("delta: 0.05", "delta: 0.00001")))
+    with pytest.raises(JobError, match=r"assignment.delta: .* τ values, over the limit"):
+        check_assignment_samples(fine, "job.yaml", E, v, d)

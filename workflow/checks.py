@@ -171,19 +171,39 @@ def _check_points(job: Job, path, out: Checked) -> None:
 
 def _check_tau_grid(job: Job, path) -> None:
     """A fixed Γ must leave the SGA a τ grid of 2 to MAX_TAUS values (Γ = auto is only known after sampling)."""
-    from riskflow.assignment import MAX_TAUS
+    from riskflow.assignment import MAX_TAUS, tau_count
 
     a = job.assignment
     if a.gamma == "auto":
         return
     if a.delta > a.gamma:
         raise JobError(f"{path}: assignment.delta: {a.delta:g} is larger than assignment.gamma {a.gamma:g}: the τ grid would be just τ = 0")
-    n = math.floor(a.gamma / a.delta + 1e-9) + 1
+    n = tau_count(a.delta, a.gamma)
     if n > MAX_TAUS:
         raise JobError(
             f"{path}: assignment.delta: Γ/Δ = {a.gamma:g}/{a.delta:g} gives {n:,} τ values, over the limit of "
             f"{MAX_TAUS:,}; raise assignment.delta"
         )
+
+
+def check_assignment_samples(job: Job, path, efficiency, vehicle, demand) -> None:
+    """Checks that need the sampled efficiencies (run before solving): Γ against the largest reachable f, τ count.
+
+    JobError naming assignment.gamma or assignment.delta; what riskflow.assignment would refuse later.
+    """
+    from riskflow.assignment import MAX_TAUS, Problem, check_gamma, gamma_auto, tau_count
+
+    a = job.assignment
+    p = Problem(efficiency, vehicle, demand, len(job.points.vehicles), len(job.points.demands), a.rounds)
+    try:
+        check_gamma(p, a.gamma)
+    except ValueError as e:
+        raise JobError(f"{path}: assignment.{e}") from None
+    gamma = gamma_auto(p.E, p.demand, p.n_demands) if a.gamma == "auto" else a.gamma
+    n = tau_count(a.delta, gamma)
+    if a.solver in ("sga", "heuristic", "default") and n > MAX_TAUS:
+        raise JobError(f"{path}: assignment.delta: Γ/Δ = {gamma:g}/{a.delta:g} (Γ from the samples) gives {n:,} τ "
+                       f"values, over the limit of {MAX_TAUS:,}; raise assignment.delta")
 
 
 def check_job(job: Job, path: str | Path, command: str, *, check_model: bool = True) -> Checked:

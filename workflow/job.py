@@ -210,7 +210,10 @@ class Assignment(Section):
     delta: Positive = 0.05
     gamma: Positive | Literal["auto"] = "auto"
     rounds: Literal["vehicles", "demands"] = "vehicles"
-    solver: Literal["default", "sga", "exact"] = "default"
+    solver: Literal["default", "heuristic", "sga", "exact"] = "default"
+    time_limit_s: Annotated[float, Field(ge=0, le=86400), AfterValidator(_finite)] = Field(
+        default=10.0, description="seconds of MILP per α when enumeration is unaffordable; 0 = heuristic + bound only"
+    )
 
 
 class LocalCluster(Section):
