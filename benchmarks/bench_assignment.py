@@ -1,17 +1,18 @@
-"""Risk-aware assignment: SGA speed against a plain loop SGA, and how often sga / default are optimal.
+"""Risk-aware assignment: how often each solver is optimal, its certificate, and speed at the target size.
 
-    python benchmarks/bench_assignment.py [--instances 300] [--repeats 3]
+    python benchmarks/bench_assignment.py [--instances 1000] [--large] [--loop]
 
-1. The lazy, vectorised SGA on N = 50 vehicles, M = 20 demands, 5 paths per
-   pair (5000 candidates), 1000 samples, 100 τ values; the default solver
-   (SGA + local search) once on the same instance.
-2. A plain SGA (Python loops over τ, rounds and candidates, numpy over the
-   samples) and the fast one on a common smaller instance, side by side: the
-   ratio, and that both pick the same sets.
-3. sga and default against the exact optimum (bruteforce) on random instances
-   of 2–3 vehicles, 1–2 demands, 1–2 paths per pair, 50 samples, Δ = 0.05,
-   several α, both rounds settings; and how often Zhou & Tokekar's bound would
-   fail with the paper's κ_f of E f instead of the κ of Ĥ(·, τ) the proof uses.
+1. Random instances of 2–5 vehicles × 1–3 demands × 1–3 paths per pair ×
+   50–200 samples (per-path lognormal / beta / gamma efficiencies of scale
+   0.5–3, some paths blocked in 2% or 10% of samples), α ∈ {0.05, 0.1, 0.3, 1},
+   rounds = vehicles or demands at random, Δ = 0.05: the paper's SGA, the
+   heuristic (local search from every distinct SGA set) and the default against
+   the exact optimum (enumeration, one α at a time); and the default forced past
+   enumeration (heuristic + warm-started MILP, time limit 10 s per α) on the
+   instances with at most 3 vehicles and 100 samples.
+2. --large: N = 50, M = 20, 5 paths per pair (K = 5000), S = 1000, 100 τ: the
+   default for one α and for a 3-α sweep, with its certificate.
+3. --loop: the lazy vectorised SGA against a plain loop SGA (N = 20, M = 10, K = 600).
 """
 
 from __future__ import annotations
@@ -23,17 +24,20 @@ import time
 import numpy as np
 
 from riskflow.assignment import (
-    curvature,
+    MILP_LIMIT,
+    Problem,
     exact_bruteforce,
     gamma_auto,
     sga,
-    sga_bound,
     solve,
+    sweep,
     tau_grid,
-    total_efficiency,
 )
-from riskflow.risk import H, value_at_risk
+from riskflow.assignment.milp import milp_size
+from riskflow.risk import H
 from riskflow.seeding import numpy_rng
+
+ALPHAS = (0.05, 0.1, 0.3, 1.0)
 
 
 def random_instance(rng, n_vehicles, n_demands, n_paths, n_samples):
@@ -91,78 +95,100 @@ def timed(fn, repeats):
     return statistics.median(times), out
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--instances", type=int, default=300)
-    ap.add_argument("--repeats", type=int, default=3)
-    args = ap.parse_args()
-    alpha = 0.1
+def timed(fn, repeats):
+    times, out = [], None
+    for _ in range(repeats):
+        t = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - t)
+    return statistics.median(times), out
 
-    # 1. the target instance
+
+def optimality(n_instances: int) -> None:
+    ratios: dict[str, list[float]] = {}
+    times = dict.fromkeys(("exact", "sga", "heuristic", "default", "default past enumeration"), 0.0)
+    forced = 0
+    for i in range(n_instances):
+        rng = numpy_rng(0, "bench-assignment", "sized", i)
+        N, M, P, S = (int(rng.integers(2, 6)), int(rng.integers(1, 4)), int(rng.integers(1, 4)),
+                      int(rng.integers(50, 201)))
+        E, v, d = random_instance(rng, N, M, P, S)
+        rounds = str(rng.choice(["vehicles", "demands"]))
+        t = time.perf_counter()
+        opt = {a: exact_bruteforce(E, v, d, N, M, a, rounds, max_assignments=10**6) for a in ALPHAS}
+        times["exact"] += time.perf_counter() - t
+        runs = {}
+        for name, kw in (("sga", {"solver": "sga"}), ("heuristic", {"solver": "heuristic"}), ("default", {})):
+            t = time.perf_counter()
+            runs[name] = sweep(E, v, d, N, M, ALPHAS, 0.05, rounds=rounds, **kw)
+            times[name] += time.perf_counter() - t
+        if N <= 3 and S <= 100:
+            t = time.perf_counter()
+            runs["default past enumeration"] = sweep(E, v, d, N, M, ALPHAS, 0.05, rounds=rounds, max_enumerated=0)
+            times["default past enumeration"] += time.perf_counter() - t
+            forced += 1
+        for name, res in runs.items():
+            for a in ALPHAS:
+                ratios.setdefault(name, []).append(res[a].cvar / opt[a].cvar if opt[a].cvar > 0 else 1.0)
+                if name.startswith("default"):
+                    ratios.setdefault(name + " certified optimal", []).append(float(res[a].optimal))
+                    assert res[a].bound >= opt[a].cvar * (1 - 1e-7), "a bound below the optimum"
+    print(f"{n_instances} instances of 2–5 vehicles × 1–3 demands × 1–3 paths × 50–200 samples, α ∈ {ALPHAS}, Δ = 0.05")
+    for name, r in ratios.items():
+        r = np.array(r)
+        if name.endswith("certified optimal"):
+            print(f"  {name:40s}: {r.mean():.2%} of {r.size} runs")
+            continue
+        n_inst = n_instances if name != "default past enumeration" else forced
+        print(f"  {name:40s}: optimal {np.mean(r >= 1 - 1e-9):.2%} of {r.size} runs, mean ratio {r.mean():.5f}, "
+              f"worst {r.min():.4f}; {times[name] / n_inst * 1e3:.0f} ms per instance (4 α)")
+    print(f"  exact (enumeration per α, the reference): {times['exact'] / n_instances * 1e3:.0f} ms per instance")
+
+
+def large() -> None:
     E, v, d = random_instance(numpy_rng(0, "bench-assignment", "large"), 50, 20, 5, 1000)
     gamma = gamma_auto(E, d, 20)
-    delta = gamma / 99  # 100 τ values
-    print(f"large: K={len(E)} candidates, S={E.shape[1]}, {len(tau_grid(delta, gamma))} τ values, α={alpha}")
-    for rounds in ("vehicles", "demands"):
-        t, res = timed(lambda: sga(E, v, d, 50, 20, alpha, delta, gamma, rounds), args.repeats)
-        t_def, res_def = timed(lambda: solve(E, v, d, 50, 20, alpha, delta, gamma, rounds), 1)
-        print(f"  rounds={rounds}: sga {t:.2f} s (median of {args.repeats}), CVaR {res.cvar:.3f}; "
-              f"default {t_def:.2f} s, CVaR {res_def.cvar:.3f} (+{res_def.cvar / res.cvar - 1:.2%})")
+    delta = gamma / 99
+    p = Problem(E, v, d, 50, 20)
+    print(f"large: N=50, M=20, K={len(E)} candidates, S=1000, {len(tau_grid(delta, gamma))} τ, "
+          f"MILP {milp_size(p):,} variables (limit {MILP_LIMIT:,}), {p.n_assignments():.3g} assignments")
+    for alpha in (0.05, 1.0):
+        t = time.perf_counter()
+        res = solve(E, v, d, 50, 20, alpha, delta, gamma)
+        g = sga(E, v, d, 50, 20, alpha, delta, gamma)
+        print(f"  α={alpha}: default {time.perf_counter() - t:.1f} s (incl. a plain sga call), solver {res.solver}, "
+              f"CVaR {res.cvar:.4f} (sga {g.cvar:.4f}), optimal {res.optimal}, bound {res.bound:.4f}, gap {res.gap:.2%}")
+    t = time.perf_counter()
+    out = sweep(E, v, d, 50, 20, (0.05, 0.1, 1.0), delta, gamma)
+    print(f"  3-α sweep (0.05, 0.1, 1): {time.perf_counter() - t:.1f} s; "
+          + ", ".join(f"α={a}: CVaR {r.cvar:.4f} gap {r.gap:.2%}" for a, r in out.items()))
 
-    # 2. loop SGA vs the fast one on a common instance
+
+def loop_comparison(repeats: int) -> None:
+    alpha = 0.1
     Es, vs, ds = random_instance(numpy_rng(0, "bench-assignment", "common"), 20, 10, 3, 1000)
     gs = gamma_auto(Es, ds, 10)
     taus = tau_grid(gs / 99, gs)
     t_loop, ref = timed(lambda: loop_sga(Es, vs, ds, 10, alpha, taus, 20), 1)
-    t_fast, fast = timed(lambda: sga(Es, vs, ds, 20, 10, alpha, gs / 99, gs), args.repeats)
-    same = fast.selected == ref[2] and fast.tau == ref[1]
-    print(f"common: K={len(Es)}, S=1000, 100 τ: loop {t_loop:.2f} s, fast {t_fast:.3f} s "
-          f"(median of {args.repeats}), ratio {t_loop / t_fast:.0f}x, same sets: {same}")
-    evals = len(taus) * sum(len(Es) - 3 * 10 * r for r in range(20))  # Ĥ(S ∪ k) evaluations of the loop
-    evals_large = len(tau_grid(delta, gamma)) * sum(len(E) - 100 * r for r in range(50))
-    print(f"  loop on the large instance, extrapolated per Ĥ evaluation: ≈ {t_loop / evals * evals_large:.0f} s")
+    t_fast, fast = timed(lambda: sga(Es, vs, ds, 20, 10, alpha, gs / 99, gs), repeats)
+    same = set(fast.selected) == set(ref[2]) and fast.tau_grid == ref[1]
+    print(f"common: K={len(Es)}, S=1000, {len(taus)} τ: loop {t_loop:.2f} s, fast {t_fast:.3f} s "
+          f"(median of {repeats}), ratio {t_loop / t_fast:.0f}x, same sets: {same}")
 
-    # 3. optimality on small instances
-    stats = {}
-    kappa_f_fail = runs_bound = vacuous = 0
-    t_sga = t_def = t_exact = 0.0
-    for i in range(args.instances):
-        rng = numpy_rng(0, "bench-assignment", "small", i)
-        N, M, P = int(rng.integers(2, 4)), int(rng.integers(1, 3)), int(rng.integers(1, 3))
-        E, v, d = random_instance(rng, N, M, P, 50)
-        gamma = gamma_auto(E, d, M)
-        kappa_f = curvature(E, d, M)
-        for rounds in ("vehicles", "demands"):
-            for a in (0.05, 0.1, 0.3, 1.0):
-                t = time.perf_counter()
-                opt = exact_bruteforce(E, v, d, N, M, a, rounds)
-                t_exact += time.perf_counter() - t
-                t = time.perf_counter()
-                g = sga(E, v, d, N, M, a, 0.05, gamma, rounds)
-                t_sga += time.perf_counter() - t
-                t = time.perf_counter()
-                de = solve(E, v, d, N, M, a, 0.05, gamma, rounds)
-                t_def += time.perf_counter() - t
-                for name, res in (("sga", g), ("default", de)):
-                    ratio = res.cvar / opt.cvar if opt.cvar > 0 else 1.0
-                    stats.setdefault((name, rounds), []).append(ratio)
-                    stats.setdefault((name, "all"), []).append(ratio)
-                tau_i = np.floor(value_at_risk(opt.f, a) / 0.05 + 1e-9) * 0.05
-                bound = sga_bound(opt.cvar, 0.05, curvature(E, d, M, [tau_i]), gamma, a)
-                assert g.h_grid >= bound - 1e-9
-                vacuous += bound <= 0
-                kappa_f_fail += g.h_grid < sga_bound(opt.cvar, 0.05, kappa_f, gamma, a) - 1e-9
-                runs_bound += 1
-                assert np.allclose(total_efficiency(E, d, de.selected, M), de.f)
-    n = runs_bound
-    print(f"small: {args.instances} instances × 4 α (0.05, 0.1, 0.3, 1) × 2 rounds = {n} runs, Δ = 0.05")
-    for (name, rounds), r in sorted(stats.items()):
-        r = np.array(r)
-        print(f"  {name:8s} rounds={rounds:8s}: optimal {np.mean(r >= 1 - 1e-9):.2%}, "
-              f"mean ratio {r.mean():.4f}, worst {r.min():.4f}")
-    print(f"  time per run: exact {t_exact / n * 1e3:.1f} ms, sga {t_sga / n * 1e3:.1f} ms, default {t_def / n * 1e3:.1f} ms")
-    print(f"  bound with κ of Ĥ(·, τ_i): held in all {n}, ≤ 0 (vacuous) in {vacuous / n:.0%}; "
-          f"with the paper's κ_f of E f it fails in {kappa_f_fail}")
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--instances", type=int, default=1000)
+    ap.add_argument("--large", action="store_true")
+    ap.add_argument("--loop", action="store_true")
+    ap.add_argument("--repeats", type=int, default=3)
+    args = ap.parse_args()
+    if args.instances:
+        optimality(args.instances)
+    if args.large:
+        large()
+    if args.loop:
+        loop_comparison(args.repeats)
 
 
 if __name__ == "__main__":

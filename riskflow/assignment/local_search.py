@@ -34,7 +34,13 @@ class Selection:
         for k in self.sel:
             np.maximum(self.best[p.demand[k]], p.E[k], out=self.best[p.demand[k]])
         self.f = self.best.sum(axis=0)
-        self.without = [self._best_without(p.demand[k], (a,)) for a, k in enumerate(self.sel)]
+        self._without: dict[int, np.ndarray] = {}
+
+    def without(self, a: int) -> np.ndarray:
+        """Best of slot a's demand over the selection minus slot a (cached)."""
+        if a not in self._without:
+            self._without[a] = self._best_without(self.p.demand[self.sel[a]], (a,))
+        return self._without[a]
 
     def _best_without(self, j: int, slots) -> np.ndarray:
         """Best of demand j over the selection minus `slots`."""
@@ -53,7 +59,7 @@ class Selection:
         """CVaR_α of the selection with slots[r] holding combos[:, r], per row (−inf where a vehicle repeats)."""
         p, S = self.p, self.p.n_samples
         js = [int(p.demand[self.sel[a]]) for a in slots]
-        rest = {j: self.without[a] if js.count(j) == 1 else self._best_without(j, slots) for a, j in zip(slots, js)}
+        rest = {j: self.without(a) if js.count(j) == 1 else self._best_without(j, slots) for a, j in zip(slots, js)}
         base = self.f - sum(self.best[j] - r for j, r in rest.items())
         out = np.empty(len(combos))
         if combos.shape[1] == 1:  # one slot: each row meets one demand
