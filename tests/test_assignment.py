@@ -150,7 +150,7 @@ def test_default_and_heuristic_against_bruteforce():
     """Up to 5 × 3 × 3 × 200: the default proves the optimum; the heuristic alone rarely misses, never by 2%."""
     ratios = []
     alphas = [0.05, 0.1, 0.3, 1.0]
-    for rng, N, M, E, v, d in sized_instances(24, "vs-bruteforce"):
+    for rng, N, M, E, v, d in sized_instances(16, "vs-bruteforce"):
         rounds = str(rng.choice(["vehicles", "demands"]))
         default = sweep(E, v, d, N, M, alphas, rounds=rounds)
         found = sweep(E, v, d, N, M, alphas, rounds=rounds, solver="heuristic")

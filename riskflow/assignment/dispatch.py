@@ -27,17 +27,22 @@ from riskflow.risk import check_alpha, exact_cvar
 
 Solver = Literal["default", "heuristic", "sga", "exact"]
 TIME_LIMIT = 10.0  # seconds of MILP per α in the default solver
-MAX_STARTS = 8  # distinct SGA sets the heuristic improves, best CVaR first
+MAX_STARTS = 8  # distinct SGA sets the heuristic improves, best CVaR first ...
+START_WORK = 5_000_000  # ... and at most one start per this many values of E (K·S) beyond the first
 
 
-def heuristic(p: Problem, runs: GreedyRuns, alpha: float, max_starts: int = MAX_STARTS) -> Assignment:
+def heuristic(p: Problem, runs: GreedyRuns, alpha: float, max_starts: int | None = None) -> Assignment:
     """Local search from each distinct SGA set S^i (best exact CVaR first, at most max_starts); the best end.
+
+    max_starts=None: MAX_STARTS, fewer on large instances (one per START_WORK values of E, at least one).
 
     The first start has CVaR ≥ the SGA's answer, so the result never falls below it;
     ties go to the earlier start.  Certified only by the per-sample bound.
     """
     starts = runs.distinct()
     value = [exact_cvar(p.f(s), alpha) for s in starts]
+    if max_starts is None:
+        max_starts = min(MAX_STARTS, max(1, START_WORK // p.E.size))
     order = sorted(range(len(starts)), key=lambda i: -value[i])[:max_starts]
     best, best_val, visited = None, -np.inf, {}
     for i in order:

@@ -1,13 +1,15 @@
 """Local search on the exact CVaR: re-optimise one, two or three vehicles at a time with the rest fixed.
 
 Neighbourhoods, tried in this order until one improves (variable neighbourhood
-descent): a move (one vehicle changes its candidate), a swap (two vehicles at
-different demands exchange demands, each on any of its paths there), a pair
-move (two vehicles change at once) and a triple move (three at once), the last
-two only while the scan has at most `budget` samples of f to evaluate.  With
-"demands" a vehicle's slot may also pass to an unassigned vehicle.  Each step
-takes the best neighbour (the first in scan order among equals) while CVaR
-rises by more than 1e-12 relative, so the search ends in a local optimum.
+descent): moves (one vehicle changes its candidate; slot by slot, each slot
+taking its best move at once), a swap (two vehicles at different demands
+exchange demands, each on any of its paths there; all scored in one batch), a
+pair move (two vehicles change at once) and a triple move (three at once), the
+last two only while the scan has at most `budget` samples of f to evaluate.
+With "demands" a vehicle's slot may also pass to an unassigned vehicle.  The
+swap and group scans take the best neighbour (the first in scan order among
+equals); a step must raise CVaR by more than 1e-12 relative, so the search ends
+in a local optimum of all four neighbourhoods.
 """
 
 from __future__ import annotations
@@ -86,16 +88,38 @@ class Selection:
             out[veh[:, r] == veh[:, q]] = -np.inf
         return out
 
-    def swaps(self):
-        """(slots, combos) of two vehicles at different demands exchanging demands, on any of their paths there."""
-        p = self.p
-        for a, b in itertools.combinations(range(len(self.sel)), 2):
-            ka, kb = self.sel[a], self.sel[b]
-            if p.demand[ka] != p.demand[kb]:
-                oa, ob = p.owners[p.vehicle[ka]], p.owners[p.vehicle[kb]]
-                ca, cb = oa[p.demand[oa] == p.demand[kb]], ob[p.demand[ob] == p.demand[ka]]
+    def best_swap(self, alpha: float):
+        """The best exchange of demands by two vehicles at different demands, each on any of its paths there.
+
+        All exchanges are scored in one batch: with a's demand j_a and b's j_b,
+        f' = f − best[j_a] − best[j_b] + max(without a, E[k_b]) + max(without b, E[k_a]).
+        Returns (value, ((a, b), (k_a, k_b))), the first best in (a, b, k_a, k_b) order, or (−inf, None).
+        """
+        p, sel = self.p, self.sel
+        rows = []
+        for a, b in itertools.combinations(range(len(sel)), 2):
+            ja, jb = p.demand[sel[a]], p.demand[sel[b]]
+            if ja != jb:
+                oa, ob = p.owners[p.vehicle[sel[a]]], p.owners[p.vehicle[sel[b]]]
+                ca, cb = oa[p.demand[oa] == jb], ob[p.demand[ob] == ja]
                 if ca.size and cb.size:
-                    yield (a, b), _product(ca, cb)
+                    rows.append(np.column_stack([np.full(ca.size * cb.size, a), np.full(ca.size * cb.size, b),
+                                                 _product(ca, cb)]))
+        if not rows:
+            return -np.inf, None
+        rows = np.concatenate(rows)
+        W = np.stack([self.without(a) for a in range(len(sel))])
+        js = p.demand[np.asarray(sel)]
+        vals = np.empty(len(rows))
+        step = max(1, CHUNK // p.n_samples)
+        for lo in range(0, len(rows), step):
+            A, B, KA, KB = rows[lo : lo + step].T
+            f = (self.f - self.best[js[A]] - self.best[js[B]]
+                 + np.maximum(W[A], p.E[KB]) + np.maximum(W[B], p.E[KA]))
+            vals[lo : lo + step] = cvar(f, alpha)
+        i = int(np.argmax(vals))
+        a, b, ka, kb = (int(x) for x in rows[i])
+        return float(vals[i]), ((a, b), (ka, kb))
 
     def group_moves(self, r: int):
         """(slots, combos) of every change of r vehicles at once (their current candidates included)."""
@@ -104,8 +128,12 @@ class Selection:
 
     def group_size(self, r: int) -> int:
         """Samples of f a scan of all r-vehicle changes evaluates."""
-        n = [self.options(a).size for a in range(len(self.sel))]
-        return sum(int(np.prod(c)) for c in itertools.combinations(n, r)) * self.p.n_samples
+        e = [1] + [0] * r  # elementary symmetric sums of the option counts
+        for a in range(len(self.sel)):
+            n = self.options(a).size
+            for q in range(r, 0, -1):
+                e[q] += e[q - 1] * n
+        return e[r] * self.p.n_samples
 
 
 def _product(*arrays) -> np.ndarray:
@@ -144,10 +172,13 @@ def improve(p: Problem, alpha: float, selected, budget: int = NEIGHBOURHOOD_BUDG
         if moved:
             continue
         here = Selection(p, sel)
-        scans = [here.swaps] + [
+        enough = cur + 1e-12 * max(1.0, abs(cur))
+        best, change = here.best_swap(alpha)
+        if best <= enough:
+            best, change = enough, None
+        scans = [] if change else [
             (lambda r=r: here.group_moves(r)) for r in (2, 3) if r <= len(sel) and here.group_size(r) <= budget
         ]
-        best, change = cur + 1e-12 * max(1.0, abs(cur)), None
         for scan in scans:
             for slots, combos in scan():
                 vals = here.score(slots, combos, alpha)
