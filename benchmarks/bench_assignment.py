@@ -13,6 +13,8 @@
 2. --large: N = 50, M = 20, 5 paths per pair (K = 5000), S = 1000, 100 τ: the
    default for one α and for a 3-α sweep, with its certificate.
 3. --loop: the lazy vectorised SGA against a plain loop SGA (N = 20, M = 10, K = 600).
+4. --large-milp SECONDS: the MILP of the large instance (built past MILP_LIMIT)
+   from the heuristic, stopped after SECONDS: its bound and gap.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ import numpy as np
 
 from riskflow.assignment import (
     MILP_LIMIT,
+    GreedyRuns,
     Problem,
     exact_bruteforce,
     gamma_auto,
@@ -33,7 +36,8 @@ from riskflow.assignment import (
     sweep,
     tau_grid,
 )
-from riskflow.assignment.milp import milp_size
+from riskflow.assignment.dispatch import heuristic
+from riskflow.assignment.milp import CvarMilp, milp_size
 from riskflow.risk import H
 from riskflow.seeding import numpy_rng
 
@@ -164,6 +168,23 @@ def large() -> None:
           + ", ".join(f"α={a}: CVaR {r.cvar:.4f} gap {r.gap:.2%}" for a, r in out.items()))
 
 
+def large_milp(seconds: float) -> None:
+    E, v, d = random_instance(numpy_rng(0, "bench-assignment", "large"), 50, 20, 5, 1000)
+    gamma = gamma_auto(E, d, 20)
+    p = Problem(E, v, d, 50, 20)
+    runs = GreedyRuns(p, gamma / 99, gamma)
+    for alpha in (0.05, 1.0):
+        start = heuristic(p, runs, alpha)
+        t = time.perf_counter()
+        model = CvarMilp(p, max_variables=10**9)
+        built = time.perf_counter() - t
+        res = model.solve(alpha, start, time_limit=seconds)
+        print(f"large MILP α={alpha}: built in {built:.0f} s, {time.perf_counter() - t - built:.0f} s of HiGHS "
+              f"(limit {seconds:g} s): CVaR {res.cvar:.4f} (heuristic {start.cvar:.4f}), HiGHS bound "
+              f"{res.bound:.4f}, gap {res.gap:.2%}; per-sample bound {start.bound:.4f} (gap {start.gap:.2%})")
+        del model
+
+
 def loop_comparison(repeats: int) -> None:
     alpha = 0.1
     Es, vs, ds = random_instance(numpy_rng(0, "bench-assignment", "common"), 20, 10, 3, 1000)
@@ -182,6 +203,7 @@ def main() -> None:
     ap.add_argument("--large", action="store_true")
     ap.add_argument("--loop", action="store_true")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--large-milp", type=float, default=0, metavar="SECONDS")
     args = ap.parse_args()
     if args.instances:
         optimality(args.instances)
@@ -189,6 +211,8 @@ def main() -> None:
         large()
     if args.loop:
         loop_comparison(args.repeats)
+    if args.large_milp:
+        large_milp(args.large_milp)
 
 
 if __name__ == "__main__":
