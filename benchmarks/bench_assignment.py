@@ -8,8 +8,8 @@
    rounds = vehicles or demands at random, Δ = 0.05: the paper's SGA, the
    heuristic (local search from every distinct SGA set) and the default against
    the exact optimum (enumeration, one α at a time); and the default forced past
-   enumeration (heuristic + warm-started MILP, time limit 10 s per α) on the
-   instances with at most 3 vehicles and 100 samples.
+   enumeration (heuristic + MILP, time limit 10 s per α) on every 5th
+   instance that has at most 3 vehicles and 100 samples.
 2. --large: N = 50, M = 20, 5 paths per pair (K = 5000), S = 1000, 100 τ: the
    default for one α and for a 3-α sweep, with its certificate.
 3. --loop: the lazy vectorised SGA against a plain loop SGA (N = 20, M = 10, K = 600).
@@ -99,15 +99,6 @@ def timed(fn, repeats):
     return statistics.median(times), out
 
 
-def timed(fn, repeats):
-    times, out = [], None
-    for _ in range(repeats):
-        t = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t)
-    return statistics.median(times), out
-
-
 def optimality(n_instances: int) -> None:
     ratios: dict[str, list[float]] = {}
     times = dict.fromkeys(("exact", "sga", "heuristic", "default", "default past enumeration"), 0.0)
@@ -118,18 +109,19 @@ def optimality(n_instances: int) -> None:
                       int(rng.integers(50, 201)))
         E, v, d = random_instance(rng, N, M, P, S)
         rounds = str(rng.choice(["vehicles", "demands"]))
-        t = time.perf_counter()
+        t = time.process_time()
         opt = {a: exact_bruteforce(E, v, d, N, M, a, rounds, max_assignments=10**6) for a in ALPHAS}
-        times["exact"] += time.perf_counter() - t
+        times["exact"] += time.process_time() - t
         runs = {}
         for name, kw in (("sga", {"solver": "sga"}), ("heuristic", {"solver": "heuristic"}), ("default", {})):
-            t = time.perf_counter()
+            t = time.process_time()
             runs[name] = sweep(E, v, d, N, M, ALPHAS, 0.05, rounds=rounds, **kw)
-            times[name] += time.perf_counter() - t
-        if N <= 3 and S <= 100:
-            t = time.perf_counter()
-            runs["default past enumeration"] = sweep(E, v, d, N, M, ALPHAS, 0.05, rounds=rounds, max_enumerated=0)
-            times["default past enumeration"] += time.perf_counter() - t
+            times[name] += time.process_time() - t
+        if N <= 3 and S <= 100 and i % 5 == 0:
+            t = time.process_time()
+            runs["default past enumeration"] = sweep(E, v, d, N, M, ALPHAS, 0.05, rounds=rounds, max_enumerated=0,
+                                                     time_limit=10.0)
+            times["default past enumeration"] += time.process_time() - t
             forced += 1
         for name, res in runs.items():
             for a in ALPHAS:
@@ -145,8 +137,15 @@ def optimality(n_instances: int) -> None:
             continue
         n_inst = n_instances if name != "default past enumeration" else forced
         print(f"  {name:40s}: optimal {np.mean(r >= 1 - 1e-9):.2%} of {r.size} runs, mean ratio {r.mean():.5f}, "
-              f"worst {r.min():.4f}; {times[name] / n_inst * 1e3:.0f} ms per instance (4 α)")
-    print(f"  exact (enumeration per α, the reference): {times['exact'] / n_instances * 1e3:.0f} ms per instance")
+              f"worst {r.min():.4f}; {times[name] / n_inst * 1e3:.0f} ms CPU per instance (4 α)")
+    print(f"  exact (enumeration per α, the reference): {times['exact'] / n_instances * 1e3:.0f} ms CPU per instance")
+
+
+def clocked(fn):
+    """(wall s, CPU s of this process, result)."""
+    w, c = time.perf_counter(), time.process_time()
+    out = fn()
+    return time.perf_counter() - w, time.process_time() - c, out
 
 
 def large() -> None:
@@ -156,16 +155,17 @@ def large() -> None:
     p = Problem(E, v, d, 50, 20)
     print(f"large: N=50, M=20, K={len(E)} candidates, S=1000, {len(tau_grid(delta, gamma))} τ, "
           f"MILP {milp_size(p):,} variables (limit {MILP_LIMIT:,}), {p.n_assignments():.3g} assignments")
+    w, c, _ = clocked(lambda: GreedyRuns(p, delta, gamma))
+    print(f"  SGA greedy runs (shared by a sweep): {w:.1f} s wall, {c:.1f} s CPU")
     for alpha in (0.05, 1.0):
-        t = time.perf_counter()
-        res = solve(E, v, d, 50, 20, alpha, delta, gamma)
+        w, c, res = clocked(lambda: solve(E, v, d, 50, 20, alpha, delta, gamma))
         g = sga(E, v, d, 50, 20, alpha, delta, gamma)
-        print(f"  α={alpha}: default {time.perf_counter() - t:.1f} s (incl. a plain sga call), solver {res.solver}, "
-              f"CVaR {res.cvar:.4f} (sga {g.cvar:.4f}), optimal {res.optimal}, bound {res.bound:.4f}, gap {res.gap:.2%}")
-    t = time.perf_counter()
-    out = sweep(E, v, d, 50, 20, (0.05, 0.1, 1.0), delta, gamma)
-    print(f"  3-α sweep (0.05, 0.1, 1): {time.perf_counter() - t:.1f} s; "
-          + ", ".join(f"α={a}: CVaR {r.cvar:.4f} gap {r.gap:.2%}" for a, r in out.items()))
+        print(f"  α={alpha}: default {w:.1f} s wall, {c:.1f} s CPU, solver {res.solver}, CVaR {res.cvar:.4f} "
+              f"(sga {g.cvar:.4f}, +{res.cvar / g.cvar - 1:.2%}), optimal {res.optimal}, bound {res.bound:.4f}, "
+              f"gap {res.gap:.2%}")
+    w, c, out = clocked(lambda: sweep(E, v, d, 50, 20, (0.05, 0.1, 1.0), delta, gamma))
+    print(f"  3-α sweep (0.05, 0.1, 1): {w:.1f} s wall, {c:.1f} s CPU; "
+          + ", ".join(f"α={a}: CVaR {r.cvar:.4f} bound {r.bound:.4f} gap {r.gap:.2%}" for a, r in out.items()))
 
 
 def large_milp(seconds: float) -> None:
