@@ -267,6 +267,9 @@ def test_output_is_in_the_partition_matroid(seed, N, M, P, rounds, alpha, drop_v
         sel = list(got.selected)
         assert len(set(sel)) == len(sel) and all(0 <= k < len(E) for k in sel)
         assert len(set(v[sel].tolist())) == len(sel)  # each vehicle at most once
+        assert list(v[sel]) == sorted(v[sel])  # in vehicle order: the job's order of rows
+        assert got.tau == value_at_risk(got.f, alpha)  # one meaning of τ for every solver
+        assert got.bound >= got.cvar and (got.gap == 0.0) == (got.optimal or got.bound == got.cvar)
         assert len(sel) == (have if rounds == "vehicles" else min(have, M))
         np.testing.assert_array_equal(got.f, total_efficiency(E, d, sel, M))
         assert got.cvar == exact_cvar(got.f, alpha)
