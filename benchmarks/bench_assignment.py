@@ -13,7 +13,10 @@
 2. --large: N = 50, M = 20, 5 paths per pair (K = 5000), S = 1000, 100 τ: the
    default for one α and for a 3-α sweep, with its certificate.
 3. --loop: the lazy vectorised SGA against a plain loop SGA (N = 20, M = 10, K = 600).
-4. --large-milp SECONDS: the MILP of the large instance (built past MILP_LIMIT)
+4. --beyond N: N instances of 6 vehicles × 3 demands × 3 paths × 100 samples
+   (531,441 assignments: past the default's enumeration limit), the heuristic
+   and the paper's SGA against enumeration.
+5. --large-milp SECONDS: the MILP of the large instance (built past MILP_LIMIT)
    from the heuristic, stopped after SECONDS: its bound and gap.
 """
 
@@ -28,6 +31,7 @@ import numpy as np
 from riskflow.assignment import (
     MILP_LIMIT,
     GreedyRuns,
+    enumerate_optima,
     Problem,
     exact_bruteforce,
     gamma_auto,
@@ -141,6 +145,28 @@ def optimality(n_instances: int) -> None:
     print(f"  exact (enumeration per α, the reference): {times['exact'] / n_instances * 1e3:.0f} ms CPU per instance")
 
 
+def beyond(n: int) -> None:
+    ratios: dict[str, list[float]] = {"sga": [], "heuristic": []}
+    cpu = dict.fromkeys(("exact", "sga", "heuristic"), 0.0)
+    for i in range(n):
+        E, v, d = random_instance(numpy_rng(0, "bench-assignment", "beyond", i), 6, 3, 3, 100)
+        p = Problem(E, v, d, 6, 3)
+        c = time.process_time()
+        opt = enumerate_optima(p, ALPHAS)
+        cpu["exact"] += time.process_time() - c
+        for name in ratios:
+            c = time.process_time()
+            got = sweep(E, v, d, 6, 3, ALPHAS, 0.05, solver=name)
+            cpu[name] += time.process_time() - c
+            ratios[name] += [got[a].cvar / opt[a].cvar for a in ALPHAS]
+    print(f"beyond: {n} instances of 6 vehicles × 3 demands × 3 paths × 100 samples, α ∈ {ALPHAS}")
+    for name, r in ratios.items():
+        r = np.array(r)
+        print(f"  {name:9s}: optimal {np.mean(r >= 1 - 1e-9):.2%} of {r.size} runs, mean ratio {r.mean():.5f}, "
+              f"worst {r.min():.4f}; {cpu[name] / n:.2f} s CPU per instance (4 α)")
+    print(f"  enumeration (the reference): {cpu['exact'] / n:.2f} s CPU per instance (4 α)")
+
+
 def clocked(fn):
     """(wall s, CPU s of this process, result)."""
     w, c = time.perf_counter(), time.process_time()
@@ -203,6 +229,7 @@ def main() -> None:
     ap.add_argument("--large", action="store_true")
     ap.add_argument("--loop", action="store_true")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--beyond", type=int, default=0, metavar="N")
     ap.add_argument("--large-milp", type=float, default=0, metavar="SECONDS")
     args = ap.parse_args()
     if args.instances:
@@ -211,6 +238,8 @@ def main() -> None:
         large()
     if args.loop:
         loop_comparison(args.repeats)
+    if args.beyond:
+        beyond(args.beyond)
     if args.large_milp:
         large_milp(args.large_milp)
 
