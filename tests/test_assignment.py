@@ -134,7 +134,13 @@ def test_the_three_vehicle_trap():
     for kw in ({}, {"solver": "heuristic"}, {"max_enumerated": 0}, {"solver": "exact"}):
         got = solve(E, v, d, 3, 2, 1.0, **kw)
         assert got.selected == (0, 3, 5) and got.cvar == 5.5  # v0→d0, v1→d1, v2→d1
-    assert solve(E, v, d, 3, 2, 1.0).optimal and not solve(E, v, d, 3, 2, 1.0, solver="sga").optimal
+    best, greedy = solve(E, v, d, 3, 2, 1.0), solve(E, v, d, 3, 2, 1.0, solver="sga")
+    assert best.optimal and best.certificate() == {"optimal": True, "bound": 5.5, "gap": 0.0}
+    assert best.certificate_text() == "optimal"
+    assert not greedy.optimal and greedy.certificate() == {"optimal": False, "bound": None, "gap": None}
+    found = solve(E, v, d, 3, 2, 1.0, solver="heuristic")  # per-sample bound: best matchings 4 + 3 and 4 + 1
+    assert found.bound == 6.0 and found.gap == pytest.approx(0.5 / 6)
+    assert found.certificate_text() == f"within {0.5 / 6:.2%} of optimal (bound 6)"
 
 
 def sized_instances(n, stage, max_vehicles=5, max_samples=200):

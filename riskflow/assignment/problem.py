@@ -62,6 +62,19 @@ class Assignment:
         """α·S: how many samples CVaR_α averages over."""
         return self.alpha * self.f.size
 
+    def certificate(self) -> dict:
+        """JSON-ready certificate: optimal, bound and gap (None where unknown)."""
+        finite = math.isfinite(self.bound)
+        return {"optimal": self.optimal, "bound": self.bound if finite else None, "gap": self.gap if finite else None}
+
+    def certificate_text(self) -> str:
+        """One phrase for a summary: "optimal", "within 2.5% of optimal (bound 3.1)" or "no bound"."""
+        if self.optimal:
+            return "optimal"
+        if not math.isfinite(self.bound):
+            return "not certified (no bound)"
+        return f"within {self.gap:.2%} of optimal (bound {self.bound:.6g})"
+
 
 def relative_gap(value: float, bound: float) -> float:
     """(bound − value) / |bound|, 0 when the bound is met, inf without a finite bound."""
