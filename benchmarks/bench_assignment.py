@@ -192,6 +192,11 @@ def large() -> None:
     w, c, out = clocked(lambda: sweep(E, v, d, 50, 20, (0.05, 0.1, 1.0), delta, gamma))
     print(f"  3-α sweep (0.05, 0.1, 1): {w:.1f} s wall, {c:.1f} s CPU; "
           + ", ".join(f"α={a}: CVaR {r.cvar:.4f} bound {r.bound:.4f} gap {r.gap:.2%}" for a, r in out.items()))
+    runs = GreedyRuns(p, delta, gamma)
+    g = runs.pick(p, 0.1)
+    for n in (1, 2, 3, 8):
+        w, c, res = clocked(lambda: heuristic(p, runs, 0.1, max_starts=n))
+        print(f"  α=0.1, local search from {n} start(s): {c:.1f} s CPU, CVaR {res.cvar:.4f} (+{res.cvar / g.cvar - 1:.2%} over sga)")
 
 
 def large_milp(seconds: float) -> None:
