@@ -13,7 +13,7 @@ import numpy as np
 from riskflow.assignment.problem import CHUNK, Assignment, Problem, Rounds
 from riskflow.risk import check_alpha
 
-ENUMERATION_LIMIT = 20_000_000  # assignments × samples the default solver enumerates (≈ 0.5 s here)
+ENUMERATION_LIMIT = 100_000_000  # assignments × samples the default solver enumerates (≈ 5 s CPU here)
 
 
 def enumerate_optima(p: Problem, alphas) -> dict[float, Assignment]:
