@@ -16,7 +16,10 @@
 4. --beyond N: N instances of 6 vehicles × 3 demands × 3 paths × 100 samples
    (531,441 assignments: past the default's enumeration limit), the heuristic
    and the paper's SGA against enumeration.
-5. --large-milp SECONDS: the MILP of the large instance (built past MILP_LIMIT)
+5. --demo RUN_DIR: a finished run's samples (plan/samples.npz, candidates.json)
+   and its job file: default, heuristic, sga and
+   the MILP per α of the job.
+6. --large-milp SECONDS: the MILP of the large instance (built past MILP_LIMIT)
    from the heuristic, stopped after SECONDS: its bound and gap.
 """
 
@@ -31,9 +34,10 @@ import numpy as np
 from riskflow.assignment import (
     MILP_LIMIT,
     GreedyRuns,
-    enumerate_optima,
     Problem,
+    enumerate_optima,
     exact_bruteforce,
+    exact_milp,
     gamma_auto,
     sga,
     solve,
@@ -167,6 +171,32 @@ def beyond(n: int) -> None:
     print(f"  enumeration (the reference): {cpu['exact'] / n:.2f} s CPU per instance (4 α)")
 
 
+def demo(run_dir: str, job_file: str) -> None:
+    import json
+    from pathlib import Path
+
+    import yaml
+
+    cands = json.loads((Path(run_dir) / "plan/candidates.json").read_text())["candidates"]
+    with np.load(Path(run_dir) / "plan/samples.npz") as z:
+        E = z["efficiency"]
+    job = yaml.safe_load(Path(job_file).read_text())
+    vehicles, demands = list(job["points"]["vehicles"]), list(job["points"]["demands"])
+    veh = np.array([vehicles.index(c["vehicle"]) for c in cands])
+    dem = np.array([demands.index(c["demand"]) for c in cands])
+    a = job["assignment"]
+    gamma = gamma_auto(E, dem, len(demands)) if a.get("gamma", "auto") == "auto" else a["gamma"]
+    args = (E, veh, dem, len(vehicles), len(demands), a["alphas"], a.get("delta", 0.05), gamma, a.get("rounds", "vehicles"))
+    got = {name: sweep(*args, solver=name) for name in ("default", "heuristic", "sga")}
+    print(f"demo {run_dir}: K={len(E)} candidates, S={E.shape[1]} samples")
+    for alpha in a["alphas"]:
+        m = exact_milp(E, veh, dem, len(vehicles), len(demands), alpha, a.get("rounds", "vehicles"))
+        d = got["default"][float(alpha)]
+        print(f"  α={alpha:g}: default {d.cvar:.4f} ({d.solver}, {d.certificate_text()}), MILP {m.cvar:.4f}, "
+              f"heuristic {got['heuristic'][float(alpha)].cvar:.4f}, sga {got['sga'][float(alpha)].cvar:.4f}; "
+              + ", ".join(f"{cands[k]['vehicle']}→{cands[k]['demand']} λ={cands[k]['lambdas']}" for k in d.selected))
+
+
 def clocked(fn):
     """(wall s, CPU s of this process, result)."""
     w, c = time.perf_counter(), time.process_time()
@@ -235,6 +265,7 @@ def main() -> None:
     ap.add_argument("--loop", action="store_true")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--beyond", type=int, default=0, metavar="N")
+    ap.add_argument("--demo", nargs=2, metavar=("RUN_DIR", "JOB"), help="e.g. outputs/demo configs/demo.yaml")
     ap.add_argument("--large-milp", type=float, default=0, metavar="SECONDS")
     args = ap.parse_args()
     if args.instances:
@@ -243,6 +274,8 @@ def main() -> None:
         large()
     if args.loop:
         loop_comparison(args.repeats)
+    if args.demo:
+        demo(*args.demo)
     if args.beyond:
         beyond(args.beyond)
     if args.large_milp:

@@ -27,7 +27,7 @@ from riskflow.risk import check_alpha, exact_cvar
 
 Solver = Literal["default", "heuristic", "sga", "exact"]
 TIME_LIMIT = 10.0  # seconds of MILP per α in the default solver
-MAX_STARTS = 8  # distinct SGA sets the heuristic improves, best CVaR first ...
+MAX_STARTS = 32  # distinct SGA sets the heuristic improves, best CVaR first ...
 START_WORK = 5_000_000  # ... and at most one start per this many values of E (K·S) beyond the first
 
 
