@@ -2,8 +2,9 @@
 
 "default": the exact optimum by enumeration when assignments × samples is at
 most `max_enumerated`; otherwise the heuristic, then (when the MILP has at most
-MILP_LIMIT variables and time_limit > 0) the MILP warm-started from it, stopped
-after time_limit seconds per α with HiGHS's bound; otherwise the heuristic
+MILP_LIMIT variables and time_limit > 0) the MILP, its answer kept unless
+HiGHS finds better within time_limit seconds (wall clock) per α, with HiGHS's
+bound; otherwise the heuristic
 with the per-sample bound (:meth:`Problem.sample_bound`).
 "heuristic": local search from every distinct SGA set (:func:`heuristic`).
 "sga": the paper's SGA alone.  "exact": enumeration or the MILP, which must
@@ -35,7 +36,6 @@ def heuristic(p: Problem, runs: GreedyRuns, alpha: float, max_starts: int | None
     """Local search from each distinct SGA set S^i (best exact CVaR first, at most max_starts); the best end.
 
     max_starts=None: MAX_STARTS, fewer on large instances (one per START_WORK values of E, at least one).
-
     The first start has CVaR ≥ the SGA's answer, so the result never falls below it;
     ties go to the earlier start.  Certified only by the per-sample bound.
     """

@@ -1,4 +1,4 @@
-"""The exact optimum as a MILP of the CVaR objective (Rockafellar–Uryasev), solved by HiGHS, warm-started.
+"""The exact optimum as a MILP of the CVaR objective (Rockafellar–Uryasev), solved by scipy's HiGHS.
 
 max τ − (1/(αS))·Σ_s u_s  s.t.  x_k ∈ {0,1}, Σ_{k of vehicle i} x_k ≤ 1 (= 1 with
 "vehicles"; Σ_k x_k = min(|D|, vehicles) with "demands": f is monotone, so this
