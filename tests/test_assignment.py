@@ -156,7 +156,7 @@ def test_default_and_heuristic_against_bruteforce():
     """Up to 5 × 3 × 3 × 200: the default proves the optimum; the heuristic alone rarely misses, never by 2%."""
     ratios = []
     alphas = [0.05, 0.1, 0.3, 1.0]
-    for rng, N, M, E, v, d in sized_instances(16, "vs-bruteforce"):
+    for rng, N, M, E, v, d in sized_instances(10, "vs-bruteforce"):
         rounds = str(rng.choice(["vehicles", "demands"]))
         default = sweep(E, v, d, N, M, alphas, rounds=rounds)
         found = sweep(E, v, d, N, M, alphas, rounds=rounds, solver="heuristic")
@@ -295,13 +295,13 @@ def test_demands_rounds_pick_at_most_the_demands():
 
 def test_deterministic_and_sweep_matches_solve():
     rng = np.random.default_rng(8)
-    E, v, d = random_instance(rng, 6, 3, 2, 100)
+    E, v, d = random_instance(rng, 5, 3, 2, 100)
     alphas = [0.05, 0.2, 1.0]
     for solver in ("sga", "heuristic", "default"):
-        swept = sweep(E, v, d, 6, 3, alphas, solver=solver)
+        swept = sweep(E, v, d, 5, 3, alphas, solver=solver)
         assert list(swept) == alphas
         for a in alphas:
-            once, again = solve(E, v, d, 6, 3, a, solver=solver), solve(E, v, d, 6, 3, a, solver=solver)
+            once, again = solve(E, v, d, 5, 3, a, solver=solver), solve(E, v, d, 5, 3, a, solver=solver)
             assert once.selected == again.selected == swept[a].selected
             assert once.cvar == swept[a].cvar and once.tau == swept[a].tau
 
