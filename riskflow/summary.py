@@ -49,6 +49,8 @@ def summary_markdown(summary: Mapping) -> str:
         lambdas: list[float]
         stages: [{name: str, seconds: float}]       what ran and how long
         alphas: [{alpha: float, cvar: float, mean: float,
+                  certificate: str (optional)       "optimal" / "within x% of optimal (bound b)"
+                  warning: str | None (optional)    e.g. too few samples in the α tail
                   truth: float | None,              f(S) of this assignment on ground truth
                   assignment: [{vehicle: str, demand: str, path: str, lambdas: list[float],
                                 p_blocked: float}]}]  P(blocked) over the MC samples, 0–1
@@ -82,7 +84,12 @@ def summary_markdown(summary: Mapping) -> str:
         line = f"### α = {_num(a['alpha'])}: CVaR {_num(a['cvar'])}, mean f {_num(a['mean'])}"
         if a.get("truth") is not None:
             line += f", on ground truth {_num(a['truth'])}"
-        out += [line, "", "| vehicle | → demand | path | λ | P(blocked) |", "|---|---|---|---|---|"]
+        if a.get("certificate"):
+            line += f" — {a['certificate']}"
+        out += [line, ""]
+        if a.get("warning"):
+            out += [f"> {a['warning']}", ""]
+        out += ["| vehicle | → demand | path | λ | P(blocked) |", "|---|---|---|---|---|"]
         for r in a["assignment"]:
             out.append(f"| {_cell(r['vehicle'])} | {_cell(r['demand'])} | {_cell(r['path'])} | "
                        f"{format_lambdas(r['lambdas'])} | {_pct(r.get('p_blocked'))} |")

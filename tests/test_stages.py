@@ -97,3 +97,23 @@ def test_a_synth_job_writes_its_scene_before_the_mosaic_is_checked(tmp_path):
     stages = json.loads((tmp_path / "out/manifest.json").read_text())["stages"]
     assert list(stages)[:2] == ["synth", "infer"] and "evaluate" in stages  # the scene's labels are its ground truth
     assert (tmp_path / "out/scene/shift_mask.tif").exists()
+
+
+def test_assign_stage_writes_a_certificate_and_refuses_a_gamma_below_the_reachable_f(run):
+    from workflow.job import JobError
+
+    r, _, _ = run
+    cost.run(r)
+    plan.run(r)
+    n = len(load_candidates(r.dir.path).candidates)
+    E = np.random.default_rng(2).random((n, 8)) + 1.0
+    write_samples(r.dir.path, PathSamples(1000 / E, E, np.zeros(n)))
+    assign.run(r)
+    for a in load_assignment(r.dir.path).alphas:  # enumeration proves every α of so small an instance
+        assert a.optimal and a.gap == 0 and a.certificate == "optimal" and a.bound >= a.cvar - 1e-12
+        assert a.tail_samples == a.alpha * 8 and (a.warning is not None) == (a.alpha * 8 < 5)
+    assert r.dir.file("assignment.csv").read_text().splitlines()[0].endswith(",optimal,bound,gap")
+    low = r.job.model_copy(update={"assignment": r.job.assignment.model_copy(update={"gamma": 0.5})})
+    r2 = Run(low, r.job_path, r.dir, r.sched, r.progress, r.rec, r.checked)
+    with pytest.raises(JobError, match="assignment.gamma"):
+        assign.run(r2)

@@ -168,16 +168,26 @@ class AlphaAssignment:
     cvar: float
     h_grid: Any
     mean: float
-    assignment: list[dict]  # {vehicle, demand, path, lambdas}
+    assignment: list[dict]  # {vehicle, demand, path, lambdas}, in the job's vehicle order
     f_samples: list[float]
+    tau_grid: float | None = None  # the SGA's own grid τ (None unless solver is sga)
+    optimal: bool = False
+    bound: float | None = None  # upper bound on the optimal CVaR_α (None where unknown)
+    gap: float | None = None  # (bound − cvar) / bound
+    certificate: str = ""  # "optimal" / "within x% of optimal (bound b)"
+    tail_samples: float = 0.0  # α·S: how many samples CVaR_α averages
+    warning: str | None = None  # set when α·S < 5
 
 
 @dataclass(frozen=True)
 class Assignments:
+    """assignment.json. tau is VaR_α of the chosen f(S) for every solver; h_grid is Ĥ(S, τ_i) of the SGA's own pick."""
+
     gamma: float
     delta: float
     rounds: Any
     alphas: list[AlphaAssignment]
+    time_limit_s: float | None = None
 
     def paths_by_alpha(self) -> dict[float, list[str]]:
         return {r.alpha: [a["path"] for a in r.assignment] for r in self.alphas}
@@ -197,7 +207,7 @@ def write_assignment(run_dir: Path, a: Assignments) -> str:
 
 def load_assignment(run_dir: Path) -> Assignments:
     d = json.loads((run_dir / ASSIGNMENT).read_text())
-    return Assignments(d["gamma"], d["delta"], d["rounds"], [AlphaAssignment(**r) for r in d["alphas"]])
+    return Assignments(d["gamma"], d["delta"], d["rounds"], [AlphaAssignment(**r) for r in d["alphas"]], d.get("time_limit_s"))
 
 
 # --- evaluation.json ---------------------------------------------------------

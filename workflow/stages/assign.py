@@ -6,9 +6,10 @@ from dataclasses import asdict
 
 import numpy as np
 
-from riskflow.assignment import gamma_auto, sweep
+from riskflow.assignment import gamma_auto, sweep, tail_warning
 
 from ..artefacts import AlphaAssignment, Assignments, load_assignment, load_candidates, load_samples, write_assignment
+from ..checks import check_assignment_samples
 from ..rundir import write_text
 from ..run import Run, Stage, section
 
@@ -23,8 +24,11 @@ def run(run: Run) -> tuple[list[str], dict]:
     demands = list(run.job.points.demands)
     veh = np.array([vehicles.index(c.vehicle) for c in cands], dtype=np.int64)
     dem = np.array([demands.index(c.demand) for c in cands], dtype=np.int64)
+    if cands:
+        check_assignment_samples(run.job, run.job_path, E, veh, dem)
     gamma = gamma_auto(E, dem, len(demands)) if a.gamma == "auto" else a.gamma
-    solved = sweep(E, veh, dem, len(vehicles), len(demands), a.alphas, a.delta, gamma, rounds=a.rounds, solver=a.solver)
+    solved = sweep(E, veh, dem, len(vehicles), len(demands), a.alphas, a.delta, gamma, rounds=a.rounds,
+                   solver=a.solver, time_limit=a.time_limit_s)
     results = []
     for alpha in a.alphas:
         res = solved[float(alpha)]
@@ -39,14 +43,23 @@ def run(run: Run) -> tuple[list[str], dict]:
                 mean=res.mean,
                 assignment=[{"vehicle": c.vehicle, "demand": c.demand, "path": c.id, "lambdas": c.lambdas} for c in chosen],
                 f_samples=res.f.tolist(),
+                tau_grid=res.tau_grid,
+                **res.certificate(),
+                certificate=res.certificate_text(),
+                tail_samples=res.tail_samples,
+                warning=tail_warning(alpha, E.shape[1]),
             )
         )
-    out = write_assignment(run.dir.path, Assignments(gamma, a.delta, a.rounds, results))
-    lines = ["alpha,vehicle,demand,path,lambdas,cvar_total,mean_total"]
+    out = write_assignment(run.dir.path, Assignments(gamma, a.delta, a.rounds, results, a.time_limit_s))
     for r in results:
+        if r.warning:
+            run.rec.log("assign", "warning", r.warning)
+    lines = ["alpha,vehicle,demand,path,lambdas,cvar_total,mean_total,optimal,bound,gap"]
+    for r in results:
+        cert = f"{r.optimal},{'' if r.bound is None else f'{r.bound:.6g}'},{'' if r.gap is None else f'{r.gap:.6g}'}"
         for s in r.assignment:
             lams = " ".join(f"{x:g}" for x in s["lambdas"])
-            lines.append(f"{r.alpha:g},{s['vehicle']},{s['demand']},{s['path']},{lams},{r.cvar:.6g},{r.mean:.6g}")
+            lines.append(f"{r.alpha:g},{s['vehicle']},{s['demand']},{s['path']},{lams},{r.cvar:.6g},{r.mean:.6g},{cert}")
     write_text(run.dir.file(CSV), "\n".join(lines) + "\n")
     return [out, CSV], {"alphas": a.alphas, "gamma": gamma}
 

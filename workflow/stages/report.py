@@ -149,6 +149,7 @@ def write_report(run: Run) -> list[str]:
         "alphas": [
             {
                 "alpha": r.alpha, "cvar": r.cvar, "mean": r.mean, "tau": r.tau, "solver": r.solver,
+                "certificate": r.certificate, "optimal": r.optimal, "bound": r.bound, "gap": r.gap, "warning": r.warning,
                 "truth": truth_by_alpha.get(r.alpha) if truth_by_alpha else None,
                 "assignment": [{**a, "p_blocked": pb[a["path"]]} for a in r.assignment],
             }
