@@ -228,3 +228,31 @@ def check_labels_against_classes(path: Path, n_classes: int) -> None:
     bad = np.setdiff1d(np.unique(a), np.r_[np.arange(n_classes), 255])
     if bad.size:
         raise GeoError(f"{path}: ground-truth label value {int(bad[0])} is not in the class table (0..{n_classes - 1}, 255 = nodata)")
+
+
+def job_inputs(job: Job) -> dict[str, Path]:
+    """The job's input files by key (what a run only ever reads)."""
+    inp, found = job.input, {}
+    if inp is not None:
+        found.update({"input.mosaic": inp.mosaic, "input.labels": inp.labels})
+    if job.model is not None:
+        found["model.checkpoint"] = job.model.checkpoint
+    return {k: Path(v) for k, v in found.items() if v is not None}
+
+
+def check_run_folder(job: Job, out: Path) -> None:
+    """Inputs are never outputs: no input file may lie inside the run folder, where a run's writes could replace it.
+
+    The run writes names that come from the job (figures named after demands, cost maps after λ), so any
+    input inside the folder is refused, not only one whose name an output has today.
+    """
+    out = Path(out).resolve()
+    if out.exists() and not out.is_dir():
+        raise JobError(f"{out}: the run folder (output, or --out) is a file, not a folder")
+    for key, path in job_inputs(job).items():
+        real = path.resolve()
+        if real == out or out in real.parents:
+            raise JobError(
+                f"{path}: {key} lies inside the run folder {out}, where the run writes its outputs; "
+                "give the job another output (or --out) outside the inputs' folders"
+            )

@@ -104,9 +104,16 @@ def _inspect(args) -> int:
     from riskflow.record_recovery import recover
     from riskflow.record_summary import format_summary, is_complete, summarize
 
+    from riskflow.recording import MCAP_MAGIC
+
     path = Path(args.mcap)
     if not path.exists():
         raise FileNotFoundError(f"{path}: file not found")
+    if path.is_dir():
+        raise ValueError(f"{path}: is a directory, not an MCAP file")
+    with open(path, "rb") as f:
+        if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+            raise ValueError(f"{path}: not an MCAP file (it does not start with the MCAP magic bytes)")
     if args.recover:
         out = Path(args.recover_to) if args.recover_to else path.with_name(path.stem.removesuffix(".mcap") + ".recovered.mcap")
         n = recover(path, out)
@@ -126,8 +133,15 @@ def _report(args) -> int:
     return 0
 
 
+class Parser(argparse.ArgumentParser):
+    """argparse with usage errors in one line (the subcommand parsers are of this class too)."""
+
+    def error(self, message: str):
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message} (`{self.prog} --help` for usage)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="riskflow", description=__doc__.splitlines()[0])
+    parser = Parser(prog="riskflow", description=__doc__.splitlines()[0])
     parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 

@@ -40,6 +40,7 @@ RASTERS = {
     "confidence": ("float32", np.nan, "average"),
     "nll": ("float32", np.nan, "average"),
 }
+ASSEMBLE = ".assemble"  # the stitching's work folder in the run folder: never reused, removed at the start of a run
 MOSAIC_PREVIEW_PX = 2048  # longer side of mosaic_preview.tif, enough for the record and the figures
 
 
@@ -204,7 +205,7 @@ def assemble(
     with rasterio.open(mosaic) as ds:
         width, height = ds.width, ds.height
     names = [n for n in RASTERS if n != "nll" or with_nll]
-    work = out_dir / ".assemble"
+    work = out_dir / ASSEMBLE
     work.mkdir(parents=True, exist_ok=True)
     tags = {"riskflow_classes": ",".join(c.name for c in classes), **(extra_tags or {})}
     with rasterio.Env(**GDAL_ENV), writing(work):

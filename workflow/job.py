@@ -104,7 +104,10 @@ def _finite(value: float) -> float:
 Finite = Annotated[float, AfterValidator(_finite)]
 Positive = Annotated[float, Field(gt=0), AfterValidator(_finite)]
 Alpha = Annotated[float, Field(gt=0, le=1)]
-Cost = Annotated[float, BeforeValidator(_cost), Field(ge=0)]
+# JSON has no inf: an impassable cost is written "inf" (manifest.json, the record) and read back as inf.
+Cost = Annotated[
+    float, BeforeValidator(_cost), Field(ge=0), PlainSerializer(lambda v: "inf" if math.isinf(v) else v, when_used="json")
+]
 Color = Annotated[str, AfterValidator(lambda s: (parse_color(s), s)[1])]
 Point = Annotated[list[Finite], Field(min_length=2, max_length=2)]
 

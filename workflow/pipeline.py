@@ -20,8 +20,10 @@ import numpy as np
 from riskflow import __version__
 from riskflow.recording import Recorder
 
-from .checks import Checked, check_job
+from .checks import Checked, check_job, check_run_folder
+from .infer import ASSEMBLE
 from .job import Job, JobError
+from .lock import hold
 from .memory import peak_rss_mb, release_free_heap
 from .progress import Progress
 from .run import NullRecorder, Run, Stage, scene_job
@@ -61,15 +63,30 @@ def run_job(
     job: Job, job_path: Path, out: Path, *, command: str = "run", force: bool = False, from_stage: str | None = None, quiet: bool = False
 ) -> dict:
     """Run (or resume) the stages of `command` (run / infer / plan) of a job into run folder `out`; returns the manifest."""
-    # Everything that can be checked before work starts is checked here (synthetic inputs after synth).
+    # Everything that can be checked is checked here (synthetic inputs after synth), before the run folder exists.
     checked = check_job(job, job_path, command) if job.input.synth is None else Checked()
-    run_dir = RunDir(out)
-    run_dir.remove_temporaries()  # a killed run's half-written files (a COG being finished can be gigabytes)
-    progress = Progress(run_dir.file("run.log"), quiet=quiet)
+    check_run_folder(job, out)
     stages = planned_stages(job, command)
     names = [s.name for s in stages]
     if from_stage is not None and from_stage not in names:
         raise JobError(f"--from {from_stage}: not a stage of this job (stages: {', '.join(names)})")
+    with hold(out, command):  # before any write into the folder: one run at a time
+        return run_locked(job, job_path, RunDir(out), checked, stages, command=command, force=force, from_stage=from_stage, quiet=quiet)
+
+
+def run_locked(
+    job: Job, job_path: Path, run_dir: RunDir, checked: Checked, stages: list[Stage], *, command: str, force: bool, from_stage: str | None, quiet: bool
+) -> dict:
+    """run_job's body, run while this process holds the run folder's lock."""
+    # A killed run's half-written files (a COG being finished can be gigabytes) and the stitching's work folder.
+    run_dir.remove_temporaries((ASSEMBLE,))
+    if force:  # start clean: nothing of the planned stages is reused, even if this run is killed too
+        for s in stages:
+            run_dir.forget(s.name)
+            if s.scratch:
+                shutil.rmtree(run_dir.file(s.scratch), ignore_errors=True)
+        run_dir.save()
+    progress = Progress(run_dir.file("run.log"), quiet=quiet)
     # `riskflow run` records to run.mcap; `infer` and `plan` alone to infer.mcap / plan.mcap.
     recorder = Recorder(run_dir.file(f"{command}.mcap")) if job.record.mcap else None
     rec = recorder if recorder is not None else NullRecorder()

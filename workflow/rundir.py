@@ -10,6 +10,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import shutil
 import time
 from pathlib import Path
 from typing import Any
@@ -47,8 +48,11 @@ def fingerprint(*parts: Any) -> str:
     return hashlib.blake2b(text.encode(), digest_size=16).hexdigest()
 
 
+WORK_FILES = (".*.partial", ".*.strips.tif")  # atomic_path's temporaries; write_float_cog's working GeoTIFFs
+
+
 class RunDir:
-    """One run folder and its manifest."""
+    """One run folder and its manifest (the caller holds the folder's lock: workflow.lock.hold)."""
 
     def __init__(self, path: Path):
         self.path = Path(path)
@@ -83,10 +87,17 @@ class RunDir:
         }
         self.save()
 
-    def remove_temporaries(self) -> None:
-        """Delete what a killed run left mid-write: atomic_path's hidden `.NAME.*.partial` files."""
-        for p in self.path.rglob(".*.partial"):
-            p.unlink(missing_ok=True)
+    def remove_temporaries(self, folders: tuple[str, ...] = ()) -> None:
+        """Delete what a killed run left mid-write: hidden temporaries and the work `folders` (never reused).
+
+        A half-written GeoTIFF left in a work folder would otherwise make GDAL fail on every later
+        run (it opens an existing file to delete it before creating a new one).
+        """
+        for pattern in WORK_FILES:
+            for p in self.path.rglob(pattern):
+                p.unlink(missing_ok=True)
+        for name in folders:
+            shutil.rmtree(self.file(name), ignore_errors=True)
 
     def forget(self, stage: str) -> None:
         self.manifest["stages"].pop(stage, None)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import csv
+import io
 from dataclasses import asdict
 
 import numpy as np
@@ -42,12 +44,14 @@ def run(run: Run) -> tuple[list[str], dict]:
             )
         )
     out = write_assignment(run.dir.path, Assignments(gamma, a.delta, a.rounds, results))
-    lines = ["alpha,vehicle,demand,path,lambdas,cvar_total,mean_total"]
+    rows = [["alpha", "vehicle", "demand", "path", "lambdas", "cvar_total", "mean_total"]]
     for r in results:
         for s in r.assignment:
             lams = " ".join(f"{x:g}" for x in s["lambdas"])
-            lines.append(f"{r.alpha:g},{s['vehicle']},{s['demand']},{s['path']},{lams},{r.cvar:.6g},{r.mean:.6g}")
-    write_text(run.dir.file(CSV), "\n".join(lines) + "\n")
+            rows.append([f"{r.alpha:g}", s["vehicle"], s["demand"], s["path"], lams, f"{r.cvar:.6g}", f"{r.mean:.6g}"])
+    text = io.StringIO()
+    csv.writer(text, lineterminator="\n").writerows(rows)  # quotes names with commas, quotes or newlines
+    write_text(run.dir.file(CSV), text.getvalue())
     return [out, CSV], {"alphas": a.alphas, "gamma": gamma}
 
 

@@ -10,7 +10,9 @@ import math
 from pathlib import Path
 
 import numpy as np
+from pydantic import ValidationError
 
+from riskflow.geo import read_grid
 from riskflow.figures import fig_class_xent, fig_demand_efficiency, fig_paths, fig_surprise, fig_total_efficiency, fig_variance, save_figure
 from riskflow.risk import cvar
 from riskflow.summary import summary_markdown
@@ -26,10 +28,12 @@ from ..artefacts import (
     load_samples,
     paths_feature_collection,
 )
-from ..checks import check_job
+from ..checks import Checked
+from ..filenames import slug
 from ..job import Job
+from ..lock import hold
 from ..progress import Progress
-from ..run import NullRecorder, Run, Stage, scene_job, section
+from ..run import NullRecorder, Run, Stage, section
 from ..rundir import RunDir, write_json, write_text
 
 FIG_PX = 1600
@@ -101,7 +105,7 @@ def write_report(run: Run) -> list[str]:
     for d in job.points.demands:
         rows = [{"id": p["id"], "vehicle": p["vehicle"], "lambdas": p["lambdas"], "efficiency": s.efficiency[i]} for i, p in enumerate(stats) if p["demand"] == d]
         if rows:
-            save(fig_demand_efficiency(d, rows, assigned), f"efficiency_{d}.png", f"Efficiency distributions of the paths to {d}, assigned ones marked (paper Figs. 6–7)")
+            save(fig_demand_efficiency(d, rows, assigned), f"efficiency_{slug(d)}.png", f"Efficiency distributions of the paths to {d}, assigned ones marked (paper Figs. 6–7)")
     evaluation = load_evaluation(run.dir.path) if run.dir.file("evaluation.json").exists() and run.labels else None
     truth_by_alpha = {r["alpha"]: r["truth_total_efficiency"] for r in evaluation.assignment} if evaluation else None
     save(
@@ -175,14 +179,38 @@ def settings(run: Run) -> tuple:
 
 
 def report_run_dir(path: Path) -> list[Path]:
-    """Regenerate the report of a finished run folder from its manifest (no model or inputs re-run)."""
-    rd = RunDir(path)
+    """Regenerate the report of a finished run folder from its files alone (no mosaic, model or job file read).
+
+    The job comes from manifest.json, the grid from label.tif (which carries the mosaic's CRS and transform).
+    """
+    path = Path(path)
+    if not path.is_dir():
+        raise FileNotFoundError(f"{path}: no such run folder" if not path.exists() else f"{path}: not a run folder (a file)")
+    with hold(path, "report"):  # never creates the folder (it exists); waits for no run, refuses if one holds it
+        return report_locked(RunDir(path))
+
+
+def report_locked(rd: RunDir) -> list[Path]:
+    """report_run_dir's body, run while this process holds the run folder's lock."""
+    path = rd.path
     if "job" not in rd.manifest or "assign" not in rd.manifest["stages"]:
         raise ValueError(f"{path}: not a finished riskflow run folder (manifest.json has no completed assign stage)")
-    job = Job.model_validate(rd.manifest["job"], context={"base": path})
+    try:
+        job = Job.model_validate(rd.manifest["job"], context={"base": path})
+    except ValidationError as e:
+        raise ValueError(f"{rd.manifest_path}: job: {_first_error(e)}") from None
+    ng = job.input.nominal_grid
+    label = rd.file("label.tif")
+    if not label.exists():
+        raise FileNotFoundError(f"{label}: file not found (the run folder is incomplete)")
     run = Run(job, Path(rd.manifest["job_file"]), rd, None, Progress(rd.file("run.log"), quiet=True), NullRecorder())
-    run.checked = check_job(scene_job(job, rd), run.job_path, "plan", check_model=False)
+    run.checked = Checked(grid=read_grid(label, nominal_crs=ng.crs if ng else None, nominal_pixel=ng.pixel_size if ng else None))
     return [rd.file(o) for o in write_report(run)]
+
+
+def _first_error(e: ValidationError) -> str:
+    err = e.errors()[0]
+    return f"{'.'.join(str(x) for x in err['loc'])}: {err['msg']}"
 
 
 STAGE = Stage("report", run, settings, commands=frozenset({"run"}))
