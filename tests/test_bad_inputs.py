@@ -431,6 +431,19 @@ def checkpoint_other_classes(c: Case):
     return c.model_file(model=BayesianSegNet(len(names), width=8, depth=2), classes=names[1:] + names[:1])
 
 
+@bad
+def output_holds_input(c: Case):
+    (c.root / "inputs").mkdir()
+    c.paths["mosaic"] = c.raster("inputs/mosaic.tif", c.rgb)
+    return c.job(output=str(c.root / "inputs"))
+
+
+@bad
+def output_is_a_file(c: Case):
+    (c.root / "taken").write_text("not a folder\n")
+    return c.job(output=str(c.root / "taken"))
+
+
 GOOD_YAML = "name: bad\nseed: 0\n"
 
 

@@ -1,12 +1,15 @@
 """Faults a run survives, with real processes and real kills, each rerun to outputs identical to an unbroken run.
 
-kill -9 (of the run's whole process group) during COG finishing, planning and
-MCAP writing; a file-size limit (RLIMIT_FSIZE, what a full disk does to a
+kill -9 (of the run's whole process group) during COG finishing and MCAP
+writing, and in a chain of runs during stitching and every later stage (the
+plan stage's searches run in a process pool: the group kill takes those too);
+two runs started into one folder half a second apart; a file-size limit (RLIMIT_FSIZE, what a full disk does to a
 write) during inference and while a finished run's figures are rewritten; a
 dask worker process killed on a LocalCluster. Killing during inference is in
 tests/test_resume.py. Each "during X" is found by polling for what marks the
-phase: a COG being written from `.assemble/` for COG finishing, the plan
-stage's start in run.log for planning, the manifest's stages for MCAP writing.
+phase: a COG being written from `.assemble/` for COG finishing, `.assemble/`
+for stitching, a stage's start in run.log for that stage, the manifest's stages
+for MCAP writing.
 """
 
 from __future__ import annotations
@@ -84,13 +87,37 @@ def stages(run: Path) -> set[str]:
         return set()
 
 
-def started(run: Path, stage: str) -> bool:
-    """Whether run.log (JSON lines) records the start of `stage`."""
+def log_size(run: Path) -> int:
     try:
-        lines = (run / "run.log").read_text().splitlines()
+        return (run / "run.log").stat().st_size
     except OSError:
-        return False
-    return any(json.loads(x).get("event") == "start" and json.loads(x).get("stage") == stage for x in lines if x.endswith("}"))
+        return 0
+
+
+def events(run: Path, since: int = 0) -> list[dict]:
+    """run.log's JSON lines from byte `since` on (what one run appended)."""
+    try:
+        with open(run / "run.log", "rb") as f:
+            f.seek(since)
+            lines = f.read().decode().splitlines()
+    except OSError:
+        return []
+    out = []
+    for x in lines:
+        try:
+            out.append(json.loads(x))
+        except ValueError:  # the line being written
+            pass
+    return out
+
+
+def started(run: Path, stage: str, since: int = 0) -> bool:
+    """Whether run.log records the start of `stage` (after byte `since`)."""
+    return any(e.get("event") == "start" and e.get("stage") == stage for e in events(run, since))
+
+
+def skipped(run: Path, since: int) -> set[str]:
+    return {e["stage"] for e in events(run, since) if e.get("event") == "skip"}
 
 
 def same_outputs(a: Path, b: Path, rasters=INFER + PLAN, docs=JSON) -> None:
@@ -128,18 +155,6 @@ def test_kill_during_cog_finishing(root):
     info = json.loads((run / "manifest.json").read_text())["stages"]["infer"]
     assert info["tiles_resumed"] == TILES and info["tiles_computed"] == 0
     same_outputs(root / "baseline", run, rasters=INFER, docs=[])
-    no_temporaries(run)
-
-
-def test_kill_during_planning(root):
-    run = root / "planning"
-    # `threads` runs the plan searches in a process pool: the group kill takes those processes too.
-    proc = start(["run", str(job(root, "planning", scheduler="threads")), "--quiet"], root)
-    kill_when(proc, lambda: started(run, "plan"))
-    assert stages(run) == {"infer", "cost"} and not (run / "plan/candidates.json").exists()
-
-    assert main(["run", str(job(root, "planning")), "--quiet"]) == 0
-    same_outputs(root / "baseline", run)
     no_temporaries(run)
 
 
@@ -257,3 +272,80 @@ def test_worker_killed_on_local_cluster(root):
     assert not psutil.pid_exists(killed[0]) or psutil.Process(killed[0]).status() == psutil.STATUS_ZOMBIE
     same_outputs(root / "baseline", run, rasters=INFER, docs=[])
     no_temporaries(run)
+
+
+# (the stage a run is killed in, whether that run was started with --force); each run reruns the one killed before
+KILLS = [("stitching", False), ("cost", False), ("plan", True), ("sample", False), ("assign", False), ("evaluate", False), ("report", False)]
+
+
+def whole(run: Path) -> list[str]:
+    """The stages manifest.json records, after checking each is in order and its every output whole."""
+    if not (run / "manifest.json").exists():
+        return []
+    manifest = json.loads((run / "manifest.json").read_text())
+    done = list(manifest["stages"])
+    assert done == [s for s in STAGES if s in done]
+    for name in done:
+        for out in manifest["stages"][name]["outputs"]:
+            path = run / out
+            if path.suffix == ".tif":
+                read_all(path)
+            elif path.suffix in (".json", ".geojson"):
+                json.loads(path.read_text())
+            elif path.suffix == ".npz":
+                with np.load(path) as z:
+                    [z[k] for k in z.files]
+            else:
+                assert path.exists(), out
+    return done
+
+
+def test_kill_during_stitching_and_every_later_stage_then_rerun(root):
+    """Each run is killed in the next phase; what it leaves is whole, and the last reruns to an unbroken run's outputs."""
+    run = root / "chain"
+    args = ["run", str(job(root, "chain", scheduler="threads")), "--quiet"]  # plan searches in a process pool
+    for phase, force in KILLS:
+        since = log_size(run)
+        proc = start(args + ["--force"] * force, root)
+        if phase == "stitching":
+            kill_when(proc, lambda: (run / ".assemble").exists())
+        else:
+            kill_when(proc, lambda: started(run, phase, since))
+        done = whole(run)
+        stage = "infer" if phase == "stitching" else phase
+        assert stage not in done or phase in ("assign", "evaluate"), f"killed after {phase}"  # those two take milliseconds
+    since = log_size(run)
+    assert main(args) == 0
+    assert skipped(run, since) == set(done), "a rerun reuses every stage the killed run finished"
+    same_outputs(root / "baseline", run)
+    no_temporaries(run)
+    since = log_size(run)
+    assert main(args + ["--force"]) == 0
+    assert not skipped(run, since)
+    same_outputs(root / "baseline", run)
+    no_temporaries(run)
+
+
+def test_two_runs_into_one_folder_half_a_second_apart(root):
+    """One completes as an unbroken run would; the other is refused at once naming the first; a third skips all."""
+    run = root / "twice"
+    args = ["run", str(job(root, "twice")), "--quiet"]
+    first = start(args, root)
+    time.sleep(0.5)
+    second = start(args, root)
+    deadline = time.monotonic() + 180
+    while first.poll() is None and second.poll() is None:
+        assert time.monotonic() < deadline
+        time.sleep(0.01)
+    refused, ran = (first, second) if first.poll() is not None else (second, first)
+    assert ran.poll() is None, "the refused run ended while the other still ran"
+    err = refused.stderr.read().strip().splitlines()
+    assert refused.returncode == 2 and len(err) == 1, err
+    assert err[0].startswith(f"riskflow run: error: {run}: run folder is in use by another riskflow run (pid {ran.pid} on host "), err
+    assert ran.wait(timeout=300) == 0, ran.stderr.read()
+    ran.stderr.close()
+    refused.stderr.close()
+    same_outputs(root / "baseline", run)
+    since = log_size(run)
+    assert main(args) == 0
+    assert skipped(run, since) == set(whole(run))
