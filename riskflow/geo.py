@@ -18,6 +18,8 @@ from rasterio.errors import CRSError, RasterioIOError
 from rasterio.transform import Affine
 from rasterio.warp import transform as warp_transform
 
+from riskflow.gdal_paths import is_virtual
+
 WGS84 = CRS.from_epsg(4326)
 
 
@@ -98,11 +100,12 @@ def read_grid(path: str | Path, *, nominal_crs: str | None = None, nominal_pixel
     and the same size on the ground to within 1 % across the mosaic. A raster
     that is neither is refused with the gdalwarp command that reprojects it.
     """
-    path = Path(path)
-    if not path.exists():
-        raise GeoError(f"{path}: file not found")
-    if path.is_file() and path.stat().st_size == 0:
-        raise GeoError(f"{path}: file is empty (0 bytes)")
+    if not is_virtual(path):  # a GDAL virtual path (/vsizip/, /vsicurl/, ...) is checked by opening it
+        path = Path(path)
+        if not path.exists():
+            raise GeoError(f"{path}: file not found")
+        if path.is_file() and path.stat().st_size == 0:
+            raise GeoError(f"{path}: file is empty (0 bytes)")
     try:
         with rasterio.open(path) as ds:
             width, height, transform, crs = ds.width, ds.height, ds.transform, ds.crs
@@ -148,7 +151,7 @@ def _check_complete(ds, path: Path) -> None:
 
     Other formats are decoded sequentially, so reading their last row proves the file complete.
     """
-    if ds.driver != "GTiff":
+    if ds.driver != "GTiff" or is_virtual(path):  # no local size to compare block ends with
         ds.read(window=rasterio.windows.Window(0, ds.height - 1, ds.width, 1))
         return
     size = path.stat().st_size
@@ -200,7 +203,7 @@ def _ground_pixel_size(path: Path, transform: Affine, crs: CRS, width: int, heig
         f"{path}: {what} CRS {crs.to_string()} has pixels of {along_cols.min():.3g}–{along_cols.max():.3g} m × "
         f"{along_rows.min():.3g}–{along_rows.max():.3g} m on the ground, not square and uniform to within "
         f"{SCALE_TOLERANCE:.0%}; reproject it to metres first, e.g. gdalwarp -t_srs EPSG:{epsg} -tr {finest:.3g} "
-        f"{finest:.3g} -r bilinear {path.name} out.tif (UTM zone {zone}{'N' if lat[0] >= 0 else 'S'})"
+        f"{finest:.3g} -r bilinear {Path(path).name} out.tif (UTM zone {zone}{'N' if lat[0] >= 0 else 'S'})"
     )
 
 

@@ -655,3 +655,26 @@ def test_point_on_impassable_cell_is_snapped_and_reported(base, tmp_path, rgb_ru
     assert moved["from"] == [r, col] and label[tuple(moved["to"])] != cls and 0 < moved["moved_m"] <= 2.0
     assert plan["points"]["vehicles"]["v1"] == moved["to"]
     assert any(c["vehicle"] == "v1" and [c["rows"][0], c["cols"][0]] == moved["to"] for c in plan["candidates"])
+
+
+def test_gdal_virtual_paths_pass_unchanged_and_a_zipped_mosaic_runs_as_the_file(base, tmp_path, rgb_run, capfd):
+    """/vsizip/ (relative to the job file, or absolute with GDAL's '//') reads the zipped mosaic: same rasters."""
+    import zipfile
+
+    from workflow.job import load_job
+
+    case = Case(tmp_path, base)
+    with zipfile.ZipFile(tmp_path / "mosaic.zip", "w") as z:
+        z.write(case.paths["mosaic"], "scene/image.tif")
+    remote = "/vsicurl/https://example.org/data//ortho.tif"
+    assert load_job(case.job(input={"mosaic": remote, "labels": None})).input.mosaic == remote
+    case.paths["mosaic"] = "/vsizip/mosaic.zip/scene/image.tif"  # relative to the job's folder
+    job = case.job(input={"labels": None})
+    assert load_job(job).input.mosaic == f"/vsizip//{tmp_path.relative_to('/')}/mosaic.zip/scene/image.tif"
+    run = _infer(case, "zipped", input={"labels": None})
+    for name in RASTERS:
+        assert np.array_equal(read_all(rgb_run / name), read_all(run / name), equal_nan=True), name
+    case.paths["mosaic"] = f"/vsizip/{tmp_path}/mosaic.zip/scene/missing.tif"
+    assert main(["validate", str(case.job(input={"labels": None}))]) == 2
+    err = capfd.readouterr().err
+    assert err.startswith(f"riskflow validate: error: {case.paths['mosaic']}: not a readable raster (") and err.count("\n") == 1, err

@@ -22,6 +22,7 @@ from rasterio.enums import ColorInterp
 from rasterio.windows import Window
 
 from riskflow.classes import NODATA_LABEL
+from riskflow.gdal_paths import local_file
 from riskflow.geo import GeoError, Grid, points_to_pixels, read_grid
 
 from .job import Job, JobError, require
@@ -64,7 +65,7 @@ def _check_mosaic(path: Path, scale) -> tuple[float, float] | None:
         if ds.count == 4 and ds.colorinterp[3] != ColorInterp.alpha:
             raise GeoError(
                 f"{path}: mosaic band 4 is {ds.colorinterp[3].name}, not alpha; riskflow reads 4 bands as RGBA: "
-                f"mark it (gdal_edit.py -colorinterp_4 alpha {path.name}) or keep RGB (gdal_translate -b 1 -b 2 -b 3)"
+                f"mark it (gdal_edit.py -colorinterp_4 alpha {Path(path).name}) or keep RGB (gdal_translate -b 1 -b 2 -b 3)"
             )
         step = max(1, max(ds.width, ds.height) // 512)
         mask = ds.dataset_mask(out_shape=(max(1, ds.height // step), max(1, ds.width // step)))
@@ -230,14 +231,14 @@ def check_labels_against_classes(path: Path, n_classes: int) -> None:
         raise GeoError(f"{path}: ground-truth label value {int(bad[0])} is not in the class table (0..{n_classes - 1}, 255 = nodata)")
 
 
-def job_inputs(job: Job) -> dict[str, Path]:
+def job_inputs(job: Job) -> dict[str, Path | str]:
     """The job's input files by key (what a run only ever reads)."""
     inp, found = job.input, {}
     if inp is not None:
         found.update({"input.mosaic": inp.mosaic, "input.labels": inp.labels})
     if job.model is not None:
         found["model.checkpoint"] = job.model.checkpoint
-    return {k: Path(v) for k, v in found.items() if v is not None}
+    return {k: v for k, v in found.items() if v is not None}
 
 
 def check_run_folder(job: Job, out: Path) -> None:
@@ -250,8 +251,9 @@ def check_run_folder(job: Job, out: Path) -> None:
     if out.exists() and not out.is_dir():
         raise JobError(f"{out}: the run folder (output, or --out) is a file, not a folder")
     for key, path in job_inputs(job).items():
-        real = path.resolve()
-        if real == out or out in real.parents:
+        local = local_file(path)  # a GDAL archive path reads its local archive; a remote path nothing here
+        real = local.resolve() if local is not None else None
+        if real is not None and (real == out or out in real.parents):
             raise JobError(
                 f"{path}: {key} lies inside the run folder {out}, where the run writes its outputs; "
                 "give the job another output (or --out) outside the inputs' folders"

@@ -25,6 +25,8 @@ from pydantic import (
 )
 
 from riskflow.classes import ClassSpec, parse_color
+from riskflow.gdal_paths import is_virtual
+from riskflow.gdal_paths import resolve as resolve_virtual
 
 
 class JobError(ValueError):
@@ -80,8 +82,10 @@ def read_yaml(path: Path) -> Any:
 # --- field types ----------------------------------------------------------------
 
 
-def _resolve(value: str, info: ValidationInfo) -> Path:
+def _resolve(value: str, info: ValidationInfo) -> Path | str:
     base = (info.context or {}).get("base", Path.cwd())
+    if is_virtual(value):  # a GDAL virtual path stays a string: pathlib would collapse its '//'
+        return resolve_virtual(value, Path(base))
     p = Path(value).expanduser()
     return p if p.is_absolute() else (Path(base) / p).resolve()
 

@@ -19,7 +19,7 @@ from riskflow.recording import Recorder
 from .checks import Checked
 from .job import Job
 from .progress import Progress
-from .rundir import RunDir, file_hash
+from .rundir import RunDir, input_hash
 from .schedulers import Scheduler
 
 class NullRecorder:
@@ -44,7 +44,7 @@ class Run:
     hashes: dict[str, str] = field(default_factory=dict)
 
     @property
-    def mosaic(self) -> Path:
+    def mosaic(self) -> Path | str:
         if self.job.input.synth is not None:
             return self.dir.file("scene/image.tif")
         return self.job.input.mosaic
@@ -61,13 +61,13 @@ class Run:
     def grid(self) -> Grid:
         return self.checked.grid
 
-    def input_hash(self, path: Path | None) -> str | None:
-        """The hash of an input file, computed once per run (None for no file)."""
+    def input_hash(self, path: Path | str | None) -> str | None:
+        """The hash of an input file (or GDAL virtual path), computed once per run (None for no file)."""
         if path is None:
             return None
         key = str(path)
         if key not in self.hashes:
-            self.hashes[key] = file_hash(path)
+            self.hashes[key] = input_hash(path)
         return self.hashes[key]
 
 

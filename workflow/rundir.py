@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from riskflow.atomic import atomic_path
+from riskflow.gdal_paths import is_virtual, local_file
 from riskflow.jsonable import jsonable
 
 
@@ -40,6 +41,24 @@ def file_hash(path: Path) -> str:
         for block in iter(lambda: f.read(1 << 22), b""):
             h.update(block)
     return h.hexdigest()
+
+
+def input_hash(path: str | Path) -> str:
+    """The hash of an input: its bytes; for a GDAL virtual path, the path and its archive's bytes or dataset metadata.
+
+    A remote mosaic (/vsicurl/, /vsis3/) is not read twice to hash it: its path, size, CRS, transform and
+    tags stand for it, so a remote file replaced by another of the same shape at the same path is not
+    noticed (give it a new path, or run with --force).
+    """
+    if not is_virtual(path):
+        return file_hash(Path(path))
+    local = local_file(path)
+    if local is not None and local.is_file():
+        return fingerprint(path, file_hash(local))
+    import rasterio
+
+    with rasterio.open(path) as ds:
+        return fingerprint(path, ds.profile, ds.tags())
 
 
 def fingerprint(*parts: Any) -> str:
