@@ -276,8 +276,21 @@ def truth_other_grid(c: Case):
 def truth_other_values(c: Case):
     with rasterio.open(c.paths["labels"]) as ds:
         t = ds.read()
-    t[0, :4, :4] = 77
+    t[0, 101, 37] = 77  # one pixel: a decimated read could miss it
     return c.labels(t)
+
+
+@bad
+def truth_fractional(c: Case):
+    with rasterio.open(c.paths["labels"]) as ds:
+        t = ds.read().astype(np.float32)
+    t[0, 2, 3] = 3.5
+    return c.labels(t, predictor=1)
+
+
+@bad
+def mosaic_all_nan(c: Case):
+    return c.mosaic(np.full(c.rgb.shape, np.nan, np.float32), predictor=1)
 
 
 @bad
@@ -444,7 +457,64 @@ def output_is_a_file(c: Case):
     return c.job(output=str(c.root / "taken"))
 
 
+@bad
+def checkpoint_nan_weights(c: Case):
+    model = BayesianSegNet(len(SYNTH_CLASSES), width=8, depth=2)
+    with torch.no_grad():
+        next(model.parameters())[0, 0, 0, 0] = float("nan")
+    return c.model_file(model=model)
+
+
+@bad
+def checkpoint_absurd_size(c: Case):
+    """An architecture of width 100 000 whose weights are stored as stride-0 views: a small file, 360+ GB as tensors."""
+    payload = torch.load(c.base / "model.pt", weights_only=True)
+    arch = {**json.loads(payload["arch"]), "width": 100_000}
+    with torch.device("meta"):
+        shapes = {k: (v.shape, v.dtype) for k, v in BayesianSegNet(**arch).state_dict().items()}
+    payload["arch"] = json.dumps(arch)
+    payload["state_dict"] = {k: torch.zeros(1, dtype=dt).reshape(()).expand(shape) for k, (shape, dt) in shapes.items()}
+    return c.model_file(payload)
+
+
+@bad
+def device_cuda_without_gpu(c: Case):
+    if torch.cuda.is_available():
+        pytest.skip("this machine has a CUDA device")
+    return c.job(model={"device": "cuda"})
+
+
+@bad
+def scheduler_unreachable(c: Case):
+    return c.job(scheduler={"address": "tcp://127.0.0.1:9", "connect_timeout_s": 0.5})
+
+
+@bad
+def lambdas_too_many(c: Case):
+    return c.job(planning={"lambdas": list(range(10_000))})
+
+
+@bad
+def coordinate_huge(c: Case):
+    return c.points(frame="crs", demands={"d1": [500060.0, 4649940.0], "d2": [1e300, 4649970.0]})
+
+
 GOOD_YAML = "name: bad\nseed: 0\n"
+
+
+@bad
+def yaml_integer_huge(c: Case):
+    return c.job(GOOD_YAML + "inference: {tile: " + "9" * 5000 + "}\n")
+
+
+@bad
+def yaml_nested_deep(c: Case):
+    return c.job(GOOD_YAML + "input: " + "[" * 1000 + "]" * 1000 + "\n")
+
+
+@bad
+def yaml_complex_key(c: Case):
+    return c.job(GOOD_YAML + "? [a, b]\n: 1\n")
 
 
 @bad

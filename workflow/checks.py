@@ -19,13 +19,14 @@ from pathlib import Path
 import numpy as np
 import rasterio
 from rasterio.enums import ColorInterp
-from rasterio.windows import Window
+from rasterio.windows import Window, subdivide
 
 from riskflow.classes import NODATA_LABEL
 from riskflow.gdal_paths import local_file
 from riskflow.geo import GeoError, Grid, points_to_pixels, read_grid
 
 from .job import Job, JobError, require
+from .schedulers import check_reachable, remote_address
 
 SAMPLE_WINDOWS = 16  # auto scale: a SAMPLE_WINDOWS² grid of windows spread over the mosaic
 SAMPLE_PX = 64  # pixels a side of each sample window
@@ -68,10 +69,13 @@ def _check_mosaic(path: Path, scale) -> tuple[float, float] | None:
                 f"mark it (gdal_edit.py -colorinterp_4 alpha {Path(path).name}) or keep RGB (gdal_translate -b 1 -b 2 -b 3)"
             )
         step = max(1, max(ds.width, ds.height) // 512)
-        mask = ds.dataset_mask(out_shape=(max(1, ds.height // step), max(1, ds.width // step)))
+        shape = (max(1, ds.height // step), max(1, ds.width // step))
+        mask = ds.dataset_mask(out_shape=shape) > 0
         if not mask.any():
             raise GeoError(f"{path}: mosaic is entirely nodata")
         dtype = ds.dtypes[0]
+        if np.dtype(dtype).kind == "f" and not (mask & np.isfinite(ds.read([1, 2, 3], out_shape=(3, *shape))).all(axis=0)).any():
+            raise GeoError(f"{path}: mosaic has no valid pixel: every one is nodata or NaN (read decimated to {shape[1]}×{shape[0]})")
         if scale is None and dtype == "uint8":
             return None
         if scale is not None and scale != "auto":
@@ -187,7 +191,7 @@ def _check_tau_grid(job: Job, path) -> None:
         )
 
 
-def check_job(job: Job, path: str | Path, command: str, *, check_model: bool = True) -> Checked:
+def check_job(job: Job, path: str | Path, command: str) -> Checked:
     """Run every check that applies to `command`; raise JobError/GeoError/CheckpointError on the first failure."""
     require(job, command, path)
     out = Checked()
@@ -210,25 +214,41 @@ def check_job(job: Job, path: str | Path, command: str, *, check_model: bool = T
         _check_points(job, path, out)
     if job.assignment is not None:
         _check_tau_grid(job, path)
-    if check_model and job.model is not None and command in ("infer", "run", "validate"):
-        from riskflow.checkpoint import CheckpointError, load_checkpoint
+    if job.model is not None and command in ("infer", "run", "validate"):
+        from .model_checks import check_checkpoint, check_device
 
-        model, _ = load_checkpoint(job.model.checkpoint, classes=[c.name for c in job.classes] if job.classes else None)
-        if model.arch["in_channels"] != 3:
-            raise CheckpointError(
-                f"{job.model.checkpoint}: the model takes {model.arch['in_channels']} input bands; riskflow feeds it RGB (3)"
-            )
+        check_checkpoint(job.model.checkpoint, [c.name for c in job.classes] if job.classes else None)
+        if remote_address(job.scheduler) is None:
+            check_device(job, path)
+    check_reachable(job.scheduler, path)
     return out
 
 
-def check_labels_against_classes(path: Path, n_classes: int) -> None:
-    """Ground-truth labels must use only class values of the table (or 255 nodata)."""
+def check_labels_against_classes(path: Path | str, n_classes: int, block: int = 1024) -> None:
+    """Ground-truth labels must use only class values of the table (or 255 nodata): every pixel, read block by block.
+
+    The first offending value is named with its pixel; a fractional value (a float raster) is reported as it is,
+    not as its truncation.
+    """
+    allowed = np.zeros(256, bool)
+    allowed[:n_classes] = allowed[NODATA_LABEL] = True
     with rasterio.open(path) as ds:
-        step = max(1, max(ds.width, ds.height) // 1024)
-        a = ds.read(1, out_shape=(max(1, ds.height // step), max(1, ds.width // step)))
-    bad = np.setdiff1d(np.unique(a), np.r_[np.arange(n_classes), 255])
-    if bad.size:
-        raise GeoError(f"{path}: ground-truth label value {int(bad[0])} is not in the class table (0..{n_classes - 1}, 255 = nodata)")
+        for win in subdivide(Window(0, 0, ds.width, ds.height), block, block):
+            a = ds.read(1, window=win)
+            if a.dtype == np.uint8:
+                bad = ~allowed[a]
+            else:
+                whole = np.isfinite(a) & (a == np.round(a)) & (a >= 0) & (a <= 255)
+                bad = ~whole
+                bad[whole] = ~allowed[a[whole].astype(np.int64)]
+            if bad.any():
+                r, c = np.argwhere(bad)[0]
+                v = a[r, c]
+                shown = f"{int(v)}" if np.isfinite(v) and v == np.round(v) else f"{float(v):g}"
+                raise GeoError(
+                    f"{path}: ground-truth label value {shown} at pixel (row {win.row_off + r}, col {win.col_off + c}) is not in "
+                    f"the class table (0..{n_classes - 1}, 255 = nodata)"
+                )
 
 
 def job_inputs(job: Job) -> dict[str, Path | str]:

@@ -36,8 +36,15 @@ class JobError(ValueError):
 # --- YAML: safe, strict -------------------------------------------------------
 
 
+MAX_DEPTH = 32  # nesting levels; a job needs 4, and deeper would run into Python's recursion limit
+MAX_INT_DIGITS = 30  # any number a job needs has fewer; Python refuses to convert over 4300
+
+
 class _StrictLoader(yaml.SafeLoader):
-    """yaml.SafeLoader that refuses duplicate keys and aliases (anchors that may expand hugely)."""
+    """yaml.SafeLoader that refuses duplicate keys, aliases (anchors that may expand hugely), complex keys,
+    nesting over MAX_DEPTH levels and integers over MAX_INT_DIGITS digits, each at its line and column."""
+
+    depth = 0
 
     def compose_node(self, parent, index):  # noqa: D401 - yaml API
         if self.check_event(yaml.AliasEvent):
@@ -45,11 +52,21 @@ class _StrictLoader(yaml.SafeLoader):
             raise yaml.constructor.ConstructorError(
                 None, None, "aliases (*name) are not allowed in a job file", event.start_mark
             )
-        return super().compose_node(parent, index)
+        if self.depth >= MAX_DEPTH:
+            raise yaml.composer.ComposerError(None, None, f"nested deeper than {MAX_DEPTH} levels", self.peek_event().start_mark)
+        self.depth += 1
+        try:
+            return super().compose_node(parent, index)
+        finally:
+            self.depth -= 1
 
     def construct_mapping(self, node, deep=False):
         seen: dict[Any, Any] = {}
         for key_node, _ in node.value:
+            if not isinstance(key_node, yaml.ScalarNode):
+                raise yaml.constructor.ConstructorError(
+                    None, None, "a key must be a plain value, not a list or mapping ('? ...' keys are not allowed)", key_node.start_mark
+                )
             key = self.construct_object(key_node, deep=deep)
             if key in seen:
                 raise yaml.constructor.ConstructorError(
@@ -57,6 +74,17 @@ class _StrictLoader(yaml.SafeLoader):
                 )
             seen[key] = True
         return super().construct_mapping(node, deep=deep)
+
+    def construct_yaml_int(self, node):
+        digits = sum(ch.isdigit() for ch in str(node.value))
+        if digits > MAX_INT_DIGITS:
+            raise yaml.constructor.ConstructorError(
+                None, None, f"integer of {digits} digits is too large (at most {MAX_INT_DIGITS})", node.start_mark
+            )
+        return super().construct_yaml_int(node)
+
+
+_StrictLoader.add_constructor("tag:yaml.org,2002:int", _StrictLoader.construct_yaml_int)
 
 
 def read_yaml(path: Path) -> Any:
@@ -75,8 +103,9 @@ def read_yaml(path: Path) -> Any:
         mark = e.problem_mark or e.context_mark
         where = f" line {mark.line + 1}, column {mark.column + 1}" if mark else ""
         raise JobError(f"{path}:{where}: {e.problem or e.context}") from None
-    except yaml.YAMLError as e:
-        raise JobError(f"{path}: invalid YAML ({e})") from None
+    except (yaml.YAMLError, ValueError, TypeError, RecursionError) as e:  # anything else a hostile file can provoke
+        detail = " ".join(str(e).split())[:200] or type(e).__name__
+        raise JobError(f"{path}: invalid YAML ({detail})") from None
 
 
 # --- field types ----------------------------------------------------------------
@@ -113,7 +142,15 @@ Cost = Annotated[
     float, BeforeValidator(_cost), Field(ge=0), PlainSerializer(lambda v: "inf" if math.isinf(v) else v, when_used="json")
 ]
 Color = Annotated[str, AfterValidator(lambda s: (parse_color(s), s)[1])]
-Point = Annotated[list[Finite], Field(min_length=2, max_length=2)]
+# Limits that keep a job's size sane: a coordinate within 1e12 (numpy's int64 pixel maths), at most
+# MAX_LIST λ or α values and MAX_POINTS vehicles or demands (candidate paths grow as λ × vehicles × demands).
+MAX_COORD = 1e12
+MAX_LIST = 64
+MAX_POINTS = 1000
+MAX_PX = 1 << 20
+Seed = Annotated[int, Field(ge=-(2**63), lt=2**63)]
+Coordinate = Annotated[float, AfterValidator(_finite), Field(ge=-MAX_COORD, le=MAX_COORD)]
+Point = Annotated[list[Coordinate], Field(min_length=2, max_length=2)]
 
 
 class Section(BaseModel):
@@ -123,9 +160,9 @@ class Section(BaseModel):
 class SynthInput(Section):
     """A synthetic scene made by the job itself (riskflow synth)."""
 
-    width: int = Field(gt=0)
-    height: int = Field(gt=0)
-    seed: int = 0
+    width: int = Field(gt=0, le=MAX_PX)
+    height: int = Field(gt=0, le=MAX_PX)
+    seed: Seed = 0
     shift: bool = False
 
 
@@ -198,22 +235,22 @@ class ClassEntry(Section):
 
 class Points(Section):
     frame: Literal["crs", "lonlat", "pixel"] = "crs"
-    vehicles: dict[str, Point] = Field(min_length=1)
-    demands: dict[str, Point] = Field(min_length=1)
+    vehicles: dict[str, Point] = Field(min_length=1, max_length=MAX_POINTS)
+    demands: dict[str, Point] = Field(min_length=1, max_length=MAX_POINTS)
     snap_radius_m: Annotated[float, Field(ge=0), AfterValidator(_finite)] = 2.0
 
 
 class Planning(Section):
-    lambdas: list[Annotated[float, Field(ge=0), AfterValidator(_finite)]] = Field(min_length=1)
+    lambdas: list[Annotated[float, Field(ge=0), AfterValidator(_finite)]] = Field(min_length=1, max_length=MAX_LIST)
     vehicle_radius_m: Annotated[float, Field(ge=0), AfterValidator(_finite)] = 0.0
     path_sampling: Literal["joint", "independent"] = "joint"
-    independent_samples: int = Field(default=200, ge=2)
+    independent_samples: int = Field(default=200, ge=2, le=100_000)
     corridor_margin_m: Positive = 100.0
     coarsen: int = Field(default=1, ge=1, le=64, description="planning cell = coarsen × coarsen pixels")
 
 
 class Assignment(Section):
-    alphas: list[Alpha] = Field(min_length=1)
+    alphas: list[Alpha] = Field(min_length=1, max_length=MAX_LIST)
     delta: Positive = 0.05
     gamma: Positive | Literal["auto"] = "auto"
     rounds: Literal["vehicles", "demands"] = "vehicles"
@@ -221,10 +258,10 @@ class Assignment(Section):
 
 
 class LocalCluster(Section):
-    workers: int = Field(default=2, ge=1)
-    threads_per_worker: int = Field(default=1, ge=1)
+    workers: int = Field(default=2, ge=1, le=1024)
+    threads_per_worker: int = Field(default=1, ge=1, le=1024)
     memory_limit: str = "auto"
-    gpus: int = Field(default=0, ge=0, description="one worker per GPU, each with dask resource GPU=1")
+    gpus: int = Field(default=0, ge=0, le=1024, description="one worker per GPU, each with dask resource GPU=1")
 
 
 class ClusterScheduler(Section):
@@ -234,9 +271,25 @@ class ClusterScheduler(Section):
 SchedulerName = Literal["synchronous", "threads", "processes"]
 
 
+def _remote(value: str) -> str:
+    if not value.startswith(("tcp://", "tls://")):
+        raise ValueError("must be a tcp://host:port or tls://host:port address")
+    return value
+
+
+class RemoteScheduler(Section):
+    """A running dask.distributed scheduler, and how long to wait for it before giving up."""
+
+    address: Annotated[str, AfterValidator(_remote)]
+    connect_timeout_s: Annotated[float, Field(gt=0, le=600)] = 5.0
+
+
 def _address(value: str) -> str:
     if value not in ("synchronous", "threads", "processes") and not value.startswith(("tcp://", "tls://")):
-        raise ValueError("must be synchronous, threads, processes, a tcp://host:port address or {local_cluster: {...}}")
+        raise ValueError(
+            "must be synchronous, threads, processes, a tcp://host:port address, {address: ..., connect_timeout_s: ...} "
+            "or {local_cluster: {...}}"
+        )
     return value
 
 
@@ -277,16 +330,16 @@ class Train(Section):
         default=None, description="colour mask '#rrggbb' -> class name (for image/mask folders)"
     )
     arch: Architecture = Architecture()
-    epochs: int = Field(default=20, ge=1)
-    batch_size: int = Field(default=8, ge=1)
-    window: int = Field(default=128, ge=16)
-    windows_per_epoch: int = Field(default=200, ge=1)
+    epochs: int = Field(default=20, ge=1, le=100_000)
+    batch_size: int = Field(default=8, ge=1, le=100_000)
+    window: int = Field(default=128, ge=16, le=MAX_PX)
+    windows_per_epoch: int = Field(default=200, ge=1, le=10_000_000)
     lr: Positive = 1e-3
 
 
 class Job(Section):
     name: str = "job"
-    seed: int = 0
+    seed: Seed = 0
     input: Input | None = None
     model: Model | None = None
     inference: Inference = Inference()
@@ -294,7 +347,7 @@ class Job(Section):
     points: Points | None = None
     planning: Planning | None = None
     assignment: Assignment | None = None
-    scheduler: Annotated[str, AfterValidator(_address)] | ClusterScheduler = "threads"
+    scheduler: Annotated[str, AfterValidator(_address)] | ClusterScheduler | RemoteScheduler = "threads"
     output: FilePath | None = None
     record: Record = Record()
     train: Train | None = None
@@ -326,7 +379,7 @@ class Job(Section):
 
 def _format(err: dict, path: Path) -> str:
     loc = ".".join(str(x) for x in err["loc"] if not (isinstance(x, str) and x.startswith(("function-", "literal["))))
-    loc = loc.replace(".ClusterScheduler", "").replace(".str", "")
+    loc = loc.replace(".ClusterScheduler", "").replace(".RemoteScheduler", "").replace(".str", "")
     kind, msg = err["type"], err["msg"]
     got = err.get("input")
     if kind == "extra_forbidden":

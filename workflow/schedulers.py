@@ -9,13 +9,50 @@ each finished task through `on_done` (dask's local callbacks, or distributed's
 from __future__ import annotations
 
 import os
+import socket
 from collections.abc import Callable, Sequence
 from typing import Any
+from urllib.parse import urlsplit
 
 import dask
 from dask.callbacks import Callback
 
-from .job import ClusterScheduler
+from .job import ClusterScheduler, JobError, RemoteScheduler
+
+CONNECT_TIMEOUT_S = 5.0  # for a plain tcp:// address; {address, connect_timeout_s} sets another
+DASK_PORT = 8786
+
+
+def remote_address(spec) -> tuple[str, float] | None:
+    """(address, connect timeout in s) of a remote dask scheduler, or None for a scheduler on this machine."""
+    if isinstance(spec, RemoteScheduler):
+        return spec.address, spec.connect_timeout_s
+    if isinstance(spec, str) and spec.startswith(("tcp://", "tls://")):
+        return spec, CONNECT_TIMEOUT_S
+    return None
+
+
+def check_reachable(spec, path) -> None:
+    """A remote scheduler must accept a TCP connection within its timeout, before any work (dask would wait 30 s)."""
+    found = remote_address(spec)
+    if found is None:
+        return
+    address, timeout = found
+    try:
+        u = urlsplit(address)
+        host, port = u.hostname, u.port or DASK_PORT
+    except ValueError as e:
+        raise JobError(f"{path}: scheduler: {address} is not a valid address ({e})") from None
+    if not host:
+        raise JobError(f"{path}: scheduler: {address} names no host")
+    try:
+        socket.create_connection((host, port), timeout=timeout).close()
+    except OSError as e:
+        reason = "timed out" if isinstance(e, TimeoutError) else (e.strerror or str(e))
+        raise JobError(
+            f"{path}: scheduler: cannot reach the dask scheduler at {address} within {timeout:g} s ({reason}); "
+            "start it (dask scheduler) or fix the address"
+        ) from None
 
 
 def _worker_setup(threads: int) -> None:
@@ -32,8 +69,9 @@ def _worker_setup(threads: int) -> None:
 class Scheduler:
     """A context manager owning the dask scheduler of one run."""
 
-    def __init__(self, spec: str | ClusterScheduler, *, gil_heavy_processes: bool = True):
-        self.spec = spec
+    def __init__(self, spec: str | ClusterScheduler | RemoteScheduler, *, gil_heavy_processes: bool = True):
+        self.remote = remote_address(spec)
+        self.spec = self.remote[0] if self.remote else spec
         self.client = None
         self.cluster = None
         self.gil_heavy_processes = gil_heavy_processes
@@ -72,7 +110,7 @@ class Scheduler:
                     for i, addr in enumerate(sorted(self.client.scheduler_info()["workers"])):
                         self.client.run(os.environ.__setitem__, "CUDA_VISIBLE_DEVICES", str(i), workers=[addr])
             else:
-                self.client = Client(self.spec)
+                self.client = Client(self.spec, timeout=f"{self.remote[1]}s")
             # One torch/OpenMP thread per worker thread: the Nanny's OMP_NUM_THREADS=1 is what we want,
             # made explicit for torch too, so that workers never oversubscribe the cores.
             self.client.run(_worker_setup, 1)

@@ -1,0 +1,62 @@
+"""Checks of the model before work: a checkpoint that loads, fits its architecture and the job, is of sane size
+and holds only finite weights; a CUDA device where the job asks for one.
+
+The architecture is built on torch's meta device (shapes, no memory), so a
+checkpoint whose architecture would need terabytes is refused from its shapes
+instead of by the allocator; the weights are then read memory-mapped for the
+finiteness check. `state_dict_problem` works on any state dict, whatever the
+architecture.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Mapping
+from pathlib import Path
+
+import torch
+
+from riskflow.checkpoint import CheckpointError, load_checkpoint
+
+from .job import Job, JobError
+
+MAX_MODEL_BYTES = 8 << 30  # weights and buffers; riskflow's models are megabytes, a big encoder a few hundred
+
+
+def state_dict_problem(state: Mapping[str, torch.Tensor]) -> str | None:
+    """Why a state dict is unusable (its size from the shapes over MAX_MODEL_BYTES, or a non-finite weight), else None.
+
+    Sizes come from shapes only, so this is cheap on meta tensors; values are looked at only when the size is sane.
+    """
+    tensors = {k: v for k, v in state.items() if isinstance(v, torch.Tensor)}
+    nbytes = sum(v.numel() * v.element_size() for v in tensors.values())
+    if nbytes > MAX_MODEL_BYTES:
+        return f"its weights would take {nbytes / 2**30:,.1f} GiB (from their shapes; the limit is {MAX_MODEL_BYTES / 2**30:g} GiB)"
+    for name, v in tensors.items():
+        if v.device.type != "meta" and v.is_floating_point() and not bool(torch.isfinite(v).all()):
+            return f"weight {name!r} holds NaN or infinite values (a diverged training?)"
+    return None
+
+
+def check_checkpoint(path: Path, classes: list[str] | None) -> None:
+    """The job's checkpoint: loads safely, fits its architecture and the job's classes, sane size, finite, RGB input."""
+    with torch.device("meta"), warnings.catch_warnings():  # the architecture's shapes without its memory
+        warnings.filterwarnings("ignore", message=".*copying from a non-meta parameter", category=UserWarning)
+        model, _ = load_checkpoint(path, classes=classes, device="meta")  # loading into meta tensors checks shapes only
+    problem = state_dict_problem(model.state_dict())
+    if problem is None:
+        payload = torch.load(path, map_location="cpu", weights_only=True, mmap=True)
+        problem = state_dict_problem(payload["state_dict"])
+    if problem:
+        raise CheckpointError(f"{path}: {problem}")
+    if model.arch["in_channels"] != 3:
+        raise CheckpointError(f"{path}: the model takes {model.arch['in_channels']} input bands; riskflow feeds it RGB (3)")
+
+
+def check_device(job: Job, path: Path | str) -> None:
+    """`model.device: cuda` needs a CUDA device here (where a remote cluster's workers run is up to them)."""
+    if job.model.device == "cuda" and not torch.cuda.is_available():
+        raise JobError(
+            f"{path}: model.device: cuda, but torch {torch.__version__} finds no CUDA device on this machine; "
+            "use model.device: auto (or cpu)"
+        )
