@@ -42,3 +42,38 @@ def test_broken_copies_name_the_fault(tmp_path, old, new, words):
     assert r.returncode == 2
     assert words in r.stderr, r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_deep_validation_finds_a_damaged_deflate_block_that_gdal_reads_as_garbage(tmp_path, capfd):
+    """A few bytes flipped inside one DEFLATE block: GDAL decodes it without an error, --deep names the block."""
+    import numpy as np
+    import rasterio
+
+    from workflow.cli import main
+
+    with rasterio.open(ROOT / "data/demo/image.tif") as src:
+        rgb, profile = src.read(), src.profile
+    mosaic = tmp_path / "mosaic.tif"
+    profile.update(driver="GTiff", tiled=True, blockxsize=256, blockysize=256, compress="deflate", interleave="pixel")
+    with rasterio.open(mosaic, "w", **profile) as dst:
+        dst.write(rgb)
+    with rasterio.open(mosaic) as ds:
+        offset, size = (int(ds.get_tag_item(f"BLOCK_{k}_2_1", "TIFF", bidx=1)) for k in ("OFFSET", "SIZE"))
+    data = bytearray(mosaic.read_bytes())
+    for i in range(offset + size // 2, offset + size // 2 + 64):
+        data[i] ^= 0x5A
+    mosaic.write_bytes(bytes(data))
+    with rasterio.open(mosaic) as ds:
+        assert not np.array_equal(ds.read(), rgb), "the damage changes pixels without any GDAL error"
+    text = DEMO.read_text().replace("../data/demo/image.tif", str(mosaic)).replace("../data/demo/", str(ROOT / "data/demo") + "/")
+    job = tmp_path / "job.yaml"
+    job.write_text(text)
+    assert main(["validate", str(job)]) == 0
+    capfd.readouterr()
+    assert main(["validate", "--deep", str(job)]) == 2
+    err = capfd.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"riskflow validate: error: {mosaic}: damaged data: block (row 1, col 2) of band 1 (bytes "), err
+    assert "fails its DEFLATE check" in err[0]
+    job.write_text(text.replace(str(mosaic), str(ROOT / "data/demo/image.tif")))
+    assert main(["validate", "--deep", str(job)]) == 0
+    assert "every block decodes (16 in image.tif, " in capfd.readouterr().out

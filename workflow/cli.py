@@ -36,11 +36,17 @@ def _synth(args) -> int:
 
 
 def _validate(args) -> int:
-    from .checks import check_job
+    from .checks import check_job, check_run_folder
 
     job = load_job(args.job)
     checked = check_job(job, args.job, "validate")
+    check_run_folder(job, _out_dir(job, args))
     parts = [f"{args.job}: ok"]
+    if args.deep:  # every data block of the mosaic and the ground truth decodes
+        from riskflow.block_check import check_blocks
+
+        rasters = [p for p in (job.input.mosaic, job.input.labels) if p is not None] if job.input else []
+        parts.append("every block decodes (" + ", ".join(f"{check_blocks(p):,} in {Path(str(p)).name}" for p in rasters) + ")")
     if checked.grid is not None:
         g = checked.grid
         parts.append(f"mosaic {g.width}×{g.height} px, {g.pixel_size:g} m/px, CRS {g.crs.to_string() if g.crs else None}")
@@ -53,7 +59,7 @@ def _validate(args) -> int:
 
 
 def _out_dir(job, args) -> Path:
-    if args.out:
+    if getattr(args, "out", None):  # validate has no --out
         return Path(args.out).resolve()
     if job.output is not None:
         return job.output
@@ -157,6 +163,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("validate", help="check a job and its inputs without running it")
     p.add_argument("job", help="job YAML file")
+    p.add_argument("--deep", action="store_true", help="also decode every data block of the mosaic and ground truth (reads them in full)")
     p.set_defaults(func=_validate)
 
     def job_command(name: str, help: str, func, *, run: bool = False):

@@ -17,8 +17,10 @@ from pydantic import (
     BaseModel,
     BeforeValidator,
     ConfigDict,
+    Discriminator,
     Field,
     PlainSerializer,
+    Tag,
     ValidationError,
     ValidationInfo,
     model_validator,
@@ -277,6 +279,15 @@ def _remote(value: str) -> str:
     return value
 
 
+def _scheduler_kind(value: Any) -> str:
+    """Which form a scheduler entry takes, so that an error names the fields of that form only."""
+    if isinstance(value, dict):
+        return "ClusterScheduler" if "local_cluster" in value else "RemoteScheduler"
+    if isinstance(value, (ClusterScheduler, RemoteScheduler)):
+        return type(value).__name__
+    return "str"
+
+
 class RemoteScheduler(Section):
     """A running dask.distributed scheduler, and how long to wait for it before giving up."""
 
@@ -347,7 +358,12 @@ class Job(Section):
     points: Points | None = None
     planning: Planning | None = None
     assignment: Assignment | None = None
-    scheduler: Annotated[str, AfterValidator(_address)] | ClusterScheduler | RemoteScheduler = "threads"
+    scheduler: Annotated[
+        Annotated[Annotated[str, AfterValidator(_address)], Tag("str")]
+        | Annotated[ClusterScheduler, Tag("ClusterScheduler")]
+        | Annotated[RemoteScheduler, Tag("RemoteScheduler")],
+        Discriminator(_scheduler_kind),
+    ] = "threads"
     output: FilePath | None = None
     record: Record = Record()
     train: Train | None = None
