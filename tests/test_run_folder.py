@@ -16,7 +16,7 @@ import socket
 from pathlib import Path
 
 import pytest
-from helpers import TEST_CLASSES, make_model, make_scene, write_job
+from helpers import TEST_CLASSES, assert_same_raster, make_model, make_scene, write_job
 
 from workflow.cli import main
 from workflow.filenames import MAX_SLUG, slug
@@ -171,3 +171,20 @@ def test_usage_errors_are_one_line(argv, capfd):
     assert e.value.code == 2
     line = error_line(capfd)
     assert line.startswith("riskflow") and ": error: " in line and line.endswith("--help` for usage)")
+
+
+def test_a_damaged_tile_is_recomputed_not_reused(done, tmp_path):
+    """A finished tile is reused only if it is a whole zip under the same inference fingerprint."""
+    root, job = done
+    run = tmp_path / "tiles"
+    shutil.copytree(root / "out", run)
+    manifest = json.loads((run / "manifest.json").read_text())
+    infer = manifest["stages"].pop("infer")
+    (run / "manifest.json").write_text(json.dumps(manifest))
+    (run / "tiles").mkdir()
+    (run / "tiles/FINGERPRINT").write_text(infer["fingerprint"])
+    (run / "tiles/00000_00000.npz").write_bytes(b"PK\x03\x04 not a whole zip")
+    assert main(["run", str(job), "--out", str(run), "--quiet"]) == 0
+    again = json.loads((run / "manifest.json").read_text())["stages"]["infer"]
+    assert again["tiles_resumed"] == 0 and again["tiles_computed"] == infer["tiles"]
+    assert_same_raster(root / "out/label.tif", run / "label.tif")

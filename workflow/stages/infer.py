@@ -8,6 +8,7 @@ COGs exist.
 from __future__ import annotations
 
 import time
+import zipfile
 
 import numpy as np
 
@@ -18,6 +19,7 @@ from .. import infer as infer_mod
 from ..artefacts import decimated
 from ..memory import release_free_heap
 from ..run import Run, Stage, grid_tags, section
+from ..rundir import write_text
 
 TILES = "tiles"
 
@@ -28,11 +30,11 @@ def run(run: Run) -> tuple[list[str], dict]:
     tiles = tile_grid(grid.height, grid.width, inf.tile, inf.halo)
     tile_dir = run.dir.file(TILES)
     stamp = tile_dir / "FINGERPRINT"
-    if stamp.exists() and stamp.read_text() != run.fps["infer"]:
-        for p in tile_dir.glob("*.npz"):
+    stale = stamp.exists() and stamp.read_text() != run.fps["infer"]
+    for p in tile_dir.glob("*.npz"):  # reused only under the same fingerprint, and only if whole (a zip with its directory)
+        if stale or not zipfile.is_zipfile(p):
             p.unlink()
-    tile_dir.mkdir(parents=True, exist_ok=True)
-    stamp.write_text(run.fps["infer"])
+    write_text(stamp, run.fps["infer"])
     device = infer_mod.resolve_device(job.model.device)
     chunk = inf.samples if device == "cuda" else inf.chunk
     spec = infer_mod.InferSpec(
