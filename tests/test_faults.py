@@ -112,8 +112,13 @@ def events(run: Path, since: int = 0) -> list[dict]:
 
 
 def started(run: Path, stage: str, since: int = 0) -> bool:
-    """Whether run.log records the start of `stage` (after byte `since`)."""
-    return any(e.get("event") == "start" and e.get("stage") == stage for e in events(run, since))
+    """Whether run.log records the start of `stage` (after byte `since`); a substring test, cheap enough to poll."""
+    try:
+        with open(run / "run.log", "rb") as f:
+            f.seek(since)
+            return f'"event": "start", "stage": "{stage}"'.encode() in f.read()
+    except OSError:
+        return False
 
 
 def skipped(run: Path, since: int) -> set[str]:
@@ -275,7 +280,7 @@ def test_worker_killed_on_local_cluster(root):
 
 
 # (the stage a run is killed in, whether that run was started with --force); each run reruns the one killed before
-KILLS = [("stitching", False), ("cost", False), ("plan", True), ("sample", False), ("assign", False), ("evaluate", False), ("report", False)]
+KILLS = [("stitching", False), ("cost", True), ("plan", False), ("sample", False), ("assign", False), ("evaluate", False), ("report", False)]
 
 
 def whole(run: Path) -> list[str]:

@@ -188,3 +188,14 @@ def test_a_damaged_tile_is_recomputed_not_reused(done, tmp_path):
     again = json.loads((run / "manifest.json").read_text())["stages"]["infer"]
     assert again["tiles_resumed"] == 0 and again["tiles_computed"] == infer["tiles"]
     assert_same_raster(root / "out/label.tif", run / "label.tif")
+
+
+def test_the_demo_job_round_trips_through_the_manifest():
+    """The demo job (water costs inf) as manifest.json stores it: strict JSON, read back to the same job."""
+    from workflow.job import Job, load_job
+
+    demo = Path(__file__).resolve().parents[1] / "configs/demo.yaml"
+    job = load_job(demo)
+    stored = json.loads(json.dumps(job.model_dump(mode="json"), allow_nan=False))
+    assert Job.model_validate(stored, context={"base": demo.parent}) == job
+    assert any(c.cost == float("inf") for c in job.classes)

@@ -46,8 +46,6 @@ def holder(path: Path) -> str:
 def hold(folder: Path, command: str = "run") -> Iterator[Path]:
     """Create `folder` if needed and hold its lock for the block; FolderBusy at once if another run holds it."""
     folder = Path(folder)
-    if folder.exists() and not folder.is_dir():
-        raise FolderBusy(f"{folder}: the run folder is a file, not a folder")
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / LOCK_FILE
     fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
