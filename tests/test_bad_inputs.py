@@ -748,3 +748,21 @@ def test_gdal_virtual_paths_pass_unchanged_and_a_zipped_mosaic_runs_as_the_file(
     assert main(["validate", str(case.job(input={"labels": None}))]) == 2
     err = capfd.readouterr().err
     assert err.startswith(f"riskflow validate: error: {case.paths['mosaic']}: not a readable raster (") and err.count("\n") == 1, err
+
+
+def test_a_remote_virtual_input_is_fingerprinted_by_its_path_and_metadata(base):
+    """A /vsimem/ file stands in for a remote one: hashed without reading its bytes, stable, and changed by its metadata."""
+    from rasterio.io import MemoryFile
+
+    from workflow.rundir import input_hash
+
+    data = (base / "scene/image.tif").read_bytes()
+    with MemoryFile(data) as a, MemoryFile(data) as b:
+        assert input_hash(a.name) == input_hash(a.name) != input_hash(b.name)  # another path, another input
+        before = input_hash(a.name)
+        with a.open() as ds:
+            profile = ds.profile
+        with MemoryFile() as c:
+            with c.open(**{**profile, "width": profile["width"] // 2}) as ds:
+                ds.write(np.zeros((3, profile["height"], profile["width"] // 2), np.uint8))
+            assert input_hash(c.name) != before

@@ -58,7 +58,7 @@ def input_hash(path: str | Path) -> str:
     import rasterio
 
     with rasterio.open(path) as ds:
-        return fingerprint(path, ds.profile, ds.tags())
+        return fingerprint(path, {k: str(v) for k, v in ds.profile.items()}, ds.tags())
 
 
 def fingerprint(*parts: Any) -> str:
