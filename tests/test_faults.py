@@ -308,7 +308,8 @@ def whole(run: Path) -> list[str]:
 def test_kill_during_stitching_and_every_later_stage_then_rerun(root):
     """Each run is killed in the next phase; what it leaves is whole, and the last reruns to an unbroken run's outputs."""
     run = root / "chain"
-    args = ["run", str(job(root, "chain", scheduler="threads")), "--quiet"]  # plan searches in a process pool
+    # threads: the plan searches run in a process pool; no MCAP record (its kill is test_kill_during_mcap_writing_then_recover)
+    args = ["run", str(job(root, "chain", scheduler="threads", record={"mcap": False})), "--quiet"]
     for phase, force in KILLS:
         since = log_size(run)
         proc = start(args + ["--force"] * force, root)
