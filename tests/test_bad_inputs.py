@@ -276,8 +276,21 @@ def truth_other_grid(c: Case):
 def truth_other_values(c: Case):
     with rasterio.open(c.paths["labels"]) as ds:
         t = ds.read()
-    t[0, :4, :4] = 77
+    t[0, 101, 37] = 77  # one pixel: a decimated read could miss it
     return c.labels(t)
+
+
+@bad
+def truth_fractional(c: Case):
+    with rasterio.open(c.paths["labels"]) as ds:
+        t = ds.read().astype(np.float32)
+    t[0, 2, 3] = 3.5
+    return c.labels(t, predictor=1)
+
+
+@bad
+def mosaic_all_nan(c: Case):
+    return c.mosaic(np.full(c.rgb.shape, np.nan, np.float32), predictor=1)
 
 
 @bad
@@ -431,7 +444,77 @@ def checkpoint_other_classes(c: Case):
     return c.model_file(model=BayesianSegNet(len(names), width=8, depth=2), classes=names[1:] + names[:1])
 
 
+@bad
+def output_holds_input(c: Case):
+    (c.root / "inputs").mkdir()
+    c.paths["mosaic"] = c.raster("inputs/mosaic.tif", c.rgb)
+    return c.job(output=str(c.root / "inputs"))
+
+
+@bad
+def output_is_a_file(c: Case):
+    (c.root / "taken").write_text("not a folder\n")
+    return c.job(output=str(c.root / "taken"))
+
+
+@bad
+def checkpoint_nan_weights(c: Case):
+    model = BayesianSegNet(len(SYNTH_CLASSES), width=8, depth=2)
+    with torch.no_grad():
+        next(model.parameters())[0, 0, 0, 0] = float("nan")
+    return c.model_file(model=model)
+
+
+@bad
+def checkpoint_absurd_size(c: Case):
+    """An architecture of width 100 000 whose weights are stored as stride-0 views: a small file, 360+ GB as tensors."""
+    payload = torch.load(c.base / "model.pt", weights_only=True)
+    arch = {**json.loads(payload["arch"]), "width": 100_000}
+    with torch.device("meta"):
+        shapes = {k: (v.shape, v.dtype) for k, v in BayesianSegNet(**arch).state_dict().items()}
+    payload["arch"] = json.dumps(arch)
+    payload["state_dict"] = {k: torch.zeros(1, dtype=dt).reshape(()).expand(shape) for k, (shape, dt) in shapes.items()}
+    return c.model_file(payload)
+
+
+@bad
+def device_cuda_without_gpu(c: Case):
+    if torch.cuda.is_available():
+        pytest.skip("this machine has a CUDA device")
+    return c.job(model={"device": "cuda"})
+
+
+@bad
+def scheduler_unreachable(c: Case):
+    return c.job(scheduler={"address": "tcp://127.0.0.1:9", "connect_timeout_s": 0.5})
+
+
+@bad
+def lambdas_too_many(c: Case):
+    return c.job(planning={"lambdas": list(range(10_000))})
+
+
+@bad
+def coordinate_huge(c: Case):
+    return c.points(frame="crs", demands={"d1": [500060.0, 4649940.0], "d2": [1e300, 4649970.0]})
+
+
 GOOD_YAML = "name: bad\nseed: 0\n"
+
+
+@bad
+def yaml_integer_huge(c: Case):
+    return c.job(GOOD_YAML + "inference: {tile: " + "9" * 5000 + "}\n")
+
+
+@bad
+def yaml_nested_deep(c: Case):
+    return c.job(GOOD_YAML + "input: " + "[" * 1000 + "]" * 1000 + "\n")
+
+
+@bad
+def yaml_complex_key(c: Case):
+    return c.job(GOOD_YAML + "? [a, b]\n: 1\n")
 
 
 @bad
@@ -642,3 +725,44 @@ def test_point_on_impassable_cell_is_snapped_and_reported(base, tmp_path, rgb_ru
     assert moved["from"] == [r, col] and label[tuple(moved["to"])] != cls and 0 < moved["moved_m"] <= 2.0
     assert plan["points"]["vehicles"]["v1"] == moved["to"]
     assert any(c["vehicle"] == "v1" and [c["rows"][0], c["cols"][0]] == moved["to"] for c in plan["candidates"])
+
+
+def test_gdal_virtual_paths_pass_unchanged_and_a_zipped_mosaic_runs_as_the_file(base, tmp_path, rgb_run, capfd):
+    """/vsizip/ (relative to the job file, or absolute with GDAL's '//') reads the zipped mosaic: same rasters."""
+    import zipfile
+
+    from workflow.job import load_job
+
+    case = Case(tmp_path, base)
+    with zipfile.ZipFile(tmp_path / "mosaic.zip", "w") as z:
+        z.write(case.paths["mosaic"], "scene/image.tif")
+    remote = "/vsicurl/https://example.org/data//ortho.tif"
+    assert load_job(case.job(input={"mosaic": remote, "labels": None})).input.mosaic == remote
+    case.paths["mosaic"] = "/vsizip/mosaic.zip/scene/image.tif"  # relative to the job's folder
+    job = case.job(input={"labels": None})
+    assert load_job(job).input.mosaic == f"/vsizip//{tmp_path.relative_to('/')}/mosaic.zip/scene/image.tif"
+    run = _infer(case, "zipped", input={"labels": None})
+    for name in RASTERS:
+        assert np.array_equal(read_all(rgb_run / name), read_all(run / name), equal_nan=True), name
+    case.paths["mosaic"] = f"/vsizip/{tmp_path}/mosaic.zip/scene/missing.tif"
+    assert main(["validate", str(case.job(input={"labels": None}))]) == 2
+    err = capfd.readouterr().err
+    assert err.startswith(f"riskflow validate: error: {case.paths['mosaic']}: not a readable raster (") and err.count("\n") == 1, err
+
+
+def test_a_remote_virtual_input_is_fingerprinted_by_its_path_and_metadata(base):
+    """A /vsimem/ file stands in for a remote one: hashed without reading its bytes, stable, and changed by its metadata."""
+    from rasterio.io import MemoryFile
+
+    from workflow.rundir import input_hash
+
+    data = (base / "scene/image.tif").read_bytes()
+    with MemoryFile(data) as a, MemoryFile(data) as b:
+        assert input_hash(a.name) == input_hash(a.name) != input_hash(b.name)  # another path, another input
+        before = input_hash(a.name)
+        with a.open() as ds:
+            profile = ds.profile
+        with MemoryFile() as c:
+            with c.open(**{**profile, "width": profile["width"] // 2}) as ds:
+                ds.write(np.zeros((3, profile["height"], profile["width"] // 2), np.uint8))
+            assert input_hash(c.name) != before

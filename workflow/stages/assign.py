@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import csv
+import io
 from dataclasses import asdict
 
 import numpy as np
@@ -54,13 +56,15 @@ def run(run: Run) -> tuple[list[str], dict]:
     for r in results:
         if r.warning:
             run.rec.log("assign", "warning", r.warning)
-    lines = ["alpha,vehicle,demand,path,lambdas,cvar_total,mean_total,optimal,bound,gap"]
+    rows = [["alpha", "vehicle", "demand", "path", "lambdas", "cvar_total", "mean_total", "optimal", "bound", "gap"]]
     for r in results:
-        cert = f"{r.optimal},{'' if r.bound is None else f'{r.bound:.6g}'},{'' if r.gap is None else f'{r.gap:.6g}'}"
+        cert = [str(r.optimal), "" if r.bound is None else f"{r.bound:.6g}", "" if r.gap is None else f"{r.gap:.6g}"]
         for s in r.assignment:
             lams = " ".join(f"{x:g}" for x in s["lambdas"])
-            lines.append(f"{r.alpha:g},{s['vehicle']},{s['demand']},{s['path']},{lams},{r.cvar:.6g},{r.mean:.6g},{cert}")
-    write_text(run.dir.file(CSV), "\n".join(lines) + "\n")
+            rows.append([f"{r.alpha:g}", s["vehicle"], s["demand"], s["path"], lams, f"{r.cvar:.6g}", f"{r.mean:.6g}", *cert])
+    text = io.StringIO()
+    csv.writer(text, lineterminator="\n").writerows(rows)  # quotes names with commas, quotes or newlines
+    write_text(run.dir.file(CSV), text.getvalue())
     return [out, CSV], {"alphas": a.alphas, "gamma": gamma}
 
 
