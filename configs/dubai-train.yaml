@@ -25,9 +25,16 @@ train:
     "#3C1098": building
     "#FEDD3A": vegetation
     "#6EC1E4": road
-  arch: {width: 32, depth: 5, dropout: 0.5}
-  epochs: 20
+  arch: {name: efficientnet_lite0_unet, pretrained: true, dropout: 0.3}   # ImageNet encoder, U-Net decoder
+  freeze_blocks: 3                      # stem + blocks 0-2 (strides 2-4) keep their ImageNet weights
+  epochs: 16
+  patience: 5                           # early stopping on tile-5 mIoU
   batch_size: 8
-  window: 192
-  windows_per_epoch: 320
-  lr: 0.003
+  window: 256
+  windows_per_epoch: 512
+  lr: 0.002                             # AdamW, one-cycle cosine schedule
+  weight_decay: 0.0001
+  class_weighting: sqrt_median_frequency
+  jitter: 0.2                           # brightness / contrast / saturation
+  scale: [0.67, 1.5]                    # ground resolution differs between tiles
+  half: true                            # fp16 checkpoint

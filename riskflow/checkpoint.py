@@ -2,7 +2,8 @@
 
 A checkpoint is a torch.save'd dict {"format", "version", "arch", "state_dict",
 "meta_json"}: tensors, strings and numbers, nothing that runs code when
-loaded. `meta` (classes with names and colours, normalisation, architecture,
+loaded. `arch` names the network (riskflow.architectures; none = Bayesian
+SegNet) and holds its constructor's keywords, so loading builds the right one. `meta` (classes with names and colours, normalisation, architecture,
 training configuration, metrics) travels as a JSON string so it round-trips
 exactly and anything that is not JSON is refused at save time.
 """
@@ -16,9 +17,10 @@ import warnings
 from pathlib import Path
 
 import torch
+from torch import nn
 
 from riskflow.atomic import atomic_path
-from riskflow.model import BayesianSegNet
+from riskflow.architectures import DEFAULT_ARCH, arch_name, build_model
 
 FORMAT = "riskflow-checkpoint"
 VERSION = 1
@@ -28,18 +30,22 @@ class CheckpointError(ValueError):
     """A checkpoint that cannot be used; the message names the file and the reason in one line."""
 
 
-def save_checkpoint(path: str | os.PathLike, model: BayesianSegNet, meta: dict) -> None:
-    """Write model weights, architecture and `meta` (JSON-able) atomically: temp file + os.replace."""
+def save_checkpoint(path: str | os.PathLike, model: nn.Module, meta: dict, *, half: bool = False) -> None:
+    """Write model weights, architecture and `meta` (JSON-able) atomically: temp file + os.replace.
+
+    `half` stores floating-point tensors as fp16 (half the size; loading casts back to fp32).
+    """
     path = Path(path)
+    arch = {"name": arch_name(model), **model.arch}
     try:
-        meta_json = json.dumps({**meta, "arch": model.arch}, sort_keys=True, allow_nan=True)
+        meta_json = json.dumps({**meta, "arch": arch}, sort_keys=True, allow_nan=True)
     except TypeError as e:
         raise ValueError(f"checkpoint metadata for {path} is not JSON-serialisable: {e}") from None
     payload = {
         "format": FORMAT,
         "version": VERSION,
-        "arch": json.dumps(model.arch),
-        "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
+        "arch": json.dumps(arch),
+        "state_dict": {k: _stored(v.detach().cpu(), half) for k, v in model.state_dict().items()},
         "meta_json": meta_json,
     }
     with atomic_path(path) as tmp, open(tmp, "wb") as f:
@@ -50,7 +56,7 @@ def save_checkpoint(path: str | os.PathLike, model: BayesianSegNet, meta: dict) 
 
 def load_checkpoint(
     path: str | os.PathLike, classes: list[str] | None = None, device: str | torch.device = "cpu"
-) -> tuple[BayesianSegNet, dict]:
+) -> tuple[nn.Module, dict]:
     """(model in eval mode on `device`, meta). Checks the class names against `classes` if given."""
     path = Path(path)
     if not path.is_file():
@@ -74,19 +80,26 @@ def load_checkpoint(
     try:
         arch = json.loads(payload["arch"])
         meta = json.loads(payload["meta_json"])
-        model = BayesianSegNet(**arch)
-    except (KeyError, TypeError, ValueError) as e:
+        name = arch.pop("name", DEFAULT_ARCH)
+        model = build_model(name, **arch)
+    except (KeyError, TypeError, ValueError, AttributeError) as e:
         raise CheckpointError(f"{path}: not a riskflow checkpoint (bad architecture or metadata: {e})") from None
-    try:
-        model.load_state_dict(payload["state_dict"], strict=True)
-    except (RuntimeError, KeyError, TypeError, AttributeError) as e:
-        detail = " ".join(str(e).split())
-        raise CheckpointError(f"{path}: weights do not fit architecture {arch}: {detail[:300]}") from None
     if classes is not None:
         names = [c["name"] for c in meta.get("classes", [])]
         if names != list(classes):
             raise CheckpointError(f"{path}: model classes {names} do not match the job's classes {list(classes)}")
+    try:
+        state = {k: v.float() if v.is_floating_point() else v for k, v in payload["state_dict"].items()}
+        model.load_state_dict(state, strict=True)
+    except (RuntimeError, KeyError, TypeError, AttributeError) as e:
+        detail = " ".join(str(e).split())
+        shown = arch if name == DEFAULT_ARCH else name  # a SegNet's few keywords; a long one by name
+        raise CheckpointError(f"{path}: weights do not fit architecture {shown}: {detail[:300]}") from None
     return model.to(device).eval(), meta
+
+
+def _stored(t: torch.Tensor, half: bool) -> torch.Tensor:
+    return t.half() if half and t.is_floating_point() else t
 
 
 def _first_line(e: BaseException) -> str:

@@ -226,17 +226,39 @@ def read_padded(image: LabelledImage, row: int, col: int, size: int) -> tuple[np
     return out_p, out_l
 
 
+def jitter_colours(pixels: np.ndarray, amount: float, rng: np.random.Generator) -> np.ndarray:
+    """Random brightness, contrast, saturation (each × U(1 − amount, 1 + amount)) of (3, h, w) pixels 0..255."""
+    x = pixels.astype(np.float32)
+    b, c, s = rng.uniform(1 - amount, 1 + amount, 3)
+    grey = x.mean(0, keepdims=True)
+    x = grey + (x - grey) * s  # saturation
+    x = (x - x.mean()) * c + x.mean()  # contrast
+    return np.clip(x * b, 0, 255)
+
+
 class RandomWindows(Dataset):
     """`windows_per_epoch` random square windows, each with a random flip and right-angle rotation.
 
     Item i of epoch e is drawn from numpy_rng(seed, "windows", e, i) — the same
     whatever the loader order; images are picked in proportion to their area.
-    Yields (pixels float32 (3, w, w) 0..255, labels int64 (w, w), 255 = ignore).
+    `scale` (lo, hi) resamples each window by a log-uniform factor (the ground
+    resolution differs between and within aerial surveys); `jitter` varies its
+    colours (`jitter_colours`). Yields (pixels float32 (3, w, w) 0..255,
+    labels int64 (w, w), 255 = ignore).
     """
 
     def __init__(
-        self, images: Sequence[LabelledImage], window: int, windows_per_epoch: int, seed: int, augment: bool = True
+        self,
+        images: Sequence[LabelledImage],
+        window: int,
+        windows_per_epoch: int,
+        seed: int,
+        augment: bool = True,
+        jitter: float = 0.0,
+        scale: tuple[float, float] = (1.0, 1.0),
     ):
+        if not 0 < scale[0] <= scale[1] or not 0 <= jitter < 1:
+            raise ValueError(f"scale must be 0 < lo ≤ hi and jitter in [0, 1), got {scale} and {jitter}")
         if not images:
             raise ValueError("no training images")
         self.images = list(images)
@@ -244,6 +266,8 @@ class RandomWindows(Dataset):
         self.length = int(windows_per_epoch)
         self.seed = int(seed)
         self.augment = augment
+        self.jitter = float(jitter)
+        self.scale = (float(scale[0]), float(scale[1]))
         self.epoch = 0
         area = np.array([math.prod(im.shape) for im in self.images], float)
         self.weights = area / area.sum()
@@ -258,9 +282,19 @@ class RandomWindows(Dataset):
         rng = numpy_rng(self.seed, "windows", self.epoch, int(i))
         image = self.images[rng.choice(len(self.images), p=self.weights)]
         h, w = image.shape
-        row = int(rng.integers(0, max(h - self.window, 0) + 1))
-        col = int(rng.integers(0, max(w - self.window, 0) + 1))
-        pixels, labels = read_padded(image, row, col, self.window)
+        size = self.window
+        if self.augment and self.scale != (1.0, 1.0):  # a window of size/zoom pixels, resampled to `window`
+            zoom = math.exp(rng.uniform(math.log(self.scale[0]), math.log(self.scale[1])))
+            size = max(8, round(self.window / zoom))
+        row = int(rng.integers(0, max(h - size, 0) + 1))
+        col = int(rng.integers(0, max(w - size, 0) + 1))
+        pixels, labels = read_padded(image, row, col, size)
+        if size != self.window:
+            dsize = (self.window, self.window)
+            pixels = cv2.resize(pixels.transpose(1, 2, 0), dsize, interpolation=cv2.INTER_AREA if size > self.window else cv2.INTER_LINEAR).transpose(2, 0, 1)
+            labels = cv2.resize(labels, dsize, interpolation=cv2.INTER_NEAREST)
+        if self.augment and self.jitter:
+            pixels = jitter_colours(pixels, self.jitter, rng)
         if self.augment:
             if rng.random() < 0.5:
                 pixels, labels = pixels[:, :, ::-1], labels[:, ::-1]

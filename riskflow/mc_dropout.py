@@ -1,26 +1,37 @@
-"""MC-dropout inference on one tile: T stochastic passes reduced to per-pixel statistics.
+"""Stochastic passes over one tile reduced to per-pixel statistics: MC dropout, test-time augmentation, or both.
 
-label l_x = mode over t of argmax_c P_t(c|x); variance Var(x) = (1/C) Σ_c Var_t P_t(c|x)
-(population variance over the T samples), plus predictive entropy, mutual
-information (entropy − mean per-sample entropy), confidence and, given ground
-truth, the per-pixel NLL. The layers before the first dropout run once; the
-rest runs in batches of `chunk` samples and the statistics stream as running
-sums, so memory stays O(chunk·C·H·W). Sample t's dropout masks come from its
-own generator, seeded from (seed, "dropout", t) and drawn on the CPU, so a tile
-gives the same masks for the same seed on any device, chunk size or schedule.
+Pass t of T varies the dropout masks ("mc_dropout", the paper's method), the
+view of the tile — one of the 8 flips/rotations, t mod 8, undone on the
+logits ("tta", dropout off) — or both ("tta_mc_dropout"). label l_x = mode
+over t of argmax_c P_t(c|x); variance Var(x) = (1/C) Σ_c Var_t P_t(c|x)
+(population variance over the T passes), plus predictive entropy, mutual
+information (entropy − mean per-pass entropy), confidence, the mean
+probability mass on the impassable classes and, given ground truth, the
+per-pixel NLL. Probabilities are softmax(logits / temperature), the
+temperature fitted on validation images (riskflow.calibration). The layers
+before the first dropout run once per view; the rest runs in batches of
+`chunk` passes and the statistics stream as running sums, so memory stays
+O(chunk·C·H·W). Pass t's dropout masks come from its own generator, seeded
+from (seed, "dropout", t) and drawn on the CPU, so a tile gives the same
+masks for the same seed on any device, chunk size or schedule.
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 import torch.nn.functional as F
+from torch import nn
 
 from riskflow.classes import NODATA_LABEL
-from riskflow.model import BayesianSegNet
+from riskflow.model import Span
 from riskflow.seeding import torch_generator
+
+METHODS = ("mc_dropout", "tta", "tta_mc_dropout")
+VIEWS = 8  # the dihedral group: 4 rotations, each with and without a flip
 
 
 @dataclass
@@ -33,6 +44,7 @@ class TileStats:
     entropy: np.ndarray  # float32, entropy of the mean probabilities (nats)
     mutual_info: np.ndarray  # float32, entropy − mean_t entropy(P_t) (clamped at 0)
     confidence: np.ndarray  # float32, max_c mean_t P_t(c|x)
+    p_impassable: np.ndarray | None = None  # float32, Σ over impassable classes of mean_t P_t(c|x)
     nll: np.ndarray | None = None  # float32, mean_t −log P_t(target|x); NaN where target is ignored
 
 
@@ -54,8 +66,8 @@ def resolve_precision(precision: str, device: str | torch.device) -> str:
 
 
 def inference_model(
-    model: BayesianSegNet, device: str | torch.device = "cpu", precision: str = "auto"
-) -> BayesianSegNet:
+    model: nn.Module, device: str | torch.device = "cpu", precision: str = "auto"
+) -> nn.Module:
     """A copy ready for fast inference: eval, batch norm folded, channels_last, on `device`.
 
     On the CPU bf16 casts the weights (AMX); on CUDA the weights stay fp32 and
@@ -72,7 +84,7 @@ def inference_model(
     return m
 
 
-def _prepared(model: BayesianSegNet, device: str | torch.device, precision: str) -> BayesianSegNet:
+def _prepared(model: nn.Module, device: str | torch.device, precision: str) -> nn.Module:
     """The model itself if `inference_model` prepared it for (device, precision), else a prepared copy."""
     key = (torch.device(device), resolve_precision(precision, device))
     done = getattr(model, "inference", None)
@@ -83,13 +95,13 @@ def _prepared(model: BayesianSegNet, device: str | torch.device, precision: str)
     return model
 
 
-def _autocast(model: BayesianSegNet):
+def _autocast(model: nn.Module):
     device, precision = model.inference
     enabled = device.type == "cuda" and precision == "bf16"
     return torch.autocast(device.type, dtype=torch.bfloat16, enabled=enabled)
 
 
-def _input(model: BayesianSegNet, image: np.ndarray) -> torch.Tensor:
+def model_input(model: nn.Module, image: np.ndarray) -> torch.Tensor:
     """(C, H, W) pixels → (1, C, H', W') float on the model's device, reflect-padded to a multiple of 2**depth."""
     if image.ndim != 3 or image.shape[0] != model.arch["in_channels"]:
         raise ValueError(f"image must be ({model.arch['in_channels']}, H, W), got {image.shape}")
@@ -118,9 +130,62 @@ def first_argmax(x: torch.Tensor, dim: int = 1) -> torch.Tensor:
     return n - top.amax(dim)
 
 
+def view(x: torch.Tensor, d: int) -> torch.Tensor:
+    """Dihedral transform d ∈ 0..7 of the last two axes: a flip of the columns if d ≥ 4, then d mod 4 quarter turns."""
+    return torch.rot90(x.flip(-1) if d >= 4 else x, d % 4, dims=(-2, -1))
+
+
+def unview(x: torch.Tensor, d: int) -> torch.Tensor:
+    """The inverse of `view(·, d)`."""
+    x = torch.rot90(x, -(d % 4), dims=(-2, -1))
+    return x.flip(-1) if d >= 4 else x
+
+
+def check_method(method: str, samples: int) -> None:
+    """`method` is one of METHODS; "tta" alone has at most 8 distinct passes."""
+    if method not in METHODS:
+        raise ValueError(f"uncertainty method must be one of {METHODS}, got {method!r}")
+    if method == "tta" and samples > VIEWS:
+        raise ValueError(f"tta has {VIEWS} distinct passes (the flips/rotations), not {samples}")
+
+
+def pass_logits(
+    model: nn.Module,
+    x: torch.Tensor,
+    samples: int,
+    seed: int,
+    method: str = "mc_dropout",
+    chunk: int = 4,
+    window: Span | None = None,
+) -> Iterator[tuple[list[int], torch.Tensor]]:
+    """(pass indices, fp32 logits (k, C, h, w) over `window`) for every pass of `method`, in chunks of ≤ `chunk`.
+
+    `x` is the prepared model's (1, C, H, W) input. Pass t uses view t mod 8
+    under TTA and the dropout generator (seed, "dropout", t) under MC dropout;
+    the encoder runs once per view.
+    """
+    check_method(method, samples)
+    dropout = method != "tta"
+    gens = sample_generators(seed, samples) if dropout else None
+    views = VIEWS if method != "mc_dropout" else 1
+    for d in range(min(views, samples)):
+        ts = list(range(d, samples, views))
+        features = model.prefix(view(x, d)).shared()
+        for i in range(0, len(ts), chunk if dropout else 1):
+            part = ts[i : i + chunk]
+            g = [gens[t] for t in part] if dropout else None
+            logits = model.suffix(features, g, window=window if d == 0 else None)
+            if d:
+                logits = unview(logits, d)
+                if window is not None:
+                    (r0, r1), (c0, c1) = window
+                    logits = logits[..., r0:r1, c0:c1]
+            yield part, logits.to(torch.float32, memory_format=torch.contiguous_format)
+
+
 @torch.inference_mode()
 def mc_dropout(
-    model: BayesianSegNet,
+    model: nn.Module,
     image: np.ndarray,
     samples: int,
     seed: int,
@@ -130,21 +195,29 @@ def mc_dropout(
     precision: str = "auto",
     target: np.ndarray | None = None,
     window: tuple[slice, slice] | None = None,
+    method: str = "mc_dropout",
+    temperature: float = 1.0,
+    impassable: Sequence[int] | None = None,
 ) -> TileStats:
-    """T = `samples` MC-dropout passes over one (C, H, W) tile of pixel values 0..255.
+    """T = `samples` stochastic passes of `method` (METHODS) over one (C, H, W) tile of pixel values 0..255.
 
     `seed` should be derive_seed(run_seed, "infer", tile_row, tile_col). Dropout
-    is active, batch norm in eval mode. `target` (tile or window shape) uint8
-    with 255 = ignore adds the per-pixel NLL. `window` (row slice, col slice),
-    e.g. the tile's core without its halo, limits the statistics to that part
-    of the tile and the decoder to what they depend on (≈ 1.4× faster for a
-    32-pixel halo on 256² tiles); the network still sees the whole tile.
+    is active (unless method is "tta"), batch norm in eval mode. `target`
+    (tile or window shape) uint8 with 255 = ignore adds the per-pixel NLL.
+    `window` (row slice, col slice), e.g. the tile's core without its halo,
+    limits the statistics to that part of the tile and the decoder to what
+    they depend on (≈ 1.4× faster for a 32-pixel halo on 256² tiles); the
+    network still sees the whole tile. `impassable` class indices add
+    `p_impassable`; logits are divided by `temperature`.
     """
     if samples < 1 or chunk < 1:
         raise ValueError(f"samples and chunk must be ≥ 1, got {samples} and {chunk}")
+    if not temperature > 0:
+        raise ValueError(f"temperature must be > 0, got {temperature}")
+    check_method(method, samples)
     model = _prepared(model, device, precision)
     num_classes = model.arch["num_classes"]
-    x = _input(model, image)
+    x = model_input(model, image)
     rows, cols = window if window is not None else (slice(None), slice(None))
     rows, cols = (slice(*s.indices(n)) for s, n in zip((rows, cols), image.shape[1:]))
     h, w = rows.stop - rows.start, cols.stop - cols.start
@@ -152,7 +225,6 @@ def mc_dropout(
     if h <= 0 or w <= 0 or rows.step != 1 or cols.step != 1:
         raise ValueError(f"window {window} selects no contiguous part of a tile of {image.shape[1:]}")
     dev = x.device
-    gens = sample_generators(seed, samples)
     sum_p = torch.zeros(num_classes, h, w, device=dev)
     sum_p2 = torch.zeros_like(sum_p)
     sum_plogp = torch.zeros(h, w, device=dev)
@@ -164,20 +236,18 @@ def mc_dropout(
         tgt, valid = _target(target, num_classes, (h, w), dev)
         sum_nll = torch.zeros(h, w, device=dev)
     with _autocast(model):
-        features = model.prefix(x).shared()
-        for t0 in range(0, samples, chunk):
-            g = gens[t0 : t0 + chunk]
-            k = len(g)
-            logits = model.suffix(features, g, window=span)
+        for ts, logits in pass_logits(model, x, samples, seed, method, chunk, span):
             # fp32 statistics; NCHW, where reductions over the classes run fastest
-            logits = logits.to(torch.float32, memory_format=torch.contiguous_format)
+            k = len(ts)
+            if temperature != 1.0:
+                logits = logits / temperature
             logp = torch.log_softmax(logits, 1)
             p = logp.exp()
             sum_p += p.sum(0)
             sum_p2 += torch.linalg.vecdot(p, p, dim=0)
             sum_plogp += torch.linalg.vecdot(p.view(k * num_classes, h, w), logp.view(k * num_classes, h, w), dim=0)
             lab = first_argmax(logits)
-            labels[t0 : t0 + k] = lab
+            labels[ts] = lab
             votes.scatter_add_(0, lab.long(), torch.ones(k, h, w, dtype=torch.int32, device=dev))
             if target is not None:
                 sum_nll -= logp.gather(1, tgt.expand(k, 1, h, w)).sum((0, 1))
@@ -191,6 +261,8 @@ def mc_dropout(
         mutual_info=(entropy + sum_plogp / samples).clamp_min_(0).cpu().numpy(),
         confidence=mean_p.amax(0).cpu().numpy(),
     )
+    if impassable is not None:
+        stats.p_impassable = mean_p[list(impassable)].sum(0).cpu().numpy()
     if target is not None:
         stats.nll = torch.where(valid, sum_nll / samples, torch.nan).cpu().numpy()
     return stats
@@ -210,12 +282,12 @@ def _target(target: np.ndarray, num_classes: int, shape: tuple[int, int], device
 
 @torch.inference_mode()
 def deterministic_predict(
-    model: BayesianSegNet, image: np.ndarray, *, device: str | torch.device = "cpu", precision: str = "fp32"
+    model: nn.Module, image: np.ndarray, *, device: str | torch.device = "cpu", precision: str = "fp32"
 ) -> tuple[np.ndarray, np.ndarray]:
     """One pass with dropout off: softmax probabilities (C, H, W) float32 and argmax labels (H, W) uint8."""
     model = _prepared(model, device, precision)
     h, w = image.shape[1:]
     with _autocast(model):
-        logits = model(_input(model, image))[0, :, :h, :w].float()
+        logits = model(model_input(model, image))[0, :, :h, :w].float()
     p = torch.softmax(logits, 0)
     return p.cpu().numpy(), p.argmax(0).to(torch.uint8).cpu().numpy()

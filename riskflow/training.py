@@ -1,12 +1,21 @@
-"""Training the Bayesian SegNet: median-frequency-balanced cross-entropy, Adam, best-by-val-mIoU checkpoint.
+"""Training a segmentation network: class-weighted cross-entropy, AdamW, one-cycle schedule, early stopping.
 
-Normalisation is the training set's per-channel mean/std (stored in the model
-as buffers and in the checkpoint). Validation runs with dropout off over whole
-images (`ValidationTiles`), scored with `segmentation_metrics`.
+The network is any of riskflow.architectures: the Bayesian SegNet learns its
+input normalisation from the training pixels' per-channel mean/std; the
+pretrained EfficientNet-Lite0 U-Net keeps the encoder's ImageNet scaling and
+starts from its ImageNet weights (`pretrained`), with the stem and the first
+`freeze_blocks` blocks frozen (weights and batch-norm statistics). Class
+weights are median-frequency (SegNet), its square root (milder: a class-
+weighted loss makes a network under-confident where it is sure), or none.
+The learning rate follows a one-cycle cosine schedule; validation runs with
+dropout off over whole images (`ValidationTiles`) after every epoch, the best
+checkpoint by validation mIoU is kept and training stops after `patience`
+epochs without a better one.
 """
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable, Sequence
 
@@ -16,6 +25,7 @@ import torch.nn.functional as F
 from torch.utils.data import DataLoader
 from tqdm.auto import tqdm
 
+from riskflow.architectures import DEFAULT_ARCH, build_model
 from riskflow.checkpoint import save_checkpoint
 from riskflow.classes import NODATA_LABEL
 from riskflow.datasets import (
@@ -26,8 +36,9 @@ from riskflow.datasets import (
 )
 from riskflow.evaluation import Scores
 from riskflow.mc_dropout import resolve_precision
-from riskflow.model import BayesianSegNet
 from riskflow.seeding import derive_seed
+
+CLASS_WEIGHTINGS = ("median_frequency", "sqrt_median_frequency", "none")
 
 
 def median_frequency_weights(class_counts: np.ndarray, cap: float | None = None) -> np.ndarray:
@@ -52,6 +63,24 @@ def median_frequency_weights(class_counts: np.ndarray, cap: float | None = None)
     return weights if cap is None else np.minimum(weights, cap)
 
 
+def class_weights(class_counts: np.ndarray, weighting: str, cap: float | None) -> np.ndarray:
+    """Loss weights per class by `weighting` (one of CLASS_WEIGHTINGS); median frequency capped at `cap` first."""
+    if weighting not in CLASS_WEIGHTINGS:
+        raise ValueError(f"class weighting must be one of {CLASS_WEIGHTINGS}, got {weighting!r}")
+    w = median_frequency_weights(class_counts, cap)
+    if weighting == "none":
+        return (w > 0).astype(np.float64)  # classes absent from training still weigh nothing
+    return np.sqrt(w) if weighting == "sqrt_median_frequency" else w
+
+
+def frozen_modules(model: torch.nn.Module, freeze_blocks: int) -> list[torch.nn.Module]:
+    """The encoder's stem and first `freeze_blocks` blocks (pretrained U-Net only; nothing for a SegNet)."""
+    encoder = getattr(model, "encoder", None)
+    if encoder is None or freeze_blocks <= 0:
+        return []
+    return [encoder.stem, *encoder.blocks[:freeze_blocks]]
+
+
 def scores_summary(scores: Scores) -> dict:
     """Pixel accuracy, mIoU (over classes present in prediction or truth) and per-class IoU of a Scores."""
     iou = scores.iou()
@@ -74,7 +103,7 @@ def _autocast(device: torch.device, precision: str):
 
 
 @torch.no_grad()
-def validate(model: BayesianSegNet, tiles: ValidationTiles, device: torch.device, precision: str) -> dict:
+def validate(model: torch.nn.Module, tiles: ValidationTiles, device: torch.device, precision: str) -> dict:
     """Dropout-off metrics over every validation tile (padded to the model's multiple, then cropped)."""
     model.eval()
     scores = Scores(model.arch["num_classes"])
@@ -98,6 +127,9 @@ def train(
     colors: Sequence[tuple[int, int, int]],
     *,
     arch: dict,
+    arch_name: str = DEFAULT_ARCH,
+    pretrained: bool = False,
+    freeze_blocks: int = 0,
     epochs: int,
     batch_size: int,
     window: int,
@@ -110,15 +142,23 @@ def train(
     progress: bool = True,
     log: Callable[[dict], None] | None = None,
     max_class_weight: float | None = 10.0,
+    class_weighting: str = "median_frequency",
+    weight_decay: float = 0.0,
+    patience: int | None = None,
+    jitter: float = 0.0,
+    scale: tuple[float, float] = (1.0, 1.0),
+    half: bool = False,
 ) -> dict:
-    """Train a BayesianSegNet(**arch) and keep the checkpoint of best validation mIoU at `out_path`.
+    """Train network `arch_name` with keywords `arch`; keep the checkpoint of best validation mIoU at `out_path`.
 
     Sources are GeoTiffPair / MaskFolder / labelled images. `arch` holds the
-    constructor's keywords except num_classes, mean and std (set from the
-    class list and the training pixels). `log`, if given, receives each
-    epoch's record. `max_class_weight` caps the median-frequency weights
-    (None: uncapped, as in SegNet). Returns {"best_epoch", "best", "history", "class_weights",
-    "normalisation", "seconds"}.
+    constructor's keywords except num_classes (and, for a SegNet, mean and
+    std, set from the training pixels). `pretrained` starts the encoder from
+    ImageNet. `log`, if given, receives each epoch's record.
+    `max_class_weight` caps the median-frequency weights (None: uncapped, as
+    in SegNet). `jitter` and `scale` are RandomWindows' colour and scale
+    augmentation; `half` stores the checkpoint in fp16. Returns {"best_epoch",
+    "best", "history", "class_weights", "normalisation", "seconds", "stopped_early"}.
     """
     if len(class_names) != len(colors):
         raise ValueError(f"{len(class_names)} class names but {len(colors)} colours")
@@ -129,36 +169,55 @@ def train(
     if not val_images:
         raise ValueError("no validation images")
     stats = pixel_statistics(train_images, num_classes)
-    weights = median_frequency_weights(stats["class_counts"], max_class_weight)
+    weights = class_weights(stats["class_counts"], class_weighting, max_class_weight)
+    learns_normalisation = arch_name == DEFAULT_ARCH
     config = {
+        "arch_name": arch_name, "pretrained": pretrained, "freeze_blocks": freeze_blocks,
         "epochs": epochs, "batch_size": batch_size, "window": window, "lr": lr, "seed": seed,
-        "windows_per_epoch": windows_per_epoch, "precision": precision, "optimiser": "Adam",
-        "loss": "cross-entropy, median-frequency class weights, ignore 255",
+        "windows_per_epoch": windows_per_epoch, "precision": precision, "optimiser": "AdamW",
+        "weight_decay": weight_decay, "schedule": "one-cycle cosine", "patience": patience,
+        "augmentation": {"dihedral": True, "jitter": jitter, "scale": list(scale)},
+        "loss": f"cross-entropy, {class_weighting} class weights, ignore 255",
         "class_weights": weights.tolist(), "max_class_weight": max_class_weight,
         "train_images": [im.name for im in train_images], "val_images": [im.name for im in val_images],
     }  # fmt: skip
     meta = {
         "classes": [{"name": n, "color": [int(v) for v in c]} for n, c in zip(class_names, colors)],
-        "normalisation": {"mean": stats["mean"], "std": stats["std"]},
+        "normalisation": {"mean": stats["mean"], "std": stats["std"]} if learns_normalisation else "architecture's",
         "training": config,
         # training pixels per class: the x axis of the paper's Fig. 4 (cross-entropy against frequency)
         "train_class_pixels": [int(v) for v in np.asarray(stats["class_counts"]).reshape(-1, num_classes).sum(0)],
     }
-    windows = RandomWindows(train_images, window, windows_per_epoch, derive_seed(seed, "train", "windows"))
+    windows = RandomWindows(
+        train_images, window, windows_per_epoch, derive_seed(seed, "train", "windows"), jitter=jitter, scale=scale
+    )
     tiles = ValidationTiles(val_images)
     class_weight = torch.tensor(weights, dtype=torch.float32, device=device)
     history: list[dict] = []
     best: dict | None = None
+    stale = 0
     start = time.perf_counter()
     # seeded initialisation and dropout, without touching the caller's global RNG state
     with torch.random.fork_rng(devices=[device.index or 0] if device.type == "cuda" else []):
         torch.manual_seed(derive_seed(seed, "train", "torch"))
-        model = BayesianSegNet(num_classes, **{**arch, "mean": stats["mean"], "std": stats["std"]}).to(device)
-        optimiser = torch.optim.Adam(model.parameters(), lr=lr)
+        norm = {"mean": stats["mean"], "std": stats["std"]} if learns_normalisation else {}
+        model = build_model(arch_name, num_classes, **{**arch, **norm})
+        if pretrained:
+            model.load_imagenet_encoder()
+        model = model.to(device)
+        frozen = frozen_modules(model, freeze_blocks)
+        for m in frozen:
+            m.requires_grad_(False)
+        params = [p for p in model.parameters() if p.requires_grad]
+        optimiser = torch.optim.AdamW(params, lr=lr, weight_decay=weight_decay)
+        steps = epochs * math.ceil(windows_per_epoch / batch_size)
+        schedule = torch.optim.lr_scheduler.OneCycleLR(optimiser, lr, total_steps=steps, pct_start=0.1)
         for epoch in range(epochs):
             t0 = time.perf_counter()
             windows.set_epoch(epoch)
             model.train()
+            for m in frozen:
+                m.eval()  # frozen batch norm keeps its ImageNet statistics
             losses = []
             batches = DataLoader(windows, batch_size=batch_size, shuffle=False, num_workers=0)
             bar = tqdm(batches, desc=f"epoch {epoch + 1}/{epochs}", disable=not progress, leave=False)
@@ -172,6 +231,7 @@ def train(
                 optimiser.zero_grad(set_to_none=True)
                 loss.backward()
                 optimiser.step()
+                schedule.step()
                 losses.append(loss.item())
                 bar.set_postfix(loss=f"{losses[-1]:.3f}")
             t1 = time.perf_counter()
@@ -185,16 +245,21 @@ def train(
             }
             history.append(record)
             if best is None or val["miou"] > best["val"]["miou"]:
-                best = record
+                best, stale = record, 0
                 metrics = {"best_epoch": epoch + 1, "val": val, "history": history}
-                save_checkpoint(out_path, model, {**meta, "metrics": metrics})
+                save_checkpoint(out_path, model, {**meta, "metrics": metrics}, half=half)
+            else:
+                stale += 1
             if log is not None:
                 log(record)
+            if patience is not None and stale >= patience:
+                break
     return {
         "best_epoch": best["epoch"] if best else None,
         "best": best["val"] if best else None,
         "history": history,
         "class_weights": weights.tolist(),
-        "normalisation": {"mean": stats["mean"], "std": stats["std"]},
+        "normalisation": meta["normalisation"],
         "seconds": time.perf_counter() - start,
+        "stopped_early": len(history) < epochs,
     }

@@ -112,7 +112,7 @@ def test_checkpoint_round_trip(tmp_path):
     save_checkpoint(path, m, meta)
     assert [p.name for p in path.parent.iterdir()] == ["model.pt"]  # no temporary left behind
     loaded, got = load_checkpoint(path, classes=["road", "tree", "car"])
-    assert got["classes"] == CLASSES and got["arch"] == m.arch and got["training"] == {"lr": 1e-3}
+    assert got["classes"] == CLASSES and got["arch"] == {"name": "bayesian_segnet", **m.arch} and got["training"] == {"lr": 1e-3}
     assert got["metrics"]["miou"] == 0.5 and np.isnan(got["metrics"]["history"][1])
     assert not loaded.training
     x = pixels(16, 24)

@@ -157,7 +157,7 @@ def build_parser() -> argparse.ArgumentParser:
         p.set_defaults(func=func)
         return p
 
-    p = sub.add_parser("train", help="train a Bayesian SegNet on the job's `train` sources → DIR/model.pt")
+    p = sub.add_parser("train", help="train the segmentation network (train.arch) on the job's `train` sources → DIR/model.pt")
     p.add_argument("job", help="job YAML file with a `train` section")
     p.add_argument("--out", help="folder for model.pt and metrics.json (default: the folder of model.checkpoint)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

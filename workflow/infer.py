@@ -37,6 +37,7 @@ RASTERS = {
     "entropy": ("float32", np.nan, "average"),
     "mutual_info": ("float32", np.nan, "average"),
     "confidence": ("float32", np.nan, "average"),
+    "p_impassable": ("float32", np.nan, "average"),  # only when the job names impassable classes
     "nll": ("float32", np.nan, "average"),
 }
 GDAL_ENV = {"GDAL_CACHEMAX": 128, "GDAL_NUM_THREADS": 1}  # per task; stitching (driver only) compresses on every core
@@ -62,6 +63,8 @@ class InferSpec:
     preview_px: int
     thumb_factor: int  # each tile keeps its share of the mosaic decimated by this (mosaic_preview.tif)
     scale: tuple[float, float] | None = None  # input.scale resolved by the checks: (value → 0, value → 255)
+    uncertainty: str = "mc_dropout"  # inference.uncertainty: what varies between the T passes
+    impassable: tuple[int, ...] = ()  # class indices of infinite cost: their mean mass is p_impassable.tif
 
 
 _MODELS: dict[tuple, object] = {}
@@ -78,15 +81,16 @@ def resolve_device(device: str) -> str:
 
 
 def worker_model(spec: InferSpec):
-    """The inference-ready model, loaded once per worker process (not once per tile)."""
+    """(inference-ready model, its temperature for spec.uncertainty), loaded once per worker process."""
+    from riskflow.calibration import stored_temperature
     from riskflow.checkpoint import load_checkpoint
     from riskflow.mc_dropout import inference_model
 
-    key = (spec.checkpoint, os.path.getmtime(spec.checkpoint), spec.device, spec.precision)
+    key = (spec.checkpoint, os.path.getmtime(spec.checkpoint), spec.device, spec.precision, spec.uncertainty)
     if key not in _MODELS:
-        model, _ = load_checkpoint(spec.checkpoint, classes=list(spec.class_names), device=spec.device)
+        model, meta = load_checkpoint(spec.checkpoint, classes=list(spec.class_names), device=spec.device)
         _MODELS.clear()
-        _MODELS[key] = inference_model(model, spec.device, spec.precision)
+        _MODELS[key] = inference_model(model, spec.device, spec.precision), stored_temperature(meta, spec.uncertainty)
     return _MODELS[key]
 
 
@@ -141,7 +145,7 @@ def infer_tile(spec: InferSpec, tile: Tile, preview: bool = False) -> dict:
         target = None
         if spec.labels:
             target = read_window(spec.labels, tile.read, [1], fill=NODATA_LABEL)[0][0]
-    model = worker_model(spec)
+    model, temperature = worker_model(spec)
     rs, cs = tile.crop
     stats = mc_dropout(
         model,
@@ -153,6 +157,9 @@ def infer_tile(spec: InferSpec, tile: Tile, preview: bool = False) -> dict:
         precision=spec.precision,
         target=target,
         window=(rs, cs),  # statistics, and the decoder work they need, for the core only
+        method=spec.uncertainty,
+        temperature=temperature,
+        impassable=spec.impassable or None,
     )
     valid = valid[rs, cs]
     (tr, tc), _ = thumbnail_slices(tile.core, spec.height, spec.width, spec.thumb_factor)
@@ -203,7 +210,9 @@ def assemble(
     """
     with rasterio.open(mosaic) as ds:
         width, height = ds.width, ds.height
-    names = [n for n in RASTERS if n != "nll" or with_nll]
+    with np.load(tile_path(tile_dir, tiles[0])) as z:
+        present = set(z.files)  # p_impassable only where the job names impassable classes
+    names = [n for n in RASTERS if (n != "nll" or with_nll) and n in present]
     work = out_dir / ".assemble"
     work.mkdir(parents=True, exist_ok=True)
     tags = {"riskflow_classes": ",".join(c.name for c in classes), **(extra_tags or {})}

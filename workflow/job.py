@@ -176,7 +176,10 @@ class Model(Section):
 class Inference(Section):
     tile: int = Field(default=256, ge=16, le=8192, description="core tile size (grid step), pixels")
     halo: int = Field(default=32, ge=0, le=1024, description="context read around each core tile, pixels")
-    samples: int = Field(default=20, ge=2, le=1000, description="MC-dropout passes T")
+    samples: int = Field(default=20, ge=2, le=1000, description="stochastic passes T (MC dropout and/or TTA)")
+    uncertainty: Literal["mc_dropout", "tta", "tta_mc_dropout"] = Field(
+        default="mc_dropout", description="what varies between passes: dropout masks, the 8 flips/rotations, or both"
+    )
     chunk: int = Field(default=4, ge=1, le=1000, description="MC passes batched together")
 
 
@@ -257,10 +260,19 @@ class TrainSource(Section):
 
 
 class Architecture(Section):
-    width: int = Field(default=32, ge=4, le=512)
-    depth: int = Field(default=4, ge=2, le=6)
-    dropout: float = Field(default=0.5, ge=0, lt=1)
+    """The network to train; keys left out take the architecture's defaults."""
+
+    name: Literal["bayesian_segnet", "efficientnet_lite0_unet"] = "bayesian_segnet"
+    pretrained: bool = Field(default=False, description="start the encoder from ImageNet (efficientnet_lite0_unet)")
+    width: int | None = Field(default=None, ge=4, le=512, description="bayesian_segnet: channels")
+    depth: int | None = Field(default=None, ge=2, le=6, description="bayesian_segnet: encoder blocks")
+    decoder: list[int] | None = Field(default=None, description="efficientnet_lite0_unet: decoder widths, strides 16..2")
+    dropout: float | None = Field(default=None, ge=0, lt=1)
     dropout_blocks: list[str] | None = None
+
+    def keywords(self) -> dict:
+        """The constructor's keywords that the job sets."""
+        return {k: v for k, v in self.model_dump(exclude={"name", "pretrained"}).items() if v is not None}
 
 
 class Train(Section):
@@ -275,6 +287,17 @@ class Train(Section):
     window: int = Field(default=128, ge=16)
     windows_per_epoch: int = Field(default=200, ge=1)
     lr: Positive = 1e-3
+    weight_decay: float = Field(default=0.0, ge=0)
+    class_weighting: Literal["median_frequency", "sqrt_median_frequency", "none"] = "median_frequency"
+    max_class_weight: Positive | None = 10.0
+    freeze_blocks: int = Field(default=0, ge=0, le=16, description="pretrained encoder: stem + this many blocks frozen")
+    patience: int | None = Field(default=None, ge=1, description="stop after this many epochs without a better val mIoU")
+    jitter: float = Field(default=0.0, ge=0, lt=1, description="colour jitter amount")
+    scale: list[Positive] = Field(default=[1.0, 1.0], min_length=2, max_length=2, description="window zoom range [lo, hi]")
+    half: bool = Field(default=False, description="store the checkpoint in fp16")
+    calibrate: list[Literal["mc_dropout", "tta", "tta_mc_dropout"]] = Field(
+        default_factory=list, description="uncertainty methods to fit a temperature for on the validation images"
+    )
 
 
 class Job(Section):

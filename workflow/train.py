@@ -1,7 +1,8 @@
-"""`riskflow train`: a Bayesian SegNet from the job's training sources, into DIR/model.pt."""
+"""`riskflow train`: a segmentation network from the job's training sources into DIR/model.pt, then calibrated."""
 
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 
@@ -38,17 +39,19 @@ def train_job(job: Job, job_path: Path, out_dir: Path, *, quiet: bool = False) -
     t = job.train
     train_sources = _sources(job, t.data, "data", job_path)
     val_sources = _sources(job, t.validation, "validation", job_path)
-    arch = t.arch.model_dump()
-    if arch["dropout_blocks"] is None:
-        arch.pop("dropout_blocks")
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
+    device = resolve_device(job.model.device if job.model else "auto")
+    precision = job.model.precision if job.model else "auto"
     metrics = train(
         train_sources,
         val_sources,
         [c.name for c in job.classes],
         [list(c.color) for c in job.class_specs],
-        arch=arch,
+        arch=t.arch.keywords(),
+        arch_name=t.arch.name,
+        pretrained=t.arch.pretrained,
+        freeze_blocks=t.freeze_blocks,
         epochs=t.epochs,
         batch_size=t.batch_size,
         window=t.window,
@@ -56,10 +59,25 @@ def train_job(job: Job, job_path: Path, out_dir: Path, *, quiet: bool = False) -
         seed=job.seed,
         out_path=out_dir / "model.pt",
         windows_per_epoch=t.windows_per_epoch,
-        device=resolve_device(job.model.device if job.model else "auto"),
-        precision=job.model.precision if job.model else "auto",
+        device=device,
+        precision=precision,
         progress=not quiet,
+        log=lambda record: print(json.dumps({"event": "epoch", **record}), flush=True) if quiet else None,
+        max_class_weight=t.max_class_weight,
+        class_weighting=t.class_weighting,
+        weight_decay=t.weight_decay,
+        patience=t.patience,
+        jitter=t.jitter,
+        scale=tuple(t.scale),
+        half=t.half,
     )
+    if t.calibrate:
+        from riskflow.calibration import calibrate_checkpoint
+
+        metrics["temperature"] = calibrate_checkpoint(
+            out_dir / "model.pt", val_sources, t.calibrate, samples=job.inference.samples if job.inference else 20,
+            seed=job.seed, device=device, precision=precision, half=t.half,
+        )  # fmt: skip
     metrics = {"seconds": round(time.perf_counter() - t0, 1), **metrics}
     write_json(out_dir / "metrics.json", metrics)
     return metrics
