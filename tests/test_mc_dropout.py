@@ -11,8 +11,11 @@ from riskflow.mc_dropout import (
     first_argmax,
     inference_model,
     mc_dropout,
+    VIEWS,
     resolve_precision,
     sample_generators,
+    unview,
+    view,
 )
 from riskflow.model import BayesianSegNet
 
@@ -148,3 +151,54 @@ def test_first_argmax_breaks_ties_to_the_smallest_index():
     assert first_argmax(votes, 0).item() == 1
     r = torch.randn(3, 7, 5, 6)
     assert torch.equal(first_argmax(r).long(), r.argmax(1))
+
+
+def test_views_are_the_dihedral_group_and_unview_inverts_them():
+    x = torch.arange(2 * 3 * 4, dtype=torch.float32).view(1, 2, 3, 4)
+    seen = {tuple(view(x, d).flatten().tolist()) for d in range(VIEWS)}
+    assert len(seen) == VIEWS  # eight distinct arrangements
+    for d in range(VIEWS):
+        assert torch.equal(unview(view(x, d), d), x)
+
+
+def test_tta_over_all_eight_views_is_equivariant(model):
+    """Averaging over the whole dihedral group: the statistics of a rotated or flipped tile are the rotated
+    or flipped statistics of the tile (no single pass of the network has that property)."""
+    image = tile(32, 32, seed=4)
+    st = mc_dropout(model, image, 8, seed=0, precision="fp32", method="tta")
+    turned = mc_dropout(model, np.ascontiguousarray(np.rot90(image, 1, (1, 2))), 8, seed=0, precision="fp32", method="tta")
+    flipped = mc_dropout(model, np.ascontiguousarray(image[:, :, ::-1]), 8, seed=0, precision="fp32", method="tta")
+    for name in ("variance", "entropy", "confidence"):
+        np.testing.assert_allclose(getattr(turned, name), np.rot90(getattr(st, name), 1), atol=1e-5, err_msg=name)
+        np.testing.assert_allclose(getattr(flipped, name), getattr(st, name)[:, ::-1], atol=1e-5, err_msg=name)
+    single = mc_dropout(model, image, 2, seed=0, precision="fp32")
+    single_turned = mc_dropout(model, np.ascontiguousarray(np.rot90(image, 1, (1, 2))), 2, seed=0, precision="fp32")
+    assert np.abs(single_turned.confidence - np.rot90(single.confidence, 1)).max() > 1e-3
+
+
+def test_tta_with_dropout_uses_view_t_mod_8_and_generator_t(model):
+    image = tile(32, 64, seed=5)
+    a = mc_dropout(model, image, 16, seed=3, chunk=3, precision="fp32", method="tta_mc_dropout")
+    b = mc_dropout(model, image, 16, seed=3, chunk=16, precision="fp32", method="tta_mc_dropout")
+    np.testing.assert_array_equal(a.samples, b.samples)
+    np.testing.assert_allclose(a.variance, b.variance, atol=1e-6)
+    x = torch.from_numpy(image.astype(np.float32))[None]
+    gens = sample_generators(3, 16)
+    with torch.no_grad():
+        expected = unview(model(view(x, 5), [gens[13]]), 5).argmax(1)[0].numpy()  # pass 13: view 5, mask 13
+    assert (a.samples[13] == expected).mean() > 0.999
+    with pytest.raises(ValueError, match="tta has 8 distinct passes"):
+        mc_dropout(model, image, 9, seed=0, method="tta")
+
+
+def test_p_impassable_is_the_mean_mass_on_those_classes_and_temperature_flattens(model):
+    image = tile(32, 32, seed=6)
+    x = torch.from_numpy(image.astype(np.float32))[None]
+    with torch.no_grad():
+        mean_p = np.mean([torch.softmax(model(x, [g]), 1)[0].numpy() for g in sample_generators(2, 5)], 0)
+    st = mc_dropout(model, image, 5, seed=2, precision="fp32", impassable=[1, 3])
+    np.testing.assert_allclose(st.p_impassable, mean_p[[1, 3]].sum(0), atol=1e-5)
+    assert mc_dropout(model, image, 5, seed=2, precision="fp32").p_impassable is None
+    hot = mc_dropout(model, image, 5, seed=2, precision="fp32", temperature=1e4)
+    np.testing.assert_allclose(hot.confidence, 1 / C, atol=1e-3)
+    np.testing.assert_array_equal(hot.samples, st.samples)  # one temperature keeps every pass's argmax

@@ -37,6 +37,16 @@ def train_job(job: Job, job_path: Path, out_dir: Path, *, quiet: bool = False) -
     from riskflow.training import train
 
     t = job.train
+    if t.arch.pretrained:  # before any data is read: the weights package is there and its tensors fit
+        from riskflow.efficient_unet import EfficientUNet
+        from riskflow.efficientnet import EncoderWeightsError, imagenet_encoder_state
+
+        if t.arch.name != "efficientnet_lite0_unet":
+            raise JobError(f"{job_path}: train.arch.pretrained: only efficientnet_lite0_unet has ImageNet weights")
+        try:
+            imagenet_encoder_state(EfficientUNet(len(job.classes)).encoder)
+        except EncoderWeightsError as e:
+            raise JobError(f"{job_path}: train.arch.pretrained: {e}") from None
     train_sources = _sources(job, t.data, "data", job_path)
     val_sources = _sources(job, t.validation, "validation", job_path)
     out_dir.mkdir(parents=True, exist_ok=True)
