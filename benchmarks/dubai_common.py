@@ -1,4 +1,4 @@
-"""Shared set-up of the Dubai benchmarks: the job's class table, the trained model and the tile-6 test images."""
+"""Shared set-up of the Dubai benchmarks: the job's class table, the trained model, its uncertainty method and the tile-6 test images."""
 
 from __future__ import annotations
 
@@ -7,11 +7,11 @@ from pathlib import Path
 
 import numpy as np
 
+from riskflow.calibration import stored_temperature
 from riskflow.checkpoint import load_checkpoint
 from riskflow.classes import class_costs, parse_color
 from riskflow.datasets import MaskFolder, MaskImage
-from riskflow.mc_dropout import inference_model
-from riskflow.model import BayesianSegNet
+from riskflow.mc_dropout import inference_model, mc_dropout
 from workflow.job import load_job
 
 REPO = Path(__file__).resolve().parents[1]
@@ -22,7 +22,8 @@ FIGURES = REPO / "data/dubai/figures"
 
 @dataclass
 class Setup:
-    """What both benchmarks need: class names, cost table, metres per pixel, model (inference copy), test images."""
+    """What both benchmarks need: class names, cost table, metres per pixel, model (inference copy), test images,
+    and the job's uncertainty method with the checkpoint's temperature for it."""
 
     names: list[str]
     lut: np.ndarray
@@ -30,9 +31,23 @@ class Setup:
     seed: int
     samples: int
     precision: str
-    model: BayesianSegNet
+    model: object
     meta: dict
     images: list[MaskImage]
+    method: str
+    temperature: float
+    impassable: list[int]
+
+    def stats(self, image: np.ndarray, seed: int, samples: int | None = None, method: str | None = None,
+              temperature: float | None = None, **kw):  # fmt: skip
+        """The tile statistics of `image` by `method` (default: the job's), at the checkpoint's temperature for it."""
+        method = method or self.method
+        if temperature is None:
+            temperature = stored_temperature(self.meta, method)
+        return mc_dropout(
+            self.model, image, samples or self.samples, seed, precision=self.precision, method=method,
+            temperature=temperature, impassable=self.impassable, **kw,
+        )  # fmt: skip
 
 
 def setup(data: Path = DATA, precision: str = "auto") -> Setup:
@@ -53,4 +68,7 @@ def setup(data: Path = DATA, precision: str = "auto") -> Setup:
         model=model,
         meta=meta,
         images=test.images,
+        method=job.inference.uncertainty,
+        temperature=stored_temperature(meta, job.inference.uncertainty),
+        impassable=[i for i, c in enumerate(job.class_specs) if not np.isfinite(c.cost)],
     )

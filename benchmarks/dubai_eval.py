@@ -1,71 +1,110 @@
-"""Perception on the held-out Dubai tile 6: pixel accuracy, mIoU, per-class IoU, per-class cross-entropy
-against training pixel count (paper Fig. 4), and the calibration (ECE) of MC dropout at T samples
-against the same network with dropout off.
+"""Perception on the held-out Dubai tile 6, per uncertainty method: accuracy, mIoU, calibration (ECE) and how
+well each uncertainty measure flags (a) misclassified pixels and (b) truth-impassable pixels predicted passable.
 
-    OMP_NUM_THREADS=1 python benchmarks/dubai_eval.py        # → data/dubai/figures/class_xent.png
+    OMP_NUM_THREADS=1 python benchmarks/dubai_eval.py        # → table on stdout, data/dubai/figures/class_xent.png
 
-Whole images, no tiling; model, classes, colours, seed and T from configs/dubai.yaml.
+Whole images, no tiling; model, classes, colours, seed and T from configs/dubai.yaml, each method's
+temperature from the checkpoint (fitted on tile 5; `--raw` adds the uncalibrated T = 1 rows).
+Measures: variance (mean over classes of Var_t P_t), predictive entropy, mutual information,
+1 − confidence and p_impassable (mean probability mass on impassable classes). AUROC (b) is taken
+over the pixels predicted passable: positives are those whose truth is impassable.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import time
 from pathlib import Path
 
 import numpy as np
 from dubai_common import DATA, FIGURES, setup
 
+from riskflow.calibration import stored_temperature
 from riskflow.classes import NODATA_LABEL
-from riskflow.evaluation import Scores
-from riskflow.mc_dropout import deterministic_predict, mc_dropout
+from riskflow.evaluation import Scores, auroc
 from riskflow.reporting import fig_class_xent, save_figure
 from riskflow.seeding import derive_seed
 
+MEASURES = ("variance", "entropy", "mutual_info", "1-confidence", "p_impassable")
 
-def true_class_nll(probs: np.ndarray, truth: np.ndarray) -> np.ndarray:
-    """−log P(true class) per pixel from (C, H, W) probabilities; NaN where the truth is ignored."""
-    valid = truth != NODATA_LABEL
-    p = np.take_along_axis(probs, np.where(valid, truth, 0)[None].astype(np.int64), 0)[0]
-    with np.errstate(divide="ignore"):
-        return np.where(valid, -np.log(p), np.nan).astype(np.float32)
+
+def evaluate(s, method: str, samples: int, temperature: float) -> dict:
+    """Scores and AUROCs of one method over every tile-6 image."""
+    sc = Scores(len(s.names))
+    measures = {m: [] for m in MEASURES}
+    wrong, flagged, passable_pred = [], [], []
+    impassable = np.zeros(256, bool)
+    impassable[s.impassable] = True
+    t0 = time.perf_counter()
+    for im in s.images:
+        image, truth = im.read(0, 0, *im.shape)
+        st = s.stats(image, derive_seed(s.seed, "dubai_eval", im.name), samples, method, temperature, target=truth)
+        sc.add(st.label, truth, st.confidence, st.nll)
+        ok = truth != NODATA_LABEL
+        for m in MEASURES:
+            measures[m].append((1 - st.confidence if m == "1-confidence" else getattr(st, m))[ok])
+        wrong.append((st.label != truth)[ok])
+        passable_pred.append(~impassable[st.label][ok])
+        flagged.append(impassable[truth][ok])
+    seconds = time.perf_counter() - t0
+    wrong, passable_pred, flagged = (np.concatenate(a) for a in (wrong, passable_pred, flagged))
+    out = {"method": method, "samples": samples, "temperature": temperature, "seconds": seconds,
+           **sc.summary(s.names), "auroc_error": {}, "auroc_impassable": {}}  # fmt: skip
+    for m in MEASURES:
+        v = np.concatenate(measures[m])
+        out["auroc_error"][m] = auroc(v, wrong)
+        out["auroc_impassable"][m] = auroc(v[passable_pred], flagged[passable_pred])
+    out["truth_impassable_predicted_passable"] = int((flagged & passable_pred).sum())
+    return out, sc
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=DATA, help="the dubai-aerial folder (tile6 is read)")
     ap.add_argument("--samples", type=int, help="MC-dropout passes T (default: the job's)")
+    ap.add_argument("--methods", nargs="+", default=["none", "mc_dropout", "tta", "tta_mc_dropout"])
+    ap.add_argument("--tta-mc-samples", type=int, default=16, help="passes of tta_mc_dropout (2 per view)")
+    ap.add_argument("--raw", action="store_true", help="also each method at temperature 1")
+    ap.add_argument("--json", type=Path, help="write every figure here")
     ap.add_argument("--figures", type=Path, default=FIGURES)
     args = ap.parse_args()
     s = setup(args.data)
     T = args.samples or s.samples
-    C = len(s.names)
-    mc, det = Scores(C), Scores(C)
-    t_mc = t_det = 0.0
-    unknown = 0
-    for im in s.images:
-        image, truth = im.read(0, 0, *im.shape)
-        unknown += im.unknown_pixels
-        t0 = time.perf_counter()
-        st = mc_dropout(s.model, image, T, derive_seed(s.seed, "dubai_eval", im.name), precision=s.precision, target=truth)
-        t1 = time.perf_counter()
-        probs, label = deterministic_predict(s.model, image, precision=s.precision)
-        t2 = time.perf_counter()
-        t_mc, t_det = t_mc + t1 - t0, t_det + t2 - t1
-        mc.add(st.label, truth, st.confidence, st.nll)
-        det.add(label, truth, probs.max(0), true_class_nll(probs, truth))
-    train_px = s.meta["train_class_pixels"]
+    counts = {"none": 1, "mc_dropout": T, "tta": 8, "tta_mc_dropout": args.tta_mc_samples}
     mp = sum(np.prod(im.shape) for im in s.images) / 1e6
+    unknown = sum(im.unknown_pixels for im in s.images)
     print(f"tile 6: {len(s.images)} images, {mp:.2f} MP, {unknown} ignored pixels (unlabeled/black); "
-          f"precision {s.precision}; MC T={T} {t_mc:.1f} s, dropout off {t_det:.1f} s")
-    for title, sc in ((f"MC dropout, T = {T}", mc), ("dropout off", det)):
-        m = sc.summary(s.names)
-        print(f"\n{title}: pixel accuracy {m['pixel_accuracy']:.3f}, mIoU {m['miou']:.3f}, ECE {m['ece']:.4f}")
-        print("| class | IoU | mean cross-entropy (nats) | test pixels | training pixels |\n|---|---|---|---|---|")
-        for n, px in zip(s.names, train_px):
-            print(f"| {n} | {m['iou'][n]:.3f} | {m['class_xent'][n]:.3f} | {m['truth_pixels'][n]} | {px} |")
-    path = save_figure(fig_class_xent(s.names, mc.class_xent(), train_px), args.figures / "class_xent.png")
-    print(f"\nwrote {path}")
+          f"model {s.meta['arch'].get('name', 'bayesian_segnet')}, precision {s.precision}; job's method {s.method}")
+    rows = []
+    for method in args.methods:
+        temps = [stored_temperature(s.meta, method)] + ([1.0] if args.raw else [])
+        for temp in dict.fromkeys(temps):
+            row, sc = evaluate(s, method, counts[method], temp)
+            rows.append(row)
+            if method == s.method and temp == temps[0]:
+                xent_scores = sc
+            print(f"{method} T={counts[method]} temperature {temp:.3f}: mIoU {row['miou']:.3f}, ECE {row['ece']:.4f}, "
+                  f"{row['seconds']:.0f} s", flush=True)
+    print("\n| method | passes | temperature | pixel accuracy | mIoU | ECE | " + " | ".join(s.names) + " | s (6.48 MP) |")
+    print("|---|---|---|---|---|---|" + "---|" * len(s.names) + "---|")
+    for r in rows:
+        iou = " | ".join(f"{r['iou'][n]:.3f}" for n in s.names)
+        print(f"| {r['method']} | {r['samples']} | {r['temperature']:.3f} | {r['pixel_accuracy']:.3f} | {r['miou']:.3f} | "
+              f"{r['ece']:.4f} | {iou} | {r['seconds']:.0f} |")
+    for key, title in (("auroc_error", "misclassified pixels"), ("auroc_impassable", "truth-impassable among predicted-passable pixels")):
+        print(f"\nAUROC flagging {title}:\n\n| method | temperature | " + " | ".join(MEASURES) + " |")
+        print("|---|---|" + "---|" * len(MEASURES))
+        for r in rows:
+            print(f"| {r['method']} | {r['temperature']:.3f} | " + " | ".join(f"{r[key][m]:.3f}" for m in MEASURES) + " |")
+    print("\ntruth-impassable pixels predicted passable: " + ", ".join(
+        f"{r['method']} {r['truth_impassable_predicted_passable']}" for r in rows))  # fmt: skip
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=1))
+    if s.method in args.methods:
+        train_px = s.meta["train_class_pixels"]
+        path = save_figure(fig_class_xent(s.names, xent_scores.class_xent(), train_px), args.figures / "class_xent.png")
+        print(f"\nwrote {path}")
 
 
 if __name__ == "__main__":

@@ -26,7 +26,6 @@ from riskflow.assignment import gamma_auto, sweep, total_efficiency
 from riskflow.classes import NODATA_LABEL
 from riskflow.cost import risk_cost
 from riskflow.evaluation import path_label_costs, surprise
-from riskflow.mc_dropout import mc_dropout
 from riskflow.path_samples import efficiency, path_weights, sample_costs
 from riskflow.planning import merge_candidates, search_demand, snap_to_passable
 from riskflow.reporting import fig_surprise, fig_total_efficiency, save_figure
@@ -207,7 +206,7 @@ def main() -> None:
     ap.add_argument("--delta", type=float, default=0.05)
     ap.add_argument("--min-sep", type=float, default=250.0, help="px between any two points of a scenario")
     ap.add_argument("--margin", type=float, default=6.0, help="px from the nearest truth-impassable cell")
-    ap.add_argument("--samples", type=int, help="MC-dropout passes T (default: the job's)")
+    ap.add_argument("--samples", type=int, help="passes T of the job's uncertainty method (default: the job's)")
     ap.add_argument("--figures", type=Path, default=FIGURES)
     args = ap.parse_args()
     lambdas = sorted({0.0, *map(float, args.lambdas)})
@@ -217,7 +216,7 @@ def main() -> None:
     t0 = time.perf_counter()
     for im in s.images:
         image, truth = im.read(0, 0, *im.shape)
-        stats = mc_dropout(s.model, image, T, derive_seed(s.seed, "dubai_risk", im.name), precision=s.precision)
+        stats = s.stats(image, derive_seed(s.seed, "dubai_risk", im.name), T)
         truth_filled = np.where(truth == NODATA_LABEL, stats.label, truth)
         passable = np.isfinite(s.lut[truth])
         for j in range(args.scenarios):
@@ -231,7 +230,7 @@ def main() -> None:
             stranded += n
     seconds = time.perf_counter() - t0
     print(f"tile 6: {len(s.images)} images × {args.scenarios} scenarios of {len(VEHICLES)} vehicles and {len(DEMANDS)} demands, "
-          f"T = {T}, λ = {', '.join(f'{v:g}' for v in lambdas)}; {seconds:.0f} s")
+          f"{s.method}, T = {T}, temperature {s.temperature:.3f}, λ = {', '.join(f'{v:g}' for v in lambdas)}; {seconds:.0f} s")
     n_points = len(s.images) * args.scenarios * (len(VEHICLES) + len(DEMANDS))
     print(f"{stranded} of {n_points} points lie on predicted-impassable ground with no passable cell within {SNAP_M:g} m\n")
     route_table(routes, lambdas)

@@ -89,7 +89,7 @@ def calibrate_checkpoint(
     images = labelled_images(val_sources)
     temperatures = dict(meta.get("temperature") or {})
     for method in methods:
-        n = min(samples, VIEWS) if method == "tta" else samples
+        n = {"tta": min(samples, VIEWS), "none": 1}.get(method, samples)
         z, y = validation_logits(prepared, images, method, n, derive_seed(seed, "calibrate", method))
         temperatures[method] = fit_temperature(z, y)
     meta = {**meta, "temperature": temperatures, "calibrated_on": [im.name for im in images]}

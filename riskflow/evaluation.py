@@ -108,3 +108,20 @@ def path_label_costs(W: sp.csr_matrix, labels_at_pixels: np.ndarray, class_cost_
 def surprise(truth_cost: np.ndarray, predicted_cost: np.ndarray) -> np.ndarray:
     """Cost under ground-truth labels minus cost under the predicted labels along the same path (inf if blocked in truth)."""
     return np.asarray(truth_cost, float) - np.asarray(predicted_cost, float)
+
+
+def auroc(score: np.ndarray, positive: np.ndarray) -> float:
+    """Area under the ROC curve of `score` flagging `positive` (the Mann–Whitney U over both sizes; ties count ½).
+
+    NaN when either class is empty. How well an uncertainty measure ranks the
+    pixels the network gets wrong above those it gets right.
+    """
+    from scipy.stats import rankdata
+
+    score, positive = np.asarray(score, np.float64).ravel(), np.asarray(positive, bool).ravel()
+    n_pos = int(positive.sum())
+    n_neg = positive.size - n_pos
+    if n_pos == 0 or n_neg == 0:
+        return float("nan")
+    ranks = rankdata(score)
+    return float((ranks[positive].sum() - n_pos * (n_pos + 1) / 2) / (n_pos * n_neg))

@@ -30,7 +30,7 @@ from riskflow.classes import NODATA_LABEL
 from riskflow.model import Span
 from riskflow.seeding import torch_generator
 
-METHODS = ("mc_dropout", "tta", "tta_mc_dropout")
+METHODS = ("mc_dropout", "tta", "tta_mc_dropout", "none")  # none: one deterministic pass (a baseline)
 VIEWS = 8  # the dihedral group: 4 rotations, each with and without a flip
 
 
@@ -142,11 +142,13 @@ def unview(x: torch.Tensor, d: int) -> torch.Tensor:
 
 
 def check_method(method: str, samples: int) -> None:
-    """`method` is one of METHODS; "tta" alone has at most 8 distinct passes."""
+    """`method` is one of METHODS; "tta" alone has at most 8 distinct passes, "none" one."""
     if method not in METHODS:
         raise ValueError(f"uncertainty method must be one of {METHODS}, got {method!r}")
     if method == "tta" and samples > VIEWS:
         raise ValueError(f"tta has {VIEWS} distinct passes (the flips/rotations), not {samples}")
+    if method == "none" and samples != 1:
+        raise ValueError(f"method none is one deterministic pass, not {samples}")
 
 
 def pass_logits(
@@ -165,9 +167,9 @@ def pass_logits(
     the encoder runs once per view.
     """
     check_method(method, samples)
-    dropout = method != "tta"
+    dropout = method in ("mc_dropout", "tta_mc_dropout")
     gens = sample_generators(seed, samples) if dropout else None
-    views = VIEWS if method != "mc_dropout" else 1
+    views = VIEWS if method.startswith("tta") else 1
     for d in range(min(views, samples)):
         ts = list(range(d, samples, views))
         features = model.prefix(view(x, d)).shared()
@@ -202,7 +204,7 @@ def mc_dropout(
     """T = `samples` stochastic passes of `method` (METHODS) over one (C, H, W) tile of pixel values 0..255.
 
     `seed` should be derive_seed(run_seed, "infer", tile_row, tile_col). Dropout
-    is active (unless method is "tta"), batch norm in eval mode. `target`
+    is active under the *mc_dropout methods, batch norm in eval mode. `target`
     (tile or window shape) uint8 with 255 = ignore adds the per-pixel NLL.
     `window` (row slice, col slice), e.g. the tile's core without its halo,
     limits the statistics to that part of the tile and the decoder to what

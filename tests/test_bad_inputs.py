@@ -26,6 +26,7 @@ from helpers import TEST_CLASSES, make_model, make_scene, read_all
 from rasterio.transform import Affine
 
 from riskflow.checkpoint import save_checkpoint
+from riskflow.efficient_unet import EfficientUNet
 from riskflow.model import BayesianSegNet
 from riskflow.synth import SYNTH_CLASSES
 from workflow.cli import main
@@ -429,6 +430,21 @@ def checkpoint_four_bands(c: Case):
 def checkpoint_other_classes(c: Case):
     names = [c.name for c in SYNTH_CLASSES]
     return c.model_file(model=BayesianSegNet(len(names), width=8, depth=2), classes=names[1:] + names[:1])
+
+
+@bad
+def checkpoint_unet_other_classes(c: Case):
+    names = ["land", "water", "building", "vegetation", "road"]
+    return c.model_file(model=EfficientUNet(len(names), decoder=(8, 8, 8, 8)), classes=names)
+
+
+@bad
+def checkpoint_unet_encoder_keys(c: Case):
+    c.model_file(model=EfficientUNet(len(SYNTH_CLASSES), decoder=(8, 8, 8, 8)))
+    payload = torch.load(c.paths["model"], weights_only=True)
+    sd = payload["state_dict"]
+    sd["encoder.blocks.3.dw.weight"] = sd.pop("encoder.blocks.3.depthwise.conv.weight")
+    return c.model_file(payload)
 
 
 GOOD_YAML = "name: bad\nseed: 0\n"

@@ -182,6 +182,12 @@ class Inference(Section):
     )
     chunk: int = Field(default=4, ge=1, le=1000, description="MC passes batched together")
 
+    @model_validator(mode="after")
+    def _tta_passes(self):
+        if self.uncertainty == "tta" and self.samples > 8:
+            raise ValueError(f"samples: tta has 8 distinct passes (the flips/rotations), not {self.samples}")
+        return self
+
 
 class ClassEntry(Section):
     name: str = Field(min_length=1)
@@ -295,7 +301,7 @@ class Train(Section):
     jitter: float = Field(default=0.0, ge=0, lt=1, description="colour jitter amount")
     scale: list[Positive] = Field(default=[1.0, 1.0], min_length=2, max_length=2, description="window zoom range [lo, hi]")
     half: bool = Field(default=False, description="store the checkpoint in fp16")
-    calibrate: list[Literal["mc_dropout", "tta", "tta_mc_dropout"]] = Field(
+    calibrate: list[Literal["mc_dropout", "tta", "tta_mc_dropout", "none"]] = Field(
         default_factory=list, description="uncertainty methods to fit a temperature for on the validation images"
     )
 
