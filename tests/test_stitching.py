@@ -27,3 +27,37 @@ def test_stitched_equals_whole_image(tmp_path):
     np.testing.assert_allclose(stitched_conf[inner], whole.confidence[inner], atol=1e-5)
     # and the seams are real: 16 tiles were run, not one
     assert (tmp_path / "out/manifest.json").read_text().count('"tiles": 16') == 1
+
+
+def test_p_impassable_raster_from_tiles_under_tta(tmp_path):
+    """The tile task with the job's impassable classes and a TTA method writes p_impassable.tif, stitched
+    from tiles, equal to the whole image's mean probability mass on those classes away from the seams."""
+    from riskflow.classes import ClassSpec
+    from riskflow.tiling import tile_grid
+    from workflow.infer import InferSpec, assemble, infer_tile
+
+    make_scene(tmp_path / "scene", size=128)
+    make_model(tmp_path / "model.pt", depth=2, width=8, dropout=0.0)
+    model, meta = load_checkpoint(tmp_path / "model.pt")
+    names = tuple(c["name"] for c in meta["classes"])
+    mosaic = str(tmp_path / "scene/image.tif")
+    (tmp_path / "tiles").mkdir()
+    spec = InferSpec(
+        mosaic=mosaic, labels=None, checkpoint=str(tmp_path / "model.pt"), class_names=names, samples=8, chunk=2,
+        seed=0, device="cpu", precision="fp32", tile_dir=str(tmp_path / "tiles"), height=128, width=128,
+        preview_px=16, thumb_factor=4, uncertainty="tta", impassable=(1, 3),
+    )  # fmt: skip
+    tiles = tile_grid(128, 128, 64, 32)
+    for t in tiles:
+        infer_tile(spec, t)
+    with rasterio.open(mosaic) as ds:
+        grid_crs, grid_transform, image = ds.crs, ds.transform, ds.read()
+    classes = [ClassSpec(n, (0, 0, 0), 1.0) for n in names]
+    written = assemble(tiles, tmp_path / "tiles", tmp_path / "out", mosaic=mosaic, grid_crs=grid_crs,
+                       grid_transform=grid_transform, samples=8, classes=classes, with_nll=False, thumb_factor=4)  # fmt: skip
+    assert "p_impassable.tif" in written
+    whole = mc_dropout(model, image, 8, seed=0, precision="fp32", method="tta", impassable=[1, 3])
+    got = read_all(tmp_path / "out/p_impassable.tif")[0]
+    inner = (slice(32, -32), slice(32, -32))
+    np.testing.assert_allclose(got[inner], whole.p_impassable[inner], atol=1e-5)
+    assert 0 < got.mean() < 1
