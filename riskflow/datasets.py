@@ -291,15 +291,16 @@ class RandomWindows(Dataset):
         pixels, labels = read_padded(image, row, col, size)
         if size != self.window:
             dsize = (self.window, self.window)
-            pixels = cv2.resize(pixels.transpose(1, 2, 0), dsize, interpolation=cv2.INTER_AREA if size > self.window else cv2.INTER_LINEAR).transpose(2, 0, 1)
+            resample = cv2.INTER_AREA if size > self.window else cv2.INTER_LINEAR
+            pixels = cv2.resize(pixels.transpose(1, 2, 0), dsize, interpolation=resample).transpose(2, 0, 1)
             labels = cv2.resize(labels, dsize, interpolation=cv2.INTER_NEAREST)
-        if self.augment and self.jitter:
-            pixels = jitter_colours(pixels, self.jitter, rng)
         if self.augment:
             if rng.random() < 0.5:
                 pixels, labels = pixels[:, :, ::-1], labels[:, ::-1]
             k = int(rng.integers(4))
             pixels, labels = np.rot90(pixels, k, axes=(1, 2)), np.rot90(labels, k)
+        if self.augment and self.jitter:
+            pixels = jitter_colours(pixels, self.jitter, rng)
         return (
             torch.from_numpy(np.ascontiguousarray(pixels, dtype=np.float32)),
             torch.from_numpy(np.ascontiguousarray(labels, dtype=np.int64)),

@@ -173,3 +173,48 @@ def test_training_rejects_labels_outside_the_class_table(tmp_path):
         )  # fmt: skip
     assert not (tmp_path / "m.pt").exists()
     assert labelled_images([pair]) == [pair]
+
+
+def test_scale_and_colour_augmentation(tmp_path):
+    write_scene(tmp_path, size=96)
+    pair = GeoTiffPair(tmp_path / "image.tif", tmp_path / "labels.tif")
+    plain = RandomWindows([pair], 32, 4, seed=1)
+    zoomed = RandomWindows([pair], 32, 4, seed=1, scale=(2.0, 2.0))
+    jittered = RandomWindows([pair], 32, 4, seed=1, jitter=0.5)
+    p0, l0 = plain[0]
+    pz, lz = zoomed[0]
+    pj, lj = jittered[0]
+    assert pz.shape == (3, 32, 32) and lz.shape == (32, 32)
+    # a 16-px window blown up 2×: labels come in 2×2 blocks
+    assert (lz.view(16, 2, 16, 2) == lz.view(16, 2, 16, 2)[:, :1, :, :1]).float().mean() > 0.99
+    assert torch.equal(lj, l0) and not torch.equal(pj, p0) and 0 <= pj.min() and pj.max() <= 255
+    assert torch.equal(zoomed[0][0], pz)  # seeded per (epoch, index)
+    with pytest.raises(ValueError, match="scale must be"):
+        RandomWindows([pair], 32, 4, seed=1, scale=(2.0, 1.0))
+
+
+def test_pretrained_unet_fine_tunes_above_a_frozen_stem_and_stops_early(tmp_path):
+    from riskflow.efficient_unet import EfficientUNet
+    from riskflow.efficientnet import EfficientNetLite0, imagenet_encoder_state
+
+    write_scene(tmp_path, size=128)
+    regions = GeoTiffPair(tmp_path / "image.tif", tmp_path / "labels.tif").regions(1, 2)
+    out = tmp_path / "model.pt"
+    metrics = train(
+        regions[:1], regions[1:], ["grass", "soil", "water"], COLOURS, arch={"decoder": [16, 12, 8, 8]},
+        arch_name="efficientnet_lite0_unet", pretrained=True, freeze_blocks=3, epochs=6, patience=1,
+        batch_size=2, window=64, lr=1e-3, seed=0, out_path=out, windows_per_epoch=4, precision="fp32",
+        progress=False, class_weighting="sqrt_median_frequency", half=True,
+    )  # fmt: skip
+    mious = [r["val"]["miou"] for r in metrics["history"]]
+    assert all(a < b for a, b in zip(mious[:-2], mious[1:-1]))  # patience 1: every epoch but the last improved
+    assert metrics["stopped_early"] == (len(mious) < 6) and (len(mious) == 6 or mious[-1] <= max(mious[:-1]))
+    model, meta = load_checkpoint(out, classes=["grass", "soil", "water"])
+    assert isinstance(model, EfficientUNet) and meta["training"]["freeze_blocks"] == 3
+    imagenet = imagenet_encoder_state(EfficientNetLite0())
+    tuned = model.encoder.state_dict()
+    for key in ("stem.conv.weight", "blocks.2.depthwise.bn.running_mean", "stem.bn.running_var"):
+        torch.testing.assert_close(tuned[key], imagenet[key].half().float())  # frozen; fp16 storage
+    assert not torch.allclose(tuned["blocks.15.project.conv.weight"], imagenet["blocks.15.project.conv.weight"].half().float())
+    sqrt = np.sqrt(median_frequency_weights(pixel_statistics(regions[:1], 3)["class_counts"], 10.0))
+    np.testing.assert_allclose(meta["training"]["class_weights"], sqrt)
