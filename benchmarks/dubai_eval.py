@@ -23,6 +23,7 @@ from dubai_common import DATA, FIGURES, setup
 from riskflow.calibration import stored_temperature
 from riskflow.classes import NODATA_LABEL
 from riskflow.evaluation import Scores, auroc
+from riskflow.mc_dropout import default_passes
 from riskflow.reporting import fig_class_xent, save_figure
 from riskflow.seeding import derive_seed
 
@@ -62,16 +63,15 @@ def evaluate(s, method: str, samples: int, temperature: float) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=DATA, help="the dubai-aerial folder (tile6 is read)")
-    ap.add_argument("--samples", type=int, help="MC-dropout passes T (default: the job's)")
+    ap.add_argument("--samples", type=int, help="passes T of mc_dropout and tta_mc_dropout (default: the job's)")
     ap.add_argument("--methods", nargs="+", default=["none", "mc_dropout", "tta", "tta_mc_dropout"])
-    ap.add_argument("--tta-mc-samples", type=int, default=16, help="passes of tta_mc_dropout (2 per view)")
     ap.add_argument("--raw", action="store_true", help="also each method at temperature 1")
     ap.add_argument("--json", type=Path, help="write every figure here")
     ap.add_argument("--figures", type=Path, default=FIGURES)
     args = ap.parse_args()
     s = setup(args.data)
     T = args.samples or s.samples
-    counts = {"none": 1, "mc_dropout": T, "tta": 8, "tta_mc_dropout": args.tta_mc_samples}
+    counts = {m: default_passes(m, s.model, T) for m in args.methods}
     mp = sum(np.prod(im.shape) for im in s.images) / 1e6
     unknown = sum(im.unknown_pixels for im in s.images)
     print(f"tile 6: {len(s.images)} images, {mp:.2f} MP, {unknown} ignored pixels (unlabeled/black); "

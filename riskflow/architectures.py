@@ -3,7 +3,7 @@
 `bayesian_segnet` is the paper's network (trained from scratch, fast);
 `efficientnet_lite0_unet` a U-Net on an ImageNet-pretrained encoder. Both
 split at their first dropout into `prefix` and `suffix`, which is all the MC
-statistics need. A checkpoint without a name is a Bayesian SegNet (the first
+statistics need; `deep_ensemble` holds several of them, one per pass. A checkpoint without a name is a Bayesian SegNet (the first
 format had only that one).
 """
 
@@ -13,9 +13,15 @@ from torch import nn
 
 from riskflow.efficient_unet import ARCH_NAME as EFFICIENT_UNET
 from riskflow.efficient_unet import EfficientUNet
+from riskflow.ensemble import ARCH_NAME as ENSEMBLE
+from riskflow.ensemble import DeepEnsemble
 from riskflow.model import BayesianSegNet
 
-ARCHITECTURES: dict[str, type[nn.Module]] = {"bayesian_segnet": BayesianSegNet, EFFICIENT_UNET: EfficientUNet}
+ARCHITECTURES: dict[str, type[nn.Module]] = {
+    "bayesian_segnet": BayesianSegNet,
+    EFFICIENT_UNET: EfficientUNet,
+    ENSEMBLE: DeepEnsemble,
+}
 DEFAULT_ARCH = "bayesian_segnet"
 
 

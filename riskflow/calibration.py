@@ -18,7 +18,7 @@ import torch
 from scipy.optimize import minimize_scalar
 
 from riskflow.classes import NODATA_LABEL
-from riskflow.mc_dropout import VIEWS, inference_model, model_input, pass_logits
+from riskflow.mc_dropout import default_passes, inference_model, model_input, pass_logits
 
 LOG_T_BOUNDS = (math.log(0.05), math.log(20.0))
 
@@ -89,8 +89,8 @@ def calibrate_checkpoint(
     images = labelled_images(val_sources)
     temperatures = dict(meta.get("temperature") or {})
     for method in methods:
-        n = {"tta": min(samples, VIEWS), "none": 1}.get(method, samples)
-        z, y = validation_logits(prepared, images, method, n, derive_seed(seed, "calibrate", method))
+        passes = default_passes(method, model, samples)
+        z, y = validation_logits(prepared, images, method, passes, derive_seed(seed, "calibrate", method))
         temperatures[method] = fit_temperature(z, y)
     meta = {**meta, "temperature": temperatures, "calibrated_on": [im.name for im in images]}
     meta.pop("arch", None)

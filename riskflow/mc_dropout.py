@@ -141,14 +141,25 @@ def unview(x: torch.Tensor, d: int) -> torch.Tensor:
     return x.flip(-1) if d >= 4 else x
 
 
-def check_method(method: str, samples: int) -> None:
-    """`method` is one of METHODS; "tta" alone has at most 8 distinct passes, "none" one."""
+def check_method(method: str, samples: int, members: int = 1) -> None:
+    """`method` is one of METHODS; without dropout there are 8 distinct passes per member under "tta", 1 under "none"."""
     if method not in METHODS:
         raise ValueError(f"uncertainty method must be one of {METHODS}, got {method!r}")
-    if method == "tta" and samples > VIEWS:
-        raise ValueError(f"tta has {VIEWS} distinct passes (the flips/rotations), not {samples}")
-    if method == "none" and samples != 1:
-        raise ValueError(f"method none is one deterministic pass, not {samples}")
+    if method == "tta" and samples > VIEWS * members:
+        raise ValueError(f"tta has {VIEWS * members} distinct passes (flips/rotations × members), not {samples}")
+    if method == "none" and samples > members:
+        raise ValueError(f"method none has {members} distinct pass(es) (one per ensemble member), not {samples}")
+
+
+def member_count(model: nn.Module) -> int:
+    """M of a deep ensemble, 1 for a single network."""
+    return len(getattr(model, "members", [model]))
+
+
+def default_passes(method: str, model: nn.Module, samples: int) -> int:
+    """`samples`, capped at the distinct passes of a method without dropout (8 views × M members, or M)."""
+    cap = {"tta": VIEWS * member_count(model), "none": member_count(model)}.get(method)
+    return min(samples, cap) if cap else samples
 
 
 def pass_logits(
@@ -162,21 +173,27 @@ def pass_logits(
 ) -> Iterator[tuple[list[int], torch.Tensor]]:
     """(pass indices, fp32 logits (k, C, h, w) over `window`) for every pass of `method`, in chunks of ≤ `chunk`.
 
-    `x` is the prepared model's (1, C, H, W) input. Pass t uses view t mod 8
-    under TTA and the dropout generator (seed, "dropout", t) under MC dropout;
-    the encoder runs once per view.
+    `x` is the prepared model's (1, C, H, W) input. Pass t runs member t mod M
+    of an ensemble (M = 1 otherwise), view (t div M) mod 8 under TTA, and the
+    dropout generator (seed, "dropout", t) under MC dropout; each member's
+    encoder runs once per view.
     """
-    check_method(method, samples)
+    members = list(getattr(model, "members", [model]))
+    m_count = member_count(model)
+    check_method(method, samples, m_count)
     dropout = method in ("mc_dropout", "tta_mc_dropout")
     gens = sample_generators(seed, samples) if dropout else None
     views = VIEWS if method.startswith("tta") else 1
-    for d in range(min(views, samples)):
-        ts = list(range(d, samples, views))
-        features = model.prefix(view(x, d)).shared()
+    for m, d in ((m, d) for m in range(m_count) for d in range(views)):
+        net = members[m]
+        ts = [t for t in range(samples) if t % m_count == m and (t // m_count) % views == d]
+        if not ts:
+            continue
+        features = net.prefix(view(x, d)).shared()
         for i in range(0, len(ts), chunk if dropout else 1):
             part = ts[i : i + chunk]
             g = [gens[t] for t in part] if dropout else None
-            logits = model.suffix(features, g, window=window if d == 0 else None)
+            logits = net.suffix(features, g, window=window if d == 0 else None)
             if d:
                 logits = unview(logits, d)
                 if window is not None:
@@ -216,7 +233,7 @@ def mc_dropout(
         raise ValueError(f"samples and chunk must be ≥ 1, got {samples} and {chunk}")
     if not temperature > 0:
         raise ValueError(f"temperature must be > 0, got {temperature}")
-    check_method(method, samples)
+    check_method(method, samples, member_count(model))
     model = _prepared(model, device, precision)
     num_classes = model.arch["num_classes"]
     x = model_input(model, image)

@@ -301,6 +301,7 @@ class Train(Section):
     jitter: float = Field(default=0.0, ge=0, lt=1, description="colour jitter amount")
     scale: list[Positive] = Field(default=[1.0, 1.0], min_length=2, max_length=2, description="window zoom range [lo, hi]")
     half: bool = Field(default=False, description="store the checkpoint in fp16")
+    members: int = Field(default=1, ge=1, le=8, description="a deep ensemble of this many networks (seeds seed, seed+1, …)")
     calibrate: list[Literal["mc_dropout", "tta", "tta_mc_dropout", "none"]] = Field(
         default_factory=list, description="uncertainty methods to fit a temperature for on the validation images"
     )

@@ -53,34 +53,41 @@ def train_job(job: Job, job_path: Path, out_dir: Path, *, quiet: bool = False) -
     t0 = time.perf_counter()
     device = resolve_device(job.model.device if job.model else "auto")
     precision = job.model.precision if job.model else "auto"
-    metrics = train(
-        train_sources,
-        val_sources,
-        [c.name for c in job.classes],
-        [list(c.color) for c in job.class_specs],
-        arch=t.arch.keywords(),
-        arch_name=t.arch.name,
-        pretrained=t.arch.pretrained,
-        freeze_blocks=t.freeze_blocks,
-        epochs=t.epochs,
-        batch_size=t.batch_size,
-        window=t.window,
-        lr=t.lr,
-        seed=job.seed,
-        out_path=out_dir / "model.pt",
-        windows_per_epoch=t.windows_per_epoch,
-        device=device,
-        precision=precision,
-        progress=not quiet,
-        log=lambda record: print(json.dumps({"event": "epoch", **record}), flush=True) if quiet else None,
-        max_class_weight=t.max_class_weight,
-        class_weighting=t.class_weighting,
-        weight_decay=t.weight_decay,
-        patience=t.patience,
-        jitter=t.jitter,
-        scale=tuple(t.scale),
-        half=t.half,
-    )
+    names = [c.name for c in job.classes]
+    runs = []
+    for i in range(t.members):  # a deep ensemble: member i from seed + i
+        target = out_dir / ("model.pt" if t.members == 1 else f"member{i}.pt")
+        runs.append(train(
+            train_sources,
+            val_sources,
+            names,
+            [list(c.color) for c in job.class_specs],
+            arch=t.arch.keywords(),
+            arch_name=t.arch.name,
+            pretrained=t.arch.pretrained,
+            freeze_blocks=t.freeze_blocks,
+            epochs=t.epochs,
+            batch_size=t.batch_size,
+            window=t.window,
+            lr=t.lr,
+            seed=job.seed + i,
+            out_path=target,
+            windows_per_epoch=t.windows_per_epoch,
+            device=device,
+            precision=precision,
+            progress=not quiet,
+            log=lambda record: print(json.dumps({"event": "epoch", **record}), flush=True) if quiet else None,
+            max_class_weight=t.max_class_weight,
+            class_weighting=t.class_weighting,
+            weight_decay=t.weight_decay,
+            patience=t.patience,
+            jitter=t.jitter,
+            scale=tuple(t.scale),
+            half=t.half,
+        ))  # fmt: skip
+    metrics = runs[0] if t.members == 1 else combine_members(
+        [out_dir / f"member{i}.pt" for i in range(t.members)], out_dir / "model.pt", runs, half=t.half
+    )  # fmt: skip
     if t.calibrate:
         from riskflow.calibration import calibrate_checkpoint
 
@@ -91,3 +98,17 @@ def train_job(job: Job, job_path: Path, out_dir: Path, *, quiet: bool = False) -
     metrics = {"seconds": round(time.perf_counter() - t0, 1), **metrics}
     write_json(out_dir / "metrics.json", metrics)
     return metrics
+
+
+def combine_members(paths: list[Path], out: Path, runs: list[dict], *, half: bool) -> dict:
+    """The members' checkpoints as one deep-ensemble checkpoint at `out` (members' files removed); its metrics."""
+    from riskflow.checkpoint import load_checkpoint, save_checkpoint
+    from riskflow.ensemble import ensemble_of
+
+    loaded = [load_checkpoint(p) for p in paths]
+    meta = {k: v for k, v in loaded[0][1].items() if k not in ("arch", "metrics", "temperature")}
+    meta["members"] = [{"training": m["training"], "metrics": m["metrics"]} for _, m in loaded]
+    save_checkpoint(out, ensemble_of([m for m, _ in loaded]), meta, half=half)
+    for p in paths:
+        p.unlink()
+    return {"members": runs, "best": runs[0]["best"]}
