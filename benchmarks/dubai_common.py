@@ -50,7 +50,7 @@ class Setup:
         )  # fmt: skip
 
 
-def setup(data: Path = DATA, precision: str = "auto") -> Setup:
+def setup(data: Path = DATA, precision: str = "auto", method: str | None = None) -> Setup:
     """Everything from configs/dubai.yaml (classes, colours, costs, seed, T, model) and tile 6 of `data`."""
     job = load_job(JOB)
     names = [c.name for c in job.classes]
@@ -68,7 +68,7 @@ def setup(data: Path = DATA, precision: str = "auto") -> Setup:
         model=model,
         meta=meta,
         images=test.images,
-        method=job.inference.uncertainty,
-        temperature=stored_temperature(meta, job.inference.uncertainty),
+        method=method or job.inference.uncertainty,
+        temperature=stored_temperature(meta, method or job.inference.uncertainty),
         impassable=[i for i, c in enumerate(job.class_specs) if not np.isfinite(c.cost)],
     )

@@ -26,6 +26,7 @@ from riskflow.assignment import gamma_auto, sweep, total_efficiency
 from riskflow.classes import NODATA_LABEL
 from riskflow.cost import risk_cost
 from riskflow.evaluation import path_label_costs, surprise
+from riskflow.mc_dropout import default_passes
 from riskflow.path_samples import efficiency, path_weights, sample_costs
 from riskflow.planning import merge_candidates, search_demand, snap_to_passable
 from riskflow.reporting import fig_surprise, fig_total_efficiency, save_figure
@@ -207,11 +208,12 @@ def main() -> None:
     ap.add_argument("--min-sep", type=float, default=250.0, help="px between any two points of a scenario")
     ap.add_argument("--margin", type=float, default=6.0, help="px from the nearest truth-impassable cell")
     ap.add_argument("--samples", type=int, help="passes T of the job's uncertainty method (default: the job's)")
+    ap.add_argument("--method", help="uncertainty method (default: the job's inference.uncertainty)")
     ap.add_argument("--figures", type=Path, default=FIGURES)
     args = ap.parse_args()
     lambdas = sorted({0.0, *map(float, args.lambdas)})
-    s = setup(args.data)
-    T = args.samples or s.samples
+    s = setup(args.data, method=args.method)
+    T = default_passes(s.method, s.model, args.samples or s.samples)
     routes, assigned, example, stranded, crossed = [], [], None, 0, []
     t0 = time.perf_counter()
     for im in s.images:

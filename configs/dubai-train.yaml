@@ -1,5 +1,5 @@
 # Trains data/dubai/model.pt on the Dubai aerial set (CC0; see data/dubai/README.md):
-#   OMP_NUM_THREADS=1 riskflow train configs/dubai-train.yaml --out data/dubai   (≈ 9 min on 2 shared vCPUs)
+#   OMP_NUM_THREADS=1 riskflow train configs/dubai-train.yaml --out data/dubai   (≈ 30 min on 2 shared vCPUs)
 # Whole images only: tiles 1–4 train, tile 5 validates (best checkpoint by its mIoU),
 # tile 6 is the held-out test set (benchmarks/dubai_eval.py) and appears nowhere here.
 # Paths assume the shared data beside the checkout (/work/shared next to /work/main).
@@ -27,8 +27,8 @@ train:
     "#6EC1E4": road
   arch: {name: efficientnet_lite0_unet, pretrained: true, dropout: 0.3}   # ImageNet encoder, U-Net decoder
   freeze_blocks: 3                      # stem + blocks 0-2 (strides 2-4) keep their ImageNet weights
-  epochs: 16
-  patience: 5                           # early stopping on tile-5 mIoU
+  epochs: 8
+  patience: 4                           # early stopping on tile-5 mIoU
   batch_size: 8
   window: 256
   windows_per_epoch: 512
@@ -38,3 +38,4 @@ train:
   jitter: 0.2                           # brightness / contrast / saturation
   scale: [0.67, 1.5]                    # ground resolution differs between tiles
   half: true                            # fp16 checkpoint
+  calibrate: [none, mc_dropout, tta, tta_mc_dropout]   # a temperature per method, fitted on tile 5
