@@ -50,14 +50,19 @@ class Setup:
         )  # fmt: skip
 
 
-def setup(data: Path = DATA, precision: str = "auto", method: str | None = None) -> Setup:
-    """Everything from configs/dubai.yaml (classes, colours, costs, seed, T, model) and tile 6 of `data`."""
+def setup(
+    data: Path = DATA, precision: str = "auto", method: str | None = None, checkpoint: Path | None = None, tile: int = 6
+) -> Setup:
+    """Everything from configs/dubai.yaml (classes, colours, costs, seed, T, model) and tile 6 of `data`.
+
+    `checkpoint` replaces the job's model, `tile` the test tile (5: the validation tile, to choose by).
+    """
     job = load_job(JOB)
     names = [c.name for c in job.classes]
     table = {parse_color(c): names.index(n) for c, n in job.input.label_colors.items()}
-    model, meta = load_checkpoint(job.model.checkpoint, classes=names)
+    model, meta = load_checkpoint(checkpoint or job.model.checkpoint, classes=names)
     model = inference_model(model, "cpu", precision)
-    test = MaskFolder(data / "tile6/images", data / "tile6/masks", table)
+    test = MaskFolder(data / f"tile{tile}/images", data / f"tile{tile}/masks", table)
     return Setup(
         names=names,
         lut=class_costs(job.class_specs),

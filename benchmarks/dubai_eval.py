@@ -67,14 +67,16 @@ def main() -> None:
     ap.add_argument("--methods", nargs="+", default=["none", "mc_dropout", "tta", "tta_mc_dropout"])
     ap.add_argument("--raw", action="store_true", help="also each method at temperature 1")
     ap.add_argument("--json", type=Path, help="write every figure here")
+    ap.add_argument("--checkpoint", type=Path, help="another model than the job's")
+    ap.add_argument("--tile", type=int, default=6, help="5 scores the validation tile (to choose by)")
     ap.add_argument("--figures", type=Path, default=FIGURES)
     args = ap.parse_args()
-    s = setup(args.data)
+    s = setup(args.data, checkpoint=args.checkpoint, tile=args.tile)
     T = args.samples or s.samples
     counts = {m: default_passes(m, s.model, T) for m in args.methods}
     mp = sum(np.prod(im.shape) for im in s.images) / 1e6
     unknown = sum(im.unknown_pixels for im in s.images)
-    print(f"tile 6: {len(s.images)} images, {mp:.2f} MP, {unknown} ignored pixels (unlabeled/black); "
+    print(f"tile {args.tile}: {len(s.images)} images, {mp:.2f} MP, {unknown} ignored pixels (unlabeled/black); "
           f"model {s.meta['arch'].get('name', 'bayesian_segnet')}, precision {s.precision}; job's method {s.method}")
     rows = []
     for method in args.methods:
@@ -86,7 +88,7 @@ def main() -> None:
                 xent_scores = sc
             print(f"{method} T={counts[method]} temperature {temp:.3f}: mIoU {row['miou']:.3f}, ECE {row['ece']:.4f}, "
                   f"{row['seconds']:.0f} s", flush=True)
-    print("\n| method | passes | temperature | pixel accuracy | mIoU | ECE | " + " | ".join(s.names) + " | s (6.48 MP) |")
+    print("\n| method | passes | temperature | pixel accuracy | mIoU | ECE | " + " | ".join(s.names) + " | s |")
     print("|---|---|---|---|---|---|" + "---|" * len(s.names) + "---|")
     for r in rows:
         iou = " | ".join(f"{r['iou'][n]:.3f}" for n in s.names)
