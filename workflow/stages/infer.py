@@ -7,6 +7,7 @@ COGs exist.
 
 from __future__ import annotations
 
+import math
 import time
 import zipfile
 
@@ -53,6 +54,8 @@ def run(run: Run) -> tuple[list[str], dict]:
         preview_px=64,
         thumb_factor=thumbnail_factor(grid.height, grid.width, infer_mod.MOSAIC_PREVIEW_PX),
         scale=run.checked.scale,
+        uncertainty=inf.uncertainty,
+        impassable=impassable_classes(job),
     )
     done = [t for t in tiles if infer_mod.tile_path(tile_dir, t).exists()]
     todo = [t for t in tiles if not infer_mod.tile_path(tile_dir, t).exists()]
@@ -102,6 +105,11 @@ def run(run: Run) -> tuple[list[str], dict]:
     }
 
 
+def impassable_classes(job) -> tuple[int, ...]:
+    """Label values of the classes of infinite cost: their mean probability mass is p_impassable.tif."""
+    return tuple(i for i, c in enumerate(job.class_specs) if not math.isfinite(c.cost))
+
+
 def settings(run: Run) -> tuple:
     job = run.job
     return (
@@ -115,6 +123,7 @@ def settings(run: Run) -> tuple:
         job.model.precision,
         section(job.input.nominal_grid),
         run.checked.scale,
+        impassable_classes(job),  # what p_impassable.tif sums
     )
 
 
