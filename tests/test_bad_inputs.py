@@ -472,7 +472,8 @@ def checkpoint_absurd_size(c: Case):
     payload = torch.load(c.base / "model.pt", weights_only=True)
     arch = {**json.loads(payload["arch"]), "width": 100_000}
     with torch.device("meta"):
-        shapes = {k: (v.shape, v.dtype) for k, v in BayesianSegNet(**arch).state_dict().items()}
+        net = BayesianSegNet(**{k: v for k, v in arch.items() if k != "name"})  # the checkpoint names its architecture
+        shapes = {k: (v.shape, v.dtype) for k, v in net.state_dict().items()}
     payload["arch"] = json.dumps(arch)
     payload["state_dict"] = {k: torch.zeros(1, dtype=dt).reshape(()).expand(shape) for k, (shape, dt) in shapes.items()}
     return c.model_file(payload)
