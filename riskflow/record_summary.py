@@ -96,7 +96,8 @@ def format_summary(d: Mapping[str, Any]) -> str:
     )
     if d["stages"]:
         out.append("")
-        out += _table(["stage", "seconds"], [[s["stage"], f"{s.get('seconds', float('nan')):.3f}"] for s in d["stages"]], right=[1])
+        rows = [[s["stage"], f"{s.get('seconds', float('nan')):.3f}", s.get("status", "ran")] for s in d["stages"]]
+        out += _table(["stage", "seconds", "status"], rows, right=[1])
     return "\n".join(out)
 
 

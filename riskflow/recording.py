@@ -53,12 +53,14 @@ if TYPE_CHECKING:
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 STAGES_TOPIC = "/stages"
 LOG_TOPIC = "/log"
+SKIPPED = "skipped (up to date)"  # the status of a stage event for a stage a rerun did not need to run
 _STAGE_SCHEMA: dict[str, Any] = {
     "title": "riskflow.StageEvent",
     "type": "object",
     "properties": {
         "stage": {"type": "string"},
         "event": {"type": "string", "enum": ["start", "end"]},
+        "status": {"type": "string", "enum": ["ran", SKIPPED]},
         "seconds": {"type": "number"},
     },
     "required": ["stage", "event"],
@@ -185,16 +187,19 @@ class Recorder:
             msg = fm.Log(timestamp=_stamp(t), level=lvl, message=message, name=stage)
             self._typed(LOG_TOPIC, fch.LogChannel).log(msg, log_time=t)
 
-    def stage_start(self, stage: str) -> None:
-        """Mark the start of a stage: a Log and a /stages event."""
-        self.log(stage, "info", f"{stage}: start")
-        self.json(STAGES_TOPIC, {"stage": stage, "event": "start"}, "riskflow.StageEvent", schema=_STAGE_SCHEMA)
+    def stage_start(self, stage: str, status: str = "ran") -> None:
+        """Mark the start of a stage: a Log and a /stages event (status "skipped (up to date)" for a skipped one)."""
+        self.log(stage, "info", f"{stage}: start" if status == "ran" else f"{stage}: {status}")
+        self.json(STAGES_TOPIC, {"stage": stage, "event": "start", "status": status}, "riskflow.StageEvent", schema=_STAGE_SCHEMA)
 
-    def stage_end(self, stage: str, seconds: float, **info: Any) -> None:
-        """Mark the end of a stage (a Log and a /stages event with ``seconds`` and ``info``), then flush."""
+    def stage_end(self, stage: str, seconds: float, status: str = "ran", **info: Any) -> None:
+        """Mark the end of a stage (a Log and a /stages event with ``seconds`` and ``info``), then flush.
+
+        A skipped stage ends with status "skipped (up to date)" and the seconds it took when it ran."""
         extra = "".join(f", {k}={v}" for k, v in info.items())
-        self.log(stage, "info", f"{stage}: done in {seconds:.3f} s{extra}")
-        event: dict[str, Any] = {"stage": stage, "event": "end", "seconds": float(seconds)}
+        done = f"done in {seconds:.3f} s" if status == "ran" else f"{status}; it ran in {seconds:.3f} s"
+        self.log(stage, "info", f"{stage}: {done}{extra}")
+        event: dict[str, Any] = {"stage": stage, "event": "end", "status": status, "seconds": float(seconds)}
         event.update((k, v) for k, v in info.items() if k not in event)
         self.json(STAGES_TOPIC, event, "riskflow.StageEvent", schema=_STAGE_SCHEMA)
         self.flush()

@@ -79,15 +79,35 @@ def test_manifest_records_peak_memory_per_stage(case):
     assert peaks == sorted(peaks)
 
 
-def test_rerun_skips_every_stage(case, capsys):
+def _channel_counts(path):
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        summary = make_reader(f, validate_crcs=True).get_summary()
+    return {summary.channels[i].topic: n for i, n in summary.statistics.channel_message_counts.items()}
+
+
+def test_rerun_skips_every_stage_and_keeps_the_record(case, capsys):
+    """A no-op rerun rewrites run.mcap with the same channels and at least as many messages (tile previews,
+    stage events, warnings republished from the run folder); its stage events say skipped, with the original time."""
     root, job = case
     before = json.loads((root / "out/manifest.json").read_text())["stages"]
+    counts = _channel_counts(root / "out/run.mcap")
     assert main(["run", str(job)]) == 0
-    err = capsys.readouterr().err
+    out, err = capsys.readouterr()
     for stage in ("infer", "cost", "plan", "sample", "assign", "evaluate", "report"):
         assert f"{stage}: up to date, skipped" in err
+        assert f"{stage} {before[stage]['seconds']:.1f} s (skipped now: up to date)" in out
     after = json.loads((root / "out/manifest.json").read_text())["stages"]
     assert {k: v["finished"] for k, v in before.items()} == {k: v["finished"] for k, v in after.items()}
+    again = _channel_counts(root / "out/run.mcap")
+    assert set(again) == set(counts) and all(again[t] >= n for t, n in counts.items()), (counts, again)
+    assert again["/infer/tile_preview"] == counts["/infer/tile_preview"] == 4
+    assert main(["inspect", str(root / "out/run.mcap")]) == 0
+    table = capsys.readouterr().out
+    for stage in ("infer", "report"):
+        line = next(ln for ln in table.splitlines() if ln.startswith(f"{stage} "))
+        assert f"{before[stage]['seconds']:.3f}" in line and "skipped (up to date)" in line
 
 
 def test_changed_setting_reruns_from_that_stage(case, tmp_path):

@@ -144,8 +144,8 @@ def test_messages_decode_with_expected_values(recorded: tuple[Path, int, int]) -
     assert logs[0].timestamp.seconds == msgs["/log"][0][0] // 10**9
 
     assert [m for _, m in msgs["/stages"]] == [
-        {"stage": "infer", "event": "start"},
-        {"stage": "infer", "event": "end", "seconds": 1.5, "tiles": 4},
+        {"stage": "infer", "event": "start", "status": "ran"},
+        {"stage": "infer", "event": "end", "status": "ran", "seconds": 1.5, "tiles": 4},
     ]
     assert msgs["/eff"][0][1] == {"path": "v1-d1", "e": 0.25, "c": None, "s": [0, 1, 2]}
 
@@ -193,7 +193,7 @@ def test_summarize_and_format(recorded: tuple[Path, int, int]) -> None:
     assert t0 <= d["start_time"] <= d["end_time"] <= t1
     assert d["compression"] == ["zstd"] and d["attachments"] == ["job.yaml"]
     assert d["metadata"] == ["run", "riskflow.map_frame"]
-    assert d["stages"] == [{"stage": "infer", "seconds": 1.5, "tiles": 4}]
+    assert d["stages"] == [{"stage": "infer", "status": "ran", "seconds": 1.5, "tiles": 4}]
     text = format_summary(d)
     rows = [ln for ln in text.splitlines() if ln.startswith("/")]
     assert len(rows) == len(EXPECTED)
@@ -313,7 +313,7 @@ def test_sigkill_after_flush_is_recoverable(tmp_path: Path) -> None:
     progress = [m["i"] for _, m in msgs["/progress"]]
     assert progress == list(range(len(progress)))  # in order, no gaps
     assert FLUSHED < len(progress) < FLUSHED + 30  # all flushed ones, plus part of the open chunk
-    assert [m for _, m in msgs["/stages"]] == [{"stage": "infer", "event": "end", "seconds": 0.5}]
+    assert [m for _, m in msgs["/stages"]] == [{"stage": "infer", "event": "end", "status": "ran", "seconds": 0.5}]
     assert n == len(progress) + 2  # + the stage Log and /stages event
     d = summarize(out)
     assert d["attachments"] == ["job.yaml"] and d["metadata"] == ["run", "riskflow.recovered"]

@@ -70,7 +70,9 @@ def _run_stages(args, command: str) -> int:
         from_stage=getattr(args, "from_stage", None), quiet=args.quiet, command=command,
     )
     if not args.quiet:
-        done = ", ".join(f"{k} {v['seconds']:.1f} s" for k, v in manifest["stages"].items())
+        ran = manifest.get("last_run", {})
+        done = ", ".join(f"{k} {v['seconds']:.1f} s" + (" (skipped now: up to date)" if ran.get(k) == "skipped" else "")
+                         for k, v in manifest["stages"].items())
         print(f"run folder: {out}\nstages: {done}")
     return 0
 

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from riskflow import __version__
-from riskflow.recording import Recorder
+from riskflow.recording import SKIPPED, Recorder
 
 from .checks import Checked, check_job
 from .job import Job, JobError
@@ -89,7 +89,7 @@ def run_job(
                 stage_fingerprints(run, stages[: i + 1])
                 rerun = rerun or stage.name == from_stage
                 run_stage(run, stage, rerun)
-            run_dir.manifest.update(provenance(run))
+            run_dir.manifest.update(provenance(run), last_run=dict(run.ran))
             run_dir.save()
             rec.attachment("manifest.json", json.dumps(run_dir.manifest, indent=2, default=str).encode(), "application/json")
             rec.metadata("manifest", {k: f"{v['seconds']} s, fingerprint {v['fingerprint']}" for k, v in run_dir.manifest["stages"].items()})
@@ -104,10 +104,15 @@ def run_stage(run: Run, stage: Stage, rerun: bool) -> None:
     """Skip a stage that is up to date, else run it; either way publish its outputs to the record."""
     name, fp, run_dir, progress, rec = stage.name, run.fps[stage.name], run.dir, run.progress, run.rec
     skipped = not rerun and run_dir.is_done(name, fp)
+    run.ran[name] = "skipped" if skipped else "ran"
     if skipped:
         progress.event(event="skip", stage=name)
         progress.say(f"{name}: up to date, skipped")
-        rec.log(name, "info", "up to date, skipped")
+        done = run_dir.manifest["stages"][name]
+        rec.stage_start(name, SKIPPED)
+        if run.job.record.mcap:
+            stage.replay(run)
+        rec.stage_end(name, done["seconds"], SKIPPED, finished=done["finished"])
     else:
         if rerun:
             run_dir.forget(name)
@@ -128,8 +133,7 @@ def run_stage(run: Run, stage: Stage, rerun: bool) -> None:
         progress.say(f"{name}: done in {seconds:.1f} s")
     if run.job.record.mcap:
         stage.record(run)
-    if not skipped:
-        rec.flush()
+    rec.flush()
 
 
 def provenance(run: Run) -> dict:

@@ -2,7 +2,8 @@
 
 A `Stage` holds everything the driver needs about a stage: its body, the
 settings its fingerprint hashes, what it publishes to the MCAP record (read
-back from its files, so a skipped stage records the same as a fresh one), the
+back from its files, so a skipped stage records the same as a fresh one), what
+it published while running (replayed from its files when it is skipped), the
 jobs it applies to and the commands that plan it.
 """
 
@@ -42,6 +43,7 @@ class Run:
     checked: Checked = field(default_factory=Checked)
     fps: dict[str, str] = field(default_factory=dict)
     hashes: dict[str, str] = field(default_factory=dict)
+    ran: dict[str, str] = field(default_factory=dict)  # stage → "ran" / "skipped" in this invocation
 
     @property
     def mosaic(self) -> Path:
@@ -89,6 +91,7 @@ class Stage:
     settings: Callable[[Run], tuple]  # what its fingerprint hashes besides the code version and the stage before
     commands: frozenset[str]  # the commands that plan it: `riskflow run` / `infer` / `plan`
     record: Callable[[Run], None] = no_record  # what it publishes to MCAP, read from its files
+    replay: Callable[[Run], None] = no_record  # what it published while running, republished from its files when skipped
     applies: Callable[[Job], bool] = always  # e.g. evaluate only with ground truth
     scratch: str | None = None  # a folder kept until the stage completes (dropped on --force / --from)
     needs_grid: bool = True  # checks the job's mosaic before it runs (not synth, which writes the mosaic)

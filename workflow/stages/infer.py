@@ -7,10 +7,12 @@ COGs exist.
 
 from __future__ import annotations
 
+import json
 import time
 
 import numpy as np
 
+from riskflow.atomic import atomic_path
 from riskflow.classes import palette
 from riskflow.tiling import thumbnail_factor, tile_grid
 
@@ -20,6 +22,30 @@ from ..memory import release_free_heap
 from ..run import Run, Stage, grid_tags, section
 
 TILES = "tiles"
+PREVIEW_PX = 64  # a side of the tile thumbnails on /infer/tile_preview
+TILE_RECORD = "record/infer_tiles.npz"  # what the stage published per tile, republished when a rerun skips it
+
+
+def tiles_line(tiles: int, done: int, samples: int, device: str) -> str:
+    return f"{tiles} tiles ({done} already done), T={samples}, device {device}"
+
+
+def publish_tile(run: Run, pal: np.ndarray, result: dict, preview: np.ndarray | None) -> None:
+    """One finished tile on /infer/tiles, and its label thumbnail on /infer/tile_preview when it has one."""
+    run.rec.json("/infer/tiles", result, "riskflow.TileDone")
+    if preview is not None:
+        run.rec.image("/infer/tile_preview", pal[preview][..., :3], max_px=PREVIEW_PX, fmt="png")
+
+
+def write_tile_record(run: Run, results: list[dict]) -> None:
+    """The tiles' results and thumbnails as published, so that a rerun that skips the stage can publish them again."""
+    arrays = {f"preview_{r['key']}": r["preview"] for r in results if "preview" in r}
+    meta = json.dumps([{k: v for k, v in r.items() if k != "preview"} for r in results])
+    path = run.dir.file(TILE_RECORD)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as f:
+            np.savez(f, results=np.array(meta), **arrays)
 
 
 def run(run: Run) -> tuple[list[str], dict]:
@@ -48,7 +74,7 @@ def run(run: Run) -> tuple[list[str], dict]:
         tile_dir=str(tile_dir),
         height=grid.height,
         width=grid.width,
-        preview_px=64,
+        preview_px=PREVIEW_PX,
         thumb_factor=thumbnail_factor(grid.height, grid.width, infer_mod.MOSAIC_PREVIEW_PX),
         scale=run.checked.scale,
     )
@@ -56,18 +82,19 @@ def run(run: Run) -> tuple[list[str], dict]:
     todo = [t for t in tiles if not infer_mod.tile_path(tile_dir, t).exists()]
     core_mp = grid.width * grid.height / 1e6
     run.progress.start("infer", len(tiles), unit="tile", done=len(done))
-    run.rec.log("infer", "info", f"{len(tiles)} tiles ({len(done)} already done), T={inf.samples}, device {device}")
+    run.rec.log("infer", "info", tiles_line(len(tiles), len(done), inf.samples, device))
     # label thumbnails for the record from up to tile_previews tiles spread evenly over those computed now
     n_previews = min(job.record.tile_previews, len(todo)) if job.record.mcap else 0
     with_preview = set(np.linspace(0, len(todo) - 1, n_previews).round().astype(int).tolist()) if n_previews else set()
     pal = palette(job.class_specs)
     t0 = time.perf_counter()
+    results: list[dict] = []
 
     def on_done(i: int, result: dict) -> None:
         run.progress.advance(fresh=not result.get("cached"))
-        run.rec.json("/infer/tiles", {k: v for k, v in result.items() if k != "preview"}, "riskflow.TileDone")
-        if "preview" in result:
-            run.rec.image("/infer/tile_preview", pal[result["preview"]][..., :3], max_px=spec.preview_px, fmt="png")
+        publish_tile(run, pal, {k: v for k, v in result.items() if k != "preview"}, result.get("preview"))
+        if job.record.mcap:
+            results.append(result)
 
     resources = {"GPU": 1} if device == "cuda" and run.sched.distributed else None
     run.sched.map(
@@ -75,6 +102,8 @@ def run(run: Run) -> tuple[list[str], dict]:
     )
     run.progress.finish()
     seconds = time.perf_counter() - t0
+    if job.record.mcap:
+        write_tile_record(run, results)
     release_free_heap()  # the worker threads' arenas, before assembly allocates in the main thread
     run.progress.say(f"infer: stitching {len(tiles)} tiles into COGs")
     names = infer_mod.assemble(
@@ -127,4 +156,18 @@ def record(run: Run) -> None:
         rec.float_grid(f"/maps/{name}", a, t, max_px=max_px, field=name)
 
 
-STAGE = Stage("infer", run, settings, commands=frozenset({"run", "infer"}), record=record, scratch=TILES)
+def replay(run: Run) -> None:
+    """The tile messages of the run that computed the tiles, from record/infer_tiles.npz."""
+    info, path = run.dir.manifest["stages"]["infer"], run.dir.file(TILE_RECORD)
+    run.rec.log("infer", "info", tiles_line(info["tiles"], info["tiles_resumed"], run.job.inference.samples, info["device"]))
+    if not path.exists():
+        run.rec.log("infer", "warning", f"{TILE_RECORD} not found: this run folder kept no per-tile record to republish")
+        return
+    pal = palette(run.job.class_specs)
+    with np.load(path) as z:
+        for r in json.loads(str(z["results"])):
+            key = f"preview_{r['key']}"
+            publish_tile(run, pal, r, z[key] if key in z.files else None)
+
+
+STAGE = Stage("infer", run, settings, commands=frozenset({"run", "infer"}), record=record, replay=replay, scratch=TILES)

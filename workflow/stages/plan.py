@@ -38,8 +38,15 @@ def snapped_points(run: Run) -> tuple[dict[str, dict[str, tuple[int, int]]], dic
                 points[kind][name] = (r + rr - k, c + cc - k)
                 if moved:
                     snapped[name] = {"from": [r, c], "to": list(points[kind][name]), "moved_m": moved * grid.pixel_size}
-                    run.rec.log("plan", "warning", f"{name} snapped {moved * grid.pixel_size:.2f} m to a passable cell")
     return points, snapped
+
+
+def warn(run: Run, plan: Candidates) -> None:
+    """The plan's warnings on /log: points moved to a passable cell, pairs with no path."""
+    for name, s in plan.snapped.items():
+        run.rec.log("plan", "warning", f"{name} snapped {s['moved_m']:.2f} m to a passable cell")
+    for u in plan.unreachable:
+        run.rec.log("plan", "warning", f"no path from {u['vehicle']} to {u['demand']} at λ={u['lambda']:g}")
 
 
 def run(run: Run) -> tuple[list[str], dict]:
@@ -77,8 +84,7 @@ def run(run: Run) -> tuple[list[str], dict]:
         ],
     )
     out = write_candidates(run.dir.path, plan)
-    for u in plan.unreachable:
-        run.rec.log("plan", "warning", f"no path from {u['vehicle']} to {u['demand']} at λ={u['lambda']:g}")
+    warn(run, plan)
     return [out], {"candidates": len(candidates), "unreachable": len(unreachable), "searches": len(items)}
 
 
@@ -109,4 +115,5 @@ def record(run: Run) -> None:
             run.rec.location_fix(f"/plan/fix/{p['id']}", float(lat[0]), float(lon[0]))
 
 
-STAGE = Stage("plan", run, settings, commands=frozenset({"run", "plan"}), record=record)
+STAGE = Stage("plan", run, settings, commands=frozenset({"run", "plan"}), record=record,
+              replay=lambda run: warn(run, load_candidates(run.dir.path)))  # fmt: skip

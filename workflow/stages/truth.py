@@ -32,9 +32,13 @@ def run(run: Run) -> tuple[list[str], dict]:
                 dst.write(labels[None], window=win)
             dst.write_colormap(1, colormap(job.class_specs))
             dst.update_tags(**grid_tags(grid), riskflow_source=str(job.input.labels))
+    warn(run, unknown)
+    return [LABELS], {"unknown_color_pixels": unknown}
+
+
+def warn(run: Run, unknown: int) -> None:
     if unknown:
         run.rec.log("truth", "warning", f"{unknown} ground-truth pixels of undocumented colours are ignored")
-    return [LABELS], {"unknown_color_pixels": unknown}
 
 
 def settings(run: Run) -> tuple:
@@ -42,4 +46,5 @@ def settings(run: Run) -> tuple:
     return (run.input_hash(job.input.labels), job.input.label_colors, [c.name for c in job.classes])
 
 
-STAGE = Stage("truth", run, settings, commands=frozenset({"run", "infer"}), applies=lambda job: bool(job.input.label_colors))
+STAGE = Stage("truth", run, settings, commands=frozenset({"run", "infer"}), applies=lambda job: bool(job.input.label_colors),
+              replay=lambda run: warn(run, run.dir.manifest["stages"]["truth"]["unknown_color_pixels"]))  # fmt: skip
