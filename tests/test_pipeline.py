@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 
@@ -135,7 +136,7 @@ def test_geojson_is_rfc7946_with_paths_where_planned(case):
     lon, lat = lines[0]["geometry"]["coordinates"][0]
     assert 14 < lon < 16 and 41 < lat < 43
     props = lines[0]["properties"]
-    assert {"vehicle", "demand", "lambdas", "p_blocked", "efficiency_mean", "efficiency_cvar", "assigned_alphas"} <= set(props)
+    assert {"vehicle", "demand", "lambdas", "p_blocked", "efficiency_mean", "efficiency_cvar_a0_1", "assigned_alphas"} <= set(props)
 
 
 def test_assignment_recomputes_from_saved_samples(case):
@@ -247,3 +248,74 @@ def test_plan_runs_from_existing_inference_rasters(case):
         assert (out / name).exists(), name
     # the same rasters and settings as the full run give the same candidate paths
     assert json.loads((out / "plan/candidates.json").read_text()) == json.loads((root / "out/plan/candidates.json").read_text())
+
+
+def test_every_raster_is_a_valid_cog(case):
+    """rio-cogeo's validator (strict: warnings fail too) over every GeoTIFF of the run folder, the preview included."""
+    from rio_cogeo.cogeo import cog_validate
+
+    root, _ = case
+    tifs = sorted((root / "out").rglob("*.tif"))
+    assert {"mosaic_preview.tif", "label.tif", "cost_lambda_0.tif"} <= {p.name for p in tifs}
+    for path in tifs:
+        valid, errors, warnings = cog_validate(str(path), strict=True)
+        assert valid, (path.name, errors, warnings)
+
+
+def test_cost_maps_declare_impassable_as_nodata_and_have_finite_statistics(case):
+    root, _ = case
+    for path in (root / "out/cost").glob("*.tif"):
+        with rasterio.open(path) as ds:
+            assert ds.nodata == np.inf and "nodata" in ds.tags()["riskflow_impassable"]
+            (stats,) = ds.stats(approx=False)
+            assert np.isfinite([stats.min, stats.max, stats.mean, stats.std]).all(), stats
+
+
+def test_label_raster_has_category_names_and_a_qgis_style(case):
+    import xml.etree.ElementTree as ET
+
+    from helpers import TEST_CLASSES
+
+    root, _ = case
+    names = [c["name"] for c in TEST_CLASSES]
+    pam = ET.parse(root / "out/label.tif.aux.xml").getroot()
+    assert [c.text for c in pam.iter("Category")] == names
+    qml = ET.parse(root / "out/label.qml").getroot()
+    entries = qml.find("pipe/rasterrenderer/colorPalette")
+    assert [e.get("label").split(" (")[0] for e in entries] == names and entries[0].get("color") == TEST_CLASSES[0]["color"]
+    gdalinfo = shutil.which("gdalinfo")
+    if gdalinfo:  # GDAL itself reads the names (where its command-line tools are installed)
+        info = json.loads(subprocess.run([gdalinfo, "-json", str(root / "out/label.tif")], capture_output=True, check=True).stdout)
+        assert info["bands"][0]["categories"] == names
+
+
+def test_routes_geopackage_has_typed_route_and_point_layers(case):
+    import pyogrio
+
+    root, _ = case
+    gpkg = root / "out/routes.gpkg"
+    assert [name for name, _ in pyogrio.list_layers(gpkg)] == ["routes", "points"]
+    cands = json.loads((root / "out/plan/candidates.json").read_text())["candidates"]
+    info = pyogrio.read_info(gpkg, layer="routes")
+    types = dict(zip(info["fields"], info["dtypes"]))
+    assert info["features"] == len(cands) and info["geometry_type"] == "LineString"
+    assert types["vehicle"] == "object" and types["lambda"] == "float64" and types["p_blocked"] == "float64"
+    assert types["assigned"] == "bool" and types["assigned_a0_1"] == "bool" and types["efficiency_cvar_a0_1"] == "float64"
+    with rasterio.open(root / "scene/image.tif") as src:
+        assert rasterio.crs.CRS.from_user_input(info["crs"]) == src.crs
+    _, _, geoms, fields = pyogrio.raw.read(gpkg, layer="routes")
+    assigned = fields[info["fields"].tolist().index("assigned")]
+    assert assigned.any()
+    pts = pyogrio.read_info(gpkg, layer="points")
+    assert pts["features"] == 5 and pts["geometry_type"] == "Point" and "kind" in pts["fields"]
+
+
+def test_geojson_attributes_are_flat_and_routes_simplified(case):
+    root, _ = case
+    fc = json.loads((root / "out/paths.geojson").read_text())
+    cands = {c["id"]: c for c in json.loads((root / "out/plan/candidates.json").read_text())["candidates"]}
+    for f in fc["features"]:
+        assert all(v is None or isinstance(v, (str, int, float, bool)) for v in f["properties"].values()), f["properties"]
+    lines = [f for f in fc["features"] if f["geometry"]["type"] == "LineString"]
+    assert sum(len(f["geometry"]["coordinates"]) for f in lines) < 0.5 * sum(len(cands[f["id"]]["rows"]) for f in lines)
+    assert {f["properties"]["colour"] for f in lines if f["properties"]["assigned"]} and fc["riskflow"]["simplify_m"] == 0.5

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 import rasterio
 import rasterio.shutil
+import shapely
 from affine import Affine
 from rasterio.windows import Window, subdivide
 
@@ -26,6 +27,8 @@ from riskflow.geo import Grid
 from riskflow.geotiff import cog_options, gtiff_options
 from riskflow.path_samples import path_weights
 from riskflow.geojson import paths_geojson
+from riskflow.route_table import point_row
+from riskflow.summary import format_lambdas
 from riskflow.tiling import thumbnail_factor
 
 from .rundir import write_json
@@ -66,13 +69,14 @@ def labels_at(path: Path, pixels: np.ndarray, width: int, block: int = 512) -> n
     return out
 
 
-def write_float_cog(path: Path, grid: Grid, fill: Callable[[Window], np.ndarray]) -> None:
-    """Write a float32 COG block by block from fill(window), through a tiled working GeoTIFF."""
+def write_float_cog(path: Path, grid: Grid, fill: Callable[[Window], np.ndarray], nodata: float | None = None, tags: dict | None = None) -> None:
+    """Write a float32 COG block by block from fill(window), through a tiled working GeoTIFF (nodata and tags as given)."""
     work = path.with_name(f".{path.stem}.strips.tif")
     path.parent.mkdir(parents=True, exist_ok=True)
     with rasterio.Env(**GDAL_ENV), writing(work):
         with rasterio.open(work, "w", width=grid.width, height=grid.height, count=1, crs=grid.crs, transform=grid.transform,
-                           **gtiff_options("float32"), **ALL_CORES) as dst:  # fmt: skip
+                           nodata=nodata, **gtiff_options("float32"), **ALL_CORES) as dst:  # fmt: skip
+            dst.update_tags(**(tags or {}))
             for win in blocks(grid):
                 dst.write(fill(win)[None], window=win)
         with atomic_path(path) as tmp:
@@ -182,6 +186,10 @@ class Assignments:
     def paths_by_alpha(self) -> dict[float, list[str]]:
         return {r.alpha: [a["path"] for a in r.assignment] for r in self.alphas}
 
+    def assigned_paths(self) -> list[str]:
+        """The ids of the paths assigned at any α, once each, in the order of the α values: the palette's order."""
+        return list(dict.fromkeys(s["path"] for r in self.alphas for s in r.assignment))
+
     def alphas_by_path(self) -> dict[str, list[float]]:
         out: dict[str, list[float]] = {}
         for r in self.alphas:
@@ -221,37 +229,55 @@ def load_evaluation(run_dir: Path) -> Evaluation:
     return Evaluation(**json.loads((run_dir / EVALUATION).read_text()))
 
 
-# --- paths.geojson -----------------------------------------------------------
+# --- routes: paths.geojson, routes.gpkg, map.html ----------------------------
 
 
-def paths_feature_collection(grid: Grid, plan: Candidates, job_name: str, stats: dict[str, dict] | None = None) -> dict:
+def route_lines(grid: Grid, plan: Candidates, simplify_m: float = 0.0) -> dict[str, np.ndarray]:
+    """Each candidate's route as (n, 2) map coordinates (pixel centres), simplified to within simplify_m metres.
+
+    Douglas–Peucker (shapely) keeps both ends, so a route still starts at its vehicle and ends at its demand."""
+    out = {}
+    for c in plan.candidates:
+        x, y = grid.xy(c.rows, c.cols)
+        xy = np.column_stack([x, y])
+        if simplify_m > 0 and len(xy) > 2:
+            xy = np.asarray(shapely.LineString(xy).simplify(simplify_m, preserve_topology=False).coords)
+        out[c.id] = xy
+    return out
+
+
+def route_points(grid: Grid, plan: Candidates) -> list[tuple[dict, tuple[float, float]]]:
+    """The snapped starts and demands: (flat attributes, map (x, y)) each."""
+    out = []
+    for kind, pts in plan.points.items():
+        for name, (r, col) in pts.items():
+            x, y = grid.xy([r], [col])
+            out.append((point_row(name, kind[:-1], (r, col), plan.snapped.get(name)), (float(x[0]), float(y[0]))))
+    return out
+
+
+def paths_feature_collection(grid: Grid, plan: Candidates, job_name: str, rows: dict[str, dict] | None = None,
+                             simplify_m: float = 0.0) -> dict:  # fmt: skip
     """The routes, starts and demands as a FeatureCollection: RFC 7946 (WGS84) on a real grid.
 
-    stats (by path id) replaces each path's properties with its cost/efficiency statistics and assigned α.
-    On a nominal grid the routes are in local metres, GeoJSON-shaped but deliberately not WGS84, without points.
+    rows (by path id) are each route's flat attributes (riskflow.route_table.route_row); without them a route
+    has its vehicle, demand and λ. On a nominal grid the routes are in local metres, GeoJSON-shaped but
+    deliberately not WGS84, without points.
     """
+    lines = route_lines(grid, plan, simplify_m)
+    props = {c.id: (rows or {}).get(c.id, {"vehicle": c.vehicle, "demand": c.demand, "lambdas": format_lambdas(c.lambdas)})
+             for c in plan.candidates}  # fmt: skip
     if grid.nominal:
-        feats = []
-        for c in plan.candidates:
-            x, y = grid.xy(c.rows, c.cols)
-            feats.append({"type": "Feature", "id": c.id, "geometry": {"type": "LineString", "coordinates": np.round(np.column_stack([x, y]), 3).tolist()},
-                          "properties": {"vehicle": c.vehicle, "demand": c.demand, "lambdas": c.lambdas}})  # fmt: skip
+        feats = [{"type": "Feature", "id": pid, "geometry": {"type": "LineString", "coordinates": np.round(xy, 3).tolist()},
+                  "properties": props[pid]} for pid, xy in lines.items()]  # fmt: skip
         return {
             "type": "FeatureCollection",
             "riskflow": {"grid": "NOMINAL: local metres on a nominal grid, NOT a real location and NOT WGS84"},
             "features": feats,
         }
-    paths = []
-    for c in plan.candidates:
-        x, y = grid.xy(c.rows, c.cols)
-        lon, lat = grid.lonlat(x, y)
-        props = {k: v for k, v in (stats or {}).get(c.id, {"vehicle": c.vehicle, "demand": c.demand, "lambdas": c.lambdas}).items() if k != "id"}
-        paths.append({"id": c.id, "lonlat": np.column_stack([lon, lat]), "properties": props})
+    paths = [{"id": pid, "lonlat": np.column_stack(grid.lonlat(xy[:, 0], xy[:, 1])), "properties": props[pid]} for pid, xy in lines.items()]
     points = []
-    for kind, pts in plan.points.items():
-        for name, (r, col) in pts.items():
-            x, y = grid.xy([r], [col])
-            lon, lat = grid.lonlat(x, y)
-            props = {"pixel_row": r, "pixel_col": col, "snapped": plan.snapped.get(name)}
-            points.append({"name": name, "kind": kind[:-1], "lonlat": (lon[0], lat[0]), "properties": props})
-    return paths_geojson(paths, points, {"job": job_name, "crs_of_mosaic": grid.crs.to_string()})
+    for row, (x, y) in route_points(grid, plan):
+        lon, lat = grid.lonlat([x], [y])
+        points.append({"name": row["name"], "kind": row["kind"], "lonlat": (lon[0], lat[0]), "properties": row})
+    return paths_geojson(paths, points, {"job": job_name, "crs_of_mosaic": grid.crs.to_string(), "simplify_m": simplify_m})

@@ -235,13 +235,14 @@ def assemble(
         finally:
             for d in dsts.values():
                 d.close()
-        with atomic_path(out_dir / "mosaic_preview.tif") as tmp:
-            with rasterio.open(
-                tmp, "w", width=thumb.shape[2], height=thumb.shape[1], count=3, crs=grid_crs,
-                transform=grid_transform * Affine.scale(f), photometric="RGB", **gtiff_options("uint8"),
-            ) as d:
-                d.write(thumb)
-                d.update_tags(**tags, riskflow_raster="mosaic_preview", riskflow_decimation=str(f))
+        with rasterio.open(
+            work / "mosaic_preview.tif", "w", width=thumb.shape[2], height=thumb.shape[1], count=3, crs=grid_crs,
+            transform=grid_transform * Affine.scale(f), photometric="RGB", **gtiff_options("uint8"),
+        ) as d:
+            d.write(thumb)
+            d.update_tags(**tags, riskflow_raster="mosaic_preview", riskflow_decimation=str(f))
+        with atomic_path(out_dir / "mosaic_preview.tif") as tmp:  # a COG like every raster of the run folder
+            rasterio.shutil.copy(work / "mosaic_preview.tif", tmp, **cog_options("average"))
         written = ["mosaic_preview.tif"]
         for n in names:
             final = out_dir / f"{n}.tif"

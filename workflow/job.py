@@ -239,6 +239,10 @@ class Record(Section):
     tile_previews: int = Field(default=64, ge=0, le=100000)
 
 
+class Report(Section):
+    simplify_m: float = Field(default=0.5, ge=0, description="route simplification tolerance (m) of paths.geojson, routes.gpkg, map.html; 0 keeps every pixel")
+
+
 class TrainSource(Section):
     """Training data: a (image, labels) GeoTIFF pair, or a folder of image/colour-mask pairs."""
 
@@ -290,6 +294,7 @@ class Job(Section):
     scheduler: Annotated[str, AfterValidator(_address)] | ClusterScheduler = "threads"
     output: FilePath | None = None
     record: Record = Record()
+    report: Report = Report()
     train: Train | None = None
 
     @model_validator(mode="after")

@@ -1,4 +1,8 @@
-"""The cost stage: Ĉ = C(label) + λ·Var per λ, obstacles inflated by the vehicle radius, as float32 COGs."""
+"""The cost stage: Ĉ = C(label) + λ·Var per λ, obstacles inflated by the vehicle radius, as float32 COGs.
+
+Impassable cells hold +inf, declared as the rasters' nodata value: the planner reads +inf as a wall as it
+always did, while GDAL statistics (gdalinfo -stats) and GIS colour stretches skip those cells and stay finite.
+"""
 
 from __future__ import annotations
 
@@ -10,7 +14,10 @@ from riskflow.classes import class_costs
 from riskflow.cost import cost_block
 
 from ..artefacts import decimated, write_float_cog
-from ..run import Run, Stage, cost_map_name
+from ..run import Run, Stage, cost_map_name, grid_tags
+
+# GDAL's statistics and QGIS's stretch skip nodata, so an impassable cell (+inf, as the planner reads it) is the nodata value.
+IMPASSABLE = "+inf, which is also the nodata value"
 
 
 def run(run: Run) -> tuple[list[str], dict]:
@@ -28,7 +35,8 @@ def run(run: Run) -> tuple[list[str], dict]:
     outs = []
     for lam in job.planning.lambdas:
         name = cost_map_name(lam)
-        write_float_cog(run.dir.file(name), grid, lambda win, lam=lam: cost_block(read, win, grid.shape, lut, lam, radius_px))
+        write_float_cog(run.dir.file(name), grid, lambda win, lam=lam: cost_block(read, win, grid.shape, lut, lam, radius_px),
+                        nodata=np.inf, tags={**grid_tags(grid), "riskflow_raster": f"cost_lambda_{lam:g}", "riskflow_impassable": IMPASSABLE})  # fmt: skip
         outs.append(name)
     return outs, {"lambdas": job.planning.lambdas, "vehicle_radius_px": radius_px}
 

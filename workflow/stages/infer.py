@@ -14,6 +14,7 @@ import numpy as np
 
 from riskflow.atomic import atomic_path
 from riskflow.classes import palette
+from riskflow.label_styles import write_label_styles
 from riskflow.tiling import thumbnail_factor, tile_grid
 
 from .. import infer as infer_mod
@@ -119,6 +120,7 @@ def run(run: Run) -> tuple[list[str], dict]:
         thumb_factor=spec.thumb_factor,
         extra_tags=grid_tags(grid),
     )
+    names += [p.name for p in write_label_styles(run.dir.file("label.tif"), job.class_specs)]
     return names, {
         "tiles": len(tiles),
         "tiles_computed": len(todo),

@@ -10,14 +10,19 @@ import math
 from pathlib import Path
 
 import numpy as np
+import shapely
 
+from riskflow.colours import hex_colour, lambda_colours, route_colours
 from riskflow.figures import fig_class_xent, fig_demand_efficiency, fig_paths, fig_surprise, fig_total_efficiency, fig_variance, save_figure
+from riskflow.geopackage import write_layers
 from riskflow.risk import cvar
+from riskflow.route_table import route_row
 from riskflow.summary import summary_markdown
 
 from ..artefacts import (
     Assignments,
     Candidates,
+    Evaluation,
     PathSamples,
     decimated,
     load_assignment,
@@ -25,6 +30,8 @@ from ..artefacts import (
     load_evaluation,
     load_samples,
     paths_feature_collection,
+    route_lines,
+    route_points,
 )
 from ..checks import check_job
 from ..job import Job
@@ -33,6 +40,7 @@ from ..run import NullRecorder, Run, Stage, scene_job, section
 from ..rundir import RunDir, write_json, write_text
 
 FIG_PX = 1600
+ROUTES_GPKG = "routes.gpkg"
 
 
 def path_stats(run: Run, plan: Candidates, s: PathSamples, assignment: Assignments) -> list[dict]:
@@ -75,13 +83,44 @@ def map_inputs(run: Run, plan: Candidates, assignment: Assignments):
     return rgb, (left, right, bottom, top), paths, points
 
 
+def route_rows(run: Run, stats: list[dict], assignment: Assignments, evaluation: Evaluation | None) -> dict[str, dict]:
+    """Each route's flat attributes, with its colour: the assignment palette if assigned, else the λ ramp."""
+    by_lambda = lambda_colours(run.job.planning.lambdas)
+    assigned = route_colours(assignment.assigned_paths())
+    truth = {p["path"]: p for p in evaluation.paths} if evaluation else {}
+    return {
+        p["id"]: route_row(p, run.job.assignment.alphas, hex_colour(assigned.get(p["id"], by_lambda[float(p["lambdas"][0])])), truth.get(p["id"]))
+        for p in stats
+    }
+
+
+def write_routes_gpkg(run: Run, plan: Candidates, rows: dict[str, dict]) -> str:
+    """routes.gpkg: a "routes" and a "points" layer in the mosaic's CRS (a nominal grid's local CRS, and it says so)."""
+    grid, simplify = run.grid, run.job.report.simplify_m
+    lines = route_lines(grid, plan, simplify)
+    points = route_points(grid, plan)
+    where = f"NOMINAL grid: local metres, NOT a real location ({grid.crs.to_string()})" if grid.nominal else grid.crs.to_string()
+    write_layers(
+        run.dir.file(ROUTES_GPKG),
+        {
+            "routes": ("LineString", [shapely.LineString(xy) for xy in lines.values()], [rows[pid] for pid in lines]),
+            "points": ("Point", [shapely.Point(xy) for _, xy in points], [row for row, _ in points]),
+        },
+        grid.crs.to_wkt() if grid.crs else None,
+        {"riskflow_job": run.job.name, "riskflow_grid": where, "riskflow_simplify_m": f"{simplify:g}"},
+    )
+    return ROUTES_GPKG
+
+
 def write_report(run: Run) -> list[str]:
     job = run.job
     plan, s, assignment = load_candidates(run.dir.path), load_samples(run.dir.path), load_assignment(run.dir.path)
+    evaluation = load_evaluation(run.dir.path) if run.dir.file("evaluation.json").exists() and run.labels else None
     stats = path_stats(run, plan, s, assignment)
+    rows = route_rows(run, stats, assignment, evaluation)
     routes = "paths_nominal_grid.json" if run.grid.nominal else "paths.geojson"
-    write_json(run.dir.file(routes), paths_feature_collection(run.grid, plan, job.name, {p["id"]: p for p in stats}))
-    outs = [routes]
+    write_json(run.dir.file(routes), paths_feature_collection(run.grid, plan, job.name, rows, job.report.simplify_m))
+    outs = [routes, write_routes_gpkg(run, plan, rows)]
     figures = []
     fig_dir = "figures"
 
@@ -102,7 +141,6 @@ def write_report(run: Run) -> list[str]:
         rows = [{"id": p["id"], "vehicle": p["vehicle"], "lambdas": p["lambdas"], "efficiency": s.efficiency[i]} for i, p in enumerate(stats) if p["demand"] == d]
         if rows:
             save(fig_demand_efficiency(d, rows, assigned), f"efficiency_{d}.png", f"Efficiency distributions of the paths to {d}, assigned ones marked (paper Figs. 6–7)")
-    evaluation = load_evaluation(run.dir.path) if run.dir.file("evaluation.json").exists() and run.labels else None
     truth_by_alpha = {r["alpha"]: r["truth_total_efficiency"] for r in evaluation.assignment} if evaluation else None
     save(
         fig_total_efficiency({r.alpha: np.asarray(r.f_samples) for r in assignment.alphas}, {r.alpha: r.cvar for r in assignment.alphas}, truth_by_alpha),
@@ -171,7 +209,7 @@ def run(run: Run) -> tuple[list[str], dict]:
 
 
 def settings(run: Run) -> tuple:
-    return (section(run.job.record), run.job.name)
+    return (section(run.job.record), run.job.name, section(run.job.report))
 
 
 def report_run_dir(path: Path) -> list[Path]:
