@@ -22,6 +22,10 @@ Map frame: Grids and SceneUpdates are in one frame (``frame_id``, default
 FrameTransform is published: with a single frame and no transforms, the 3D panel
 uses that frame as its display frame, and a world→map transform would bring the
 large CRS offsets back. The origin is recorded as metadata "riskflow.map_frame".
+
+Grids side by side: the first Grid topic (the label map, under the routes) sits where the raster is;
+each further Grid topic is shifted east by GRID_SPACING raster widths, so all of them show at once in a
+3D panel instead of overlapping (metadata "riskflow.grid_offsets" lists each topic's shift in metres).
 """
 
 from __future__ import annotations
@@ -77,6 +81,7 @@ _LEVELS = {
 }
 _IDENTITY = fm.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
 _SCENE_Z = 0.5  # lines and markers sit just above the grids (z = 0)
+GRID_SPACING = 1.1  # a Grid topic's eastward shift per slot, in widths of its raster
 
 
 def lambda_rgba(lambdas: list[float]) -> dict[float, tuple[float, float, float, float]]:
@@ -109,6 +114,7 @@ class Recorder:
         self._lock = threading.RLock()
         self._last_ns = 0
         self._channels: dict[str, tuple[str, Any]] = {}
+        self._grid_offsets: dict[str, float] = {}
         self._previous_sigterm: Any = None
         self._sigterm_installed = False
         self._context = foxglove.Context()
@@ -144,6 +150,8 @@ class Recorder:
         with self._lock:
             if self._writer is None:
                 return
+            if self._grid_offsets:
+                self.metadata("riskflow.grid_offsets", {k: f"{v:.3f}" for k, v in self._grid_offsets.items()})
             writer, self._writer = self._writer, None
             writer.close()
             os.replace(self.partial_path, self.path)
@@ -277,11 +285,14 @@ class Recorder:
         x0, y0 = self._origin_for(transform.c, transform.f)
         bottom = transform.f + transform.e * f * h
         with self._lock:
+            if topic not in self._grid_offsets:
+                self._grid_offsets[topic] = len(self._grid_offsets) * GRID_SPACING * transform.a * f * w
+            dx = self._grid_offsets[topic]
             t = self._now()
             msg = fm.Grid(
                 timestamp=_stamp(t),
                 frame_id=self.frame_id,
-                pose=fm.Pose(position=fm.Vector3(x=transform.c - x0, y=bottom - y0, z=0.0), orientation=_IDENTITY),
+                pose=fm.Pose(position=fm.Vector3(x=transform.c - x0 + dx, y=bottom - y0, z=0.0), orientation=_IDENTITY),
                 column_count=w,
                 cell_size=fm.Vector2(x=transform.a * f, y=-transform.e * f),
                 row_stride=w * cell_bytes,

@@ -319,3 +319,45 @@ def test_geojson_attributes_are_flat_and_routes_simplified(case):
     lines = [f for f in fc["features"] if f["geometry"]["type"] == "LineString"]
     assert sum(len(f["geometry"]["coordinates"]) for f in lines) < 0.5 * sum(len(cands[f["id"]]["rows"]) for f in lines)
     assert {f["properties"]["colour"] for f in lines if f["properties"]["assigned"]} and fc["riskflow"]["simplify_m"] == 0.5
+
+
+def test_foxglove_layout_matches_the_layout_format_and_the_record(case):
+    """run.layout.json has the shape of a layout Foxglove exports (and so imports): configById, globalVariables,
+    userNodes, playbackConfig and a tree of row/column splits whose leaves are "<panel type>!<name>" ids of
+    Foxglove's built-in panels; and every topic it names is in run.mcap with the schema its panel draws."""
+    from mcap.reader import make_reader
+
+    from riskflow.foxglove_layout import PANEL_TYPES, leaves
+
+    root, _ = case
+    lay = json.loads((root / "out/run.layout.json").read_text())
+    assert set(lay) >= {"configById", "globalVariables", "userNodes", "playbackConfig", "layout"}
+    assert isinstance(lay["playbackConfig"]["speed"], (int, float)) and lay["playbackConfig"]["messageOrder"] == "receiveTime"
+
+    def check(node):
+        if isinstance(node, str):
+            return
+        assert node["direction"] in ("row", "column") and 0 < node["splitPercentage"] < 100
+        check(node["first"]), check(node["second"])
+
+    check(lay["layout"])
+    ids = leaves(lay["layout"])
+    assert sorted(ids) == sorted(lay["configById"]) and all(i.split("!")[0] in PANEL_TYPES for i in ids)
+    assert "map!routes" in ids  # a real grid: the Map panel shows the GeoJSON routes
+    with open(root / "out/run.mcap", "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        schema = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
+        first = {}
+        for _, channel, message in reader.iter_messages(topics=["/sample/path_efficiency", "/assign/assignment"]):
+            first.setdefault(channel.topic, json.loads(message.data))
+    cfg = lay["configById"]
+    three = cfg["3D!riskflow"]["topics"]
+    assert three["/maps/label"]["colorMode"] == "rgba-fields" and three["/maps/variance"]["colorField"] == "variance"
+    assert {schema[t] for t in three} == {"foxglove.Grid", "foxglove.SceneUpdate"}
+    assert schema[cfg["Image!mosaic"]["imageMode"]["imageTopic"]] == "foxglove.CompressedImage"
+    assert schema[cfg["RosOut!log"]["topicToRender"]] == "foxglove.Log"
+    topic, field = cfg["Plot!efficiency"]["paths"][0]["value"].removesuffix("[:]").split(".")
+    assert isinstance(first[topic][field], list)
+    topic, field = cfg["Table!assignment"]["topicPath"].split(".")
+    assert first[topic][field] and "vehicle" in first[topic][field][0]

@@ -166,6 +166,7 @@ def test_messages_decode_with_expected_values(recorded: tuple[Path, int, int]) -
     assert tuple(cells[-1, 0]) == (255, 0, 0, 255)  # last data row = northernmost = class 0
 
     var = msgs["/var"][0][1]
+    assert (var.pose.position.x, var.pose.position.y) == (pytest.approx(22.0), -15.0)  # beside /labels, 1.1 widths east
     assert [(f.name, f.type) for f in var.fields] == [("variance", 7)]  # FLOAT32
     v = np.frombuffer(var.data, "<f4").reshape(15, 20)
     assert v[-1, 0] == pytest.approx((1 + 40 + 41) / 3)  # north-west block, NaN ignored
@@ -192,7 +193,7 @@ def test_summarize_and_format(recorded: tuple[Path, int, int]) -> None:
     assert d["message_count"] == sum(n for *_, n in EXPECTED.values())
     assert t0 <= d["start_time"] <= d["end_time"] <= t1
     assert d["compression"] == ["zstd"] and d["attachments"] == ["job.yaml"]
-    assert d["metadata"] == ["run", "riskflow.map_frame"]
+    assert d["metadata"] == ["run", "riskflow.map_frame", "riskflow.grid_offsets"]
     assert d["stages"] == [{"stage": "infer", "status": "ran", "seconds": 1.5, "tiles": 4}]
     text = format_summary(d)
     rows = [ln for ln in text.splitlines() if ln.startswith("/")]
@@ -207,7 +208,7 @@ def test_recover_of_a_complete_file_keeps_everything(recorded: tuple[Path, int, 
     assert recover(path, out) == summarize(path)["message_count"]
     assert is_complete(out)
     assert _raw(out) == _raw(path)
-    assert summarize(out)["metadata"] == ["run", "riskflow.map_frame", "riskflow.recovered"]
+    assert summarize(out)["metadata"] == ["run", "riskflow.map_frame", "riskflow.grid_offsets", "riskflow.recovered"]
 
 
 def test_partial_name_until_close_and_close_is_idempotent(tmp_path: Path) -> None:

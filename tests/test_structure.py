@@ -95,7 +95,9 @@ def test_a_stage_module_imports_neither_the_driver_nor_another_stage():
 
 def test_fingerprints_match_those_of_the_code_before_the_restructuring(tmp_path):
     """tests/data/fingerprints_before_issue12.json was printed by the code of commit cd2bceb for this job with its
-    input-file hashes pinned: equal fingerprints are what lets a run folder made then rerun as "up to date, skipped"."""
+    input-file hashes pinned: equal fingerprints are what lets a run folder made then rerun as "up to date, skipped".
+    Changed on purpose since: report (issue 16 added the job's `report` section, simplify_m, to its settings: an
+    old folder reruns only its report, which now also writes routes.gpkg, map.html and the Foxglove layout)."""
     stored = json.loads((Path(__file__).parent / "data/fingerprints_before_issue12.json").read_text())
     assert riskflow.__version__ == "0.1.0", "fingerprints hash the version: a new version reruns old folders by design"
     make_scene(tmp_path / "scene", size=64)

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from riskflow import __version__
+from riskflow.foxglove_layout import write_layout
 from riskflow.recording import SKIPPED, Recorder
 
 from .checks import Checked, check_job
@@ -97,6 +98,8 @@ def run_job(
             progress.finish()
             if recorder is not None:
                 recorder.close()
+    if recorder is not None and run.grid is not None:  # the layout for the channels the record now holds
+        write_layout(recorder.path, (run.grid.width * run.grid.pixel_size, run.grid.height * run.grid.pixel_size), run.grid.nominal)
     return run_dir.manifest
 
 
