@@ -18,8 +18,10 @@ from matplotlib import patheffects as pe
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
+from mpl_toolkits.axes_grid1.anchored_artists import AnchoredSizeBar
 
 from riskflow.atomic import atomic_path
+from riskflow.colours import lambda_colours
 from riskflow.downsampling import block_mean
 from riskflow.summary import format_lambdas
 
@@ -44,23 +46,16 @@ def save_figure(fig: Figure, path: str | os.PathLike) -> Path:
     return path
 
 
-def _lambda_colors(lambdas: Sequence[float]) -> dict[float, Any]:
-    """One colour per λ from a sequential colormap (dark = small λ, bright = large λ)."""
-    lams = sorted({float(v) for v in lambdas})
-    cmap = colormaps["plasma"]
-    stops = np.linspace(0.0, 0.8, len(lams)) if len(lams) > 1 else [0.5]
-    return {lam: cmap(s) for lam, s in zip(lams, stops)}
-
-
 def _draw_paths(ax: Axes, paths: Sequence[Mapping], lambdas: Sequence[float]) -> list[Line2D]:
-    """Draw candidate paths coloured by their first λ, assigned ones thick; returns legend handles."""
-    colors = _lambda_colors(list(lambdas) + [lam for p in paths for lam in p["lambdas"]])
+    """Draw candidate paths thin in their first λ's colour, assigned ones thick in their own `rgba` (the
+    assignment palette of riskflow.colours, so two assigned routes never look alike); returns legend handles."""
+    colors = lambda_colours(list(lambdas) + [lam for p in paths for lam in p["lambdas"]])
     handles: dict[str, Line2D] = {}
     for p in sorted(paths, key=lambda p: bool(p.get("assigned_alphas"))):  # assigned on top
         xy = np.asarray(p["xy"], dtype=float)
         lams = list(p["lambdas"])
-        color = colors[float(lams[0])]
         alphas = list(p.get("assigned_alphas") or [])
+        color = p["rgba"] if alphas and p.get("rgba") is not None else colors[float(lams[0])]
         width = 4.5 if alphas else 1.8
         ax.plot(xy[:, 0], xy[:, 1], color=color, lw=width, solid_capstyle="round", zorder=3 if alphas else 2,
                 path_effects=[pe.Stroke(linewidth=width + 2, foreground=_CASING), pe.Normal()])
@@ -100,7 +95,15 @@ def _map_figure(extent: Sequence[float]) -> Figure:
     return Figure(figsize=(10, min(14.0, max(5.0, 8.0 * aspect + 2.5))), layout="constrained")
 
 
+def _scale_length(width: float) -> float:
+    """A round length (1, 2 or 5 × 10^k) near a fifth of the map's width."""
+    target = width / 5
+    k = 10 ** np.floor(np.log10(target))
+    return float(max(m * k for m in (1, 2, 5) if m * k <= target))
+
+
 def _map_axes(ax: Axes, extent: Sequence[float]) -> None:
+    """Limits, equal aspect, metre labels and a scale bar in the lower right corner."""
     left, right, bottom, top = (float(v) for v in extent)
     ax.set_xlim(left, right)
     ax.set_ylim(bottom, top)
@@ -108,6 +111,11 @@ def _map_axes(ax: Axes, extent: Sequence[float]) -> None:
     ax.set_xlabel("easting x (m)")
     ax.set_ylabel("northing y (m)")
     ax.ticklabel_format(useOffset=False, style="plain")
+    length = _scale_length(right - left)
+    bar = AnchoredSizeBar(ax.transData, length, f"{length:g} m", "lower right", pad=0.5, sep=4, color="black",
+                          frameon=True, size_vertical=(top - bottom) / 150)  # fmt: skip
+    bar.patch.set(alpha=0.8, facecolor="white")
+    ax.add_artist(bar)
 
 
 # ---------------------------------------------------------------- figures
@@ -131,7 +139,7 @@ def fig_paths(mosaic_rgb: np.ndarray, extent: Sequence[float], paths: Sequence[M
     ax.imshow(img, extent=ext, origin="upper", interpolation="antialiased", zorder=0)
     handles = _draw_paths(ax, paths, lambdas) + _draw_points(ax, points)
     _map_axes(ax, extent)
-    ax.set_title(title)
+    fig.suptitle(title)  # the figure's own title: constrained layout keeps it inside the canvas
     if handles:
         fig.legend(handles=handles, loc="outside lower center", ncols=2, fontsize=9, frameon=False)
     return fig
@@ -159,7 +167,7 @@ def fig_variance(variance: np.ndarray, extent: Sequence[float], paths: Sequence[
     paths = list(paths or [])
     handles = _draw_paths(ax, paths, []) + _draw_points(ax, points or {})
     _map_axes(ax, extent)
-    ax.set_title(title)
+    fig.suptitle(title)  # the figure's own title: constrained layout keeps it inside the canvas
     if handles:
         fig.legend(handles=handles, loc="outside lower center", ncols=2, fontsize=9, frameon=False)
     return fig
@@ -215,10 +223,12 @@ def fig_demand_efficiency(demand: str, paths: Sequence[Mapping], assigned: Mappi
     ax.set_title(f"Demand {demand}: efficiency of candidate paths over {n_samples} MC samples")
     if not paths:
         ax.text(0.5, 0.5, "no candidate paths", transform=ax.transAxes, ha="center")
-    ax.legend(handles=[Line2D([], [], ls="none", marker="o", mfc="white", mec="black", label="mean (blocked = 0)"),
-                       Line2D([], [], color="black", label="unblocked samples: median, range"),
-                       Line2D([], [], lw=8, color="#f28e2b", label="assigned path"),
-                       Line2D([], [], lw=8, color="#7aa6c2", label="not assigned")], loc="upper right", fontsize=8)
+    # below the axes: inside them it covered the "assigned α = …" tags
+    fig.legend(handles=[Line2D([], [], ls="none", marker="o", mfc="white", mec="black", label="mean (blocked = 0)"),
+                        Line2D([], [], color="black", label="unblocked samples: median, range"),
+                        Line2D([], [], lw=8, color="#f28e2b", label="assigned path"),
+                        Line2D([], [], lw=8, color="#7aa6c2", label="not assigned")], loc="outside lower center", ncols=4,
+               fontsize=8, frameon=False)  # fmt: skip
     ax.grid(axis="y", alpha=0.3)
     return fig
 
@@ -227,32 +237,41 @@ def fig_total_efficiency(f_by_alpha: Mapping[float, np.ndarray], cvar_by_alpha: 
                          truth_by_alpha: Mapping[float, float] | None = None) -> Figure:
     """Paper Fig. 10: distribution of the total efficiency f(S, y) of each α's assignment, CVaR_α marked.
 
-    truth_by_alpha, when given, is f of the same assignment priced on ground-truth labels.
+    Every MC sample is a dot (jittered sideways) over the box of quartiles, so a cluster of bad samples (a demand
+    cut off in some passes) is visible as what it is; CVaR_α, the mean of the worst α share of those samples, is
+    a labelled bar right of the box. truth_by_alpha, when given, is f of the same assignment on ground truth.
     """
     alphas = sorted(float(a) for a in f_by_alpha)
     data = [np.asarray(f_by_alpha[a], dtype=float).ravel() for a in alphas]
-    fig = Figure(figsize=(max(6.0, 1.4 * len(alphas) + 3), 5.5), layout="constrained")
+    fig = Figure(figsize=(max(6.0, 1.6 * len(alphas) + 3), 5.8), layout="constrained")
     ax = fig.add_subplot()
     pos = np.arange(len(alphas))
+    rng = np.random.default_rng(0)  # jitter only
     if alphas:
-        ax.boxplot(data, positions=pos, widths=0.5, showmeans=True, patch_artist=True,
+        ax.boxplot(data, positions=pos, widths=0.45, showmeans=True, showfliers=False, patch_artist=True,
                    boxprops=dict(facecolor="#c6dbef"), medianprops=dict(color="black"),
-                   meanprops=dict(marker="o", mfc="white", mec="black"), flierprops=dict(ms=3, alpha=0.5))
-    ax.plot(pos, [cvar_by_alpha[a] for a in alphas], ls="none", marker="D", ms=9, color="#d62728", zorder=4)
-    handles = [Line2D([], [], color="black", label="median, box = quartiles"),
+                   meanprops=dict(marker="o", mfc="white", mec="black", zorder=5))  # fmt: skip
+    for i, f in enumerate(data):
+        ax.scatter(i + rng.uniform(-0.16, 0.16, f.size), f, s=12, color="#555555", alpha=0.55, lw=0, zorder=4)
+        c = float(cvar_by_alpha[alphas[i]])
+        ax.plot([i + 0.25, i + 0.45], [c, c], color="#d62728", lw=3, zorder=5)
+        ax.annotate(f"{c:.3g}", (i + 0.45, c), xytext=(3, 0), textcoords="offset points", va="center", fontsize=8, color="#d62728")
+    n = max((f.size for f in data), default=0)
+    handles = [Line2D([], [], ls="none", marker="o", ms=4, color="#555555", label=f"one MC sample (n = {n})"),
+               Line2D([], [], color="black", label="median, box = quartiles, whiskers 1.5 IQR"),
                Line2D([], [], ls="none", marker="o", mfc="white", mec="black", label="mean"),
-               Line2D([], [], ls="none", marker="D", color="#d62728", label="CVaR_α (mean of the worst α share)")]
+               Line2D([], [], color="#d62728", lw=3, label="CVaR_α (mean of the worst α share of samples)")]  # fmt: skip
     if truth_by_alpha:
         tpos = [i for i, a in enumerate(alphas) if a in truth_by_alpha]
-        ax.plot(tpos, [truth_by_alpha[alphas[i]] for i in tpos], ls="none", marker="X", ms=11, color="#2ca02c",
-                mec="black", zorder=5)
-        handles.append(Line2D([], [], ls="none", marker="X", color="#2ca02c", mec="black",
-                              label="measured on ground truth"))
+        ax.plot([i - 0.35 for i in tpos], [truth_by_alpha[alphas[i]] for i in tpos], ls="none", marker="X", ms=11,
+                color="#2ca02c", mec="black", zorder=5)  # fmt: skip
+        handles.append(Line2D([], [], ls="none", marker="X", color="#2ca02c", mec="black", label="measured on ground truth"))
     ax.set_xticks(pos, [f"α = {a:g}" for a in alphas])
+    ax.set_xlim(-0.7, max(len(alphas), 1) - 0.2)
     ax.set_xlabel("risk level α (small = risk-averse, 1 = risk-neutral mean)")
     ax.set_ylabel("total efficiency f(S, y) = Σ_demands max e  (per cost-weighted km)")
     ax.set_title("Total efficiency of the assignment chosen at each α")
-    ax.legend(handles=handles, fontsize=8, loc="best")
+    fig.legend(handles=handles, fontsize=8, loc="outside lower center", ncols=3, frameon=False)
     ax.grid(axis="y", alpha=0.3)
     return fig
 
@@ -284,19 +303,24 @@ def fig_surprise(rows: Sequence[Mapping]) -> Figure:
         blocked = int(np.isposinf(vals).sum())
         if blocked:
             ax.plot([i], [top_y], marker="^", ms=12, color="#d62728", mec="black", zorder=4)
-            ax.annotate(f"{blocked} blocked", (i, top_y), xytext=(0, 9), textcoords="offset points", ha="center",
-                        fontsize=8, color="#d62728")
+            ax.annotate(f"{blocked} of {vals.size}", (i, top_y), xytext=(10, 0), textcoords="offset points", va="center",
+                        fontsize=8, color="#d62728")  # fmt: skip
     ax.axhline(0, color="grey", lw=1, ls="--")
-    ax.set_ylim(lo - 0.08 * span, top_y + 0.12 * span)
+    # +inf has no height: blocked paths sit in their own labelled band above a separator, not at a made-up value
+    ax.axhline(hi + 0.06 * span, color="#d62728", lw=0.8, ls=":")
+    ax.set_ylim(lo - 0.08 * span, top_y + 0.06 * span)
+    ticks = [t for t in ax.get_yticks() if lo - 0.08 * span <= t <= hi + 0.03 * span]
+    ax.set_yticks([*ticks, top_y], [f"{t:g}" for t in ticks] + ["blocked\n(∞)"])
     ax.set_xticks(range(len(lams)), [f"{v:g}" for v in lams])
     ax.set_xlim(-0.6, max(len(lams), 1) - 0.4)
     ax.set_xlabel("λ (weight of perception variance in the cost)")
     ax.set_ylabel("surprise = truth cost − predicted cost  (m · cost)")
     ax.set_title("Surprise of candidate paths against λ (lower is better)")
-    ax.legend(handles=[Line2D([], [], ls="none", marker="o", color="#1f77b4", mec="black", label="one path"),
+    fig.legend(handles=[Line2D([], [], ls="none", marker="o", color="#1f77b4", mec="black", label="one path"),
                        Line2D([], [], color="black", lw=3, label="median per λ"),
                        Line2D([], [], ls="none", marker="^", color="#d62728", mec="black",
-                              label="blocked in ground truth (count)")], fontsize=8, loc="upper right")
+                              label="blocked in ground truth (count of paths)")], fontsize=8, loc="outside lower center",
+               ncols=3, frameon=False)
     ax.grid(axis="y", alpha=0.3)
     return fig
 

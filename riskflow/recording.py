@@ -84,15 +84,6 @@ _SCENE_Z = 0.5  # lines and markers sit just above the grids (z = 0)
 GRID_SPACING = 1.1  # a Grid topic's eastward shift per slot, in widths of its raster
 
 
-def lambda_rgba(lambdas: list[float]) -> dict[float, tuple[float, float, float, float]]:
-    """One colour per λ (low λ yellow → high λ purple) for the paths the record shows."""
-    from matplotlib import colormaps
-
-    cmap = colormaps["plasma_r"]
-    n = max(len(lambdas) - 1, 1)
-    return {lam: tuple(float(x) for x in cmap(0.1 + 0.8 * i / n)) for i, lam in enumerate(sorted(lambdas))}
-
-
 class Recorder:
     """One MCAP recording: Foxglove messages on named topics, closed atomically.
 

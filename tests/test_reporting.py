@@ -103,7 +103,8 @@ def test_fig_surprise_and_class_xent(tmp_path):
     rows = [dict(lam=lam, surprise=s, vehicle="v1", demand="d1")
             for lam, s in [(10, 40.0), (10, 55.0), (10, np.inf), (50, 12.0), (50, -3.0), (100, 1.0)]]
     fig = rp.fig_surprise(rows)
-    assert "1 blocked" in [t.get_text() for t in fig.axes[0].texts]
+    assert "1 of 3" in [t.get_text() for t in fig.axes[0].texts]
+    assert fig.axes[0].get_yticklabels()[-1].get_text() == "blocked\n(∞)"  # its own labelled band, not a made-up height
     assert_png(rp.save_figure(fig, tmp_path / "surprise.png"))
     with pytest.raises(ValueError, match="finite or \\+inf"):
         rp.fig_surprise(rows + [dict(lam=10, surprise=np.nan, vehicle="v1", demand="d1")])

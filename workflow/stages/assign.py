@@ -7,8 +7,9 @@ from dataclasses import asdict
 import numpy as np
 
 from riskflow.assignment import gamma_auto, sweep
+from riskflow.colours import route_colours
 
-from ..artefacts import AlphaAssignment, Assignments, load_assignment, load_candidates, load_samples, write_assignment
+from ..artefacts import AlphaAssignment, Assignments, load_assignment, load_candidates, load_samples, route_lines, write_assignment
 from ..rundir import write_text
 from ..run import Run, Stage, section
 
@@ -56,8 +57,13 @@ def settings(run: Run) -> tuple:
 
 
 def record(run: Run) -> None:
-    for r in load_assignment(run.dir.path).alphas:
+    assignment = load_assignment(run.dir.path)
+    for r in assignment.alphas:
         run.rec.json("/assign/assignment", asdict(r), "riskflow.Assignment")
+    # the assigned routes, thick, in the palette the figures, GeoJSON and map.html use
+    lines = route_lines(run.grid, load_candidates(run.dir.path))
+    colours = route_colours(assignment.assigned_paths())
+    run.rec.scene("/assign/scene", [{"id": f"assigned-{pid}", "xy": lines[pid], "rgba": rgba, "width": 7} for pid, rgba in colours.items()])
 
 
 STAGE = Stage("assign", run, settings, commands=frozenset({"run", "plan"}), record=record)

@@ -11,7 +11,7 @@ from rasterio.windows import Window
 from riskflow.candidates import search_candidates
 from riskflow.geo import GeoError
 from riskflow.planning import merge_candidates, snap_to_passable
-from riskflow.recording import lambda_rgba
+from riskflow.colours import lambda_colours
 
 from ..artefacts import CandidatePath, Candidates, load_candidates, paths_feature_collection, write_candidates
 from ..run import Run, Stage, cost_map_name, section
@@ -96,7 +96,7 @@ def settings(run: Run) -> tuple:
 def record(run: Run) -> None:
     grid = run.grid
     plan = load_candidates(run.dir.path)
-    colours = lambda_rgba(run.job.planning.lambdas)
+    colours = lambda_colours(run.job.planning.lambdas)
     lines = []
     for c in plan.candidates:
         x, y = grid.xy(c.rows, c.cols)
@@ -109,7 +109,7 @@ def record(run: Run) -> None:
             points.append({"id": name, "xy": (float(x[0]), float(y[0])), "rgba": rgba, "label": name, "size": 3 * grid.pixel_size * 4})
     run.rec.scene("/plan/scene", lines, points)
     if grid.crs is not None and not grid.nominal:  # a nominal grid has no WGS84 position
-        run.rec.geojson("/plan/geojson", paths_feature_collection(grid, plan, run.job.name))
+        run.rec.geojson("/plan/geojson", paths_feature_collection(grid, plan, run.job.name, simplify_m=run.job.report.simplify_m))
         for p in points:
             lon, lat = grid.lonlat([p["xy"][0]], [p["xy"][1]])
             run.rec.location_fix(f"/plan/fix/{p['id']}", float(lat[0]), float(lon[0]))

@@ -6,6 +6,7 @@ and summary can be regenerated without the inputs or the model.
 
 from __future__ import annotations
 
+import copy
 import math
 from pathlib import Path
 
@@ -71,10 +72,12 @@ def map_inputs(run: Run, plan: Candidates, assignment: Assignments):
     rgb = np.moveaxis(decimated(run.dir.file("mosaic_preview.tif"), FIG_PX, band=None)[0], 0, -1)
     left, bottom, right, top = run.grid.bounds()
     assigned = assignment.alphas_by_path()
+    colours = route_colours(assignment.assigned_paths())
     paths = []
     for c in plan.candidates:
         x, y = run.grid.xy(c.rows, c.cols)
-        paths.append({"xy": np.column_stack([x, y]), "lambdas": c.lambdas, "vehicle": c.vehicle, "demand": c.demand, "assigned_alphas": assigned.get(c.id, [])})
+        paths.append({"id": c.id, "xy": np.column_stack([x, y]), "lambdas": c.lambdas, "vehicle": c.vehicle, "demand": c.demand,
+                      "assigned_alphas": assigned.get(c.id, []), "rgba": colours.get(c.id)})  # fmt: skip
     points = {}
     for kind, pts in plan.points.items():
         for name, (r, col) in pts.items():
@@ -132,7 +135,7 @@ def write_report(run: Run) -> list[str]:
     rgb, extent, paths, points = map_inputs(run, plan, assignment)
     nominal = " (NOMINAL grid, not a real location)" if run.grid.nominal else ""
     save(fig_paths(rgb, extent, paths, points, job.planning.lambdas, f"{job.name}: candidate paths by λ{nominal}"),
-         "paths.png", "Candidate paths over the mosaic, coloured by λ; assigned paths thick")
+         "paths.png", "Candidate paths over the mosaic, thin in their λ's colour; assigned routes thick, each in its own colour")
     var, _ = decimated(run.dir.file("variance.tif"), FIG_PX)
     save(fig_variance(var, extent, paths, points), "variance.png", "Perception uncertainty (variance) with the paths (paper Fig. 3)")
 
@@ -217,7 +220,10 @@ def report_run_dir(path: Path) -> list[Path]:
     rd = RunDir(path)
     if "job" not in rd.manifest or "assign" not in rd.manifest["stages"]:
         raise ValueError(f"{path}: not a finished riskflow run folder (manifest.json has no completed assign stage)")
-    job = Job.model_validate(rd.manifest["job"], context={"base": path})
+    resolved = copy.deepcopy(rd.manifest["job"])
+    for c in resolved.get("classes") or []:  # JSON has no inf: the manifest holds an impassable class's cost as null
+        c["cost"] = math.inf if c["cost"] is None else c["cost"]
+    job = Job.model_validate(resolved, context={"base": path})
     run = Run(job, Path(rd.manifest["job_file"]), rd, None, Progress(rd.file("run.log"), quiet=True), NullRecorder())
     run.checked = check_job(scene_job(job, rd), run.job_path, "plan", check_model=False)
     return [rd.file(o) for o in write_report(run)]
