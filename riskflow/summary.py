@@ -37,6 +37,23 @@ def _cell(text: Any) -> str:
     return str(text).replace("|", "\\|").replace("\n", " ")
 
 
+def _unrouted(summary: Mapping) -> list[str]:
+    """The vehicle–demand pairs with no usable route at some λ, each with its cause (empty when there are none)."""
+    rows = []
+    for u in summary.get("unreachable") or []:
+        rows.append((u["vehicle"], u["demand"], format_lambdas([u["lambda"]]),
+                     "no path of finite cost: impassable cells (cost ∞ or no data) cut the demand off from the vehicle"))  # fmt: skip
+    for p in summary.get("paths") or []:
+        if float(p["p_blocked"]) >= 1.0:
+            rows.append((p["vehicle"], p["demand"], format_lambdas(p["lambdas"]),
+                         "the planned path is blocked in every MC sample (an impassable class along it in each pass)"))  # fmt: skip
+    if not rows:
+        return []
+    out = ["## Vehicle–demand pairs without a usable route", "", "| vehicle | demand | λ | cause |", "|---|---|---|---|"]
+    out += [f"| {_cell(v)} | {_cell(d)} | {lam} | {cause} |" for v, d, lam, cause in sorted(rows)]
+    return out + [""]
+
+
 def summary_markdown(summary: Mapping) -> str:
     """The responder's one-page summary of a run, as Markdown.
 
@@ -53,6 +70,8 @@ def summary_markdown(summary: Mapping) -> str:
                   assignment: [{vehicle: str, demand: str, path: str, lambdas: list[float],
                                 p_blocked: float}]}]  P(blocked) over the MC samples, 0–1
         demands: list[str] (optional)               to list demands no vehicle serves
+        unreachable: [{vehicle, demand, lambda}] (optional)   pairs the planner found no path for
+        paths: [{vehicle, demand, lambdas, p_blocked}] (optional)   a path with p_blocked 1 is listed as unusable
         truth: None | {miou: float, calibration_error: float,   (ECE, 0–1)
                        surprise: [{lam: float, median: float, paths: int, blocked: int}]}
         figures: [{file: str, caption: str}]        file relative to the run folder
@@ -62,8 +81,10 @@ def summary_markdown(summary: Mapping) -> str:
     grid = summary["grid"]
     out = [f"# riskflow run: {summary['name']}", ""]
     if grid.get("nominal"):
-        out += ["> **NOMINAL GRID — not a real location.** The mosaic has no trustworthy georeference: "
-                "coordinates, distances and the GeoJSON positions are placeholders. Do not navigate by them.", ""]
+        out += ["> **NOMINAL GRID — not a real location.** The mosaic has no trustworthy georeference: coordinates "
+                "and distances are placeholders on a nominal pixel size. Routes are written in local metres "
+                "(`paths_nominal_grid.json`, `routes.gpkg` in a local CRS, `map.html` without a basemap), never as "
+                "longitude/latitude. Do not navigate by them.", ""]
     out.append(f"- Grid: {grid['width']} × {grid['height']} px, {_num(grid['pixel_size_m'])} m/px, "
                f"CRS {grid.get('crs') or 'none'}" + (" (nominal)" if grid.get("nominal") else ""))
     if summary.get("mosaic"):
@@ -90,6 +111,7 @@ def summary_markdown(summary: Mapping) -> str:
         if unserved:
             out += ["", f"**Not served at this α:** {', '.join(unserved)}"]
         out.append("")
+    out += _unrouted(summary)
     truth = summary.get("truth")
     if truth:
         out += ["## Against ground truth", "",

@@ -222,3 +222,16 @@ def test_summary_markdown_without_truth_or_nominal_grid():
     md = summary.summary_markdown(s)
     assert "NOMINAL" not in md and "ground truth" not in md.lower()
     assert "CVaR 2.9, mean f 2.9" in md
+
+
+def test_summary_markdown_lists_pairs_without_a_route_with_the_cause():
+    s = copy.deepcopy(SUMMARY)
+    s["unreachable"] = [{"vehicle": "v3", "demand": "d2", "lambda": 50.0}]
+    s["paths"] = [{"vehicle": "v1", "demand": "d1", "lambdas": [10.0], "p_blocked": 1.0},
+                  {"vehicle": "v2", "demand": "d1", "lambdas": [10.0], "p_blocked": 0.2}]
+    md = summary.summary_markdown(s)
+    assert "## Vehicle–demand pairs without a usable route" in md
+    assert "| v3 | d2 | 50 | no path of finite cost: impassable cells" in md
+    assert "| v1 | d1 | 10 | the planned path is blocked in every MC sample" in md and "| v2 | d1 |" not in md.split("usable route")[1]
+    assert "GeoJSON positions" not in md and "local metres" in md  # the nominal banner names what a nominal run writes
+    assert "without a usable route" not in summary.summary_markdown(SUMMARY)

@@ -14,6 +14,7 @@ import sys
 import warnings
 from pathlib import Path
 
+from riskflow import __version__
 from riskflow.atomic import WRITING
 from riskflow.geo import GeoError
 
@@ -35,6 +36,10 @@ def _synth(args) -> int:
     return 0
 
 
+def _count(n: int, noun: str) -> str:
+    return f"{n} {noun}" + ("" if n == 1 else "s")
+
+
 def _validate(args) -> int:
     from .checks import check_job
 
@@ -47,7 +52,7 @@ def _validate(args) -> int:
         if checked.scale is not None:
             parts.append("pixel values {:g}–{:g} scaled to 0–255".format(*checked.scale))
     if checked.vehicles is not None:
-        parts.append(f"{len(checked.vehicles)} vehicles, {len(checked.demands)} demands inside the raster")
+        parts.append(f"{_count(len(checked.vehicles), 'vehicle')}, {_count(len(checked.demands), 'demand')} inside the raster")
     print("; ".join(parts))
     return 0
 
@@ -131,6 +136,7 @@ def _report(args) -> int:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="riskflow", description=__doc__.splitlines()[0])
     parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    parser.add_argument("--version", action="version", version=f"riskflow {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     p = sub.add_parser("synth", help="write a synthetic georeferenced scene (image.tif, labels.tif)")

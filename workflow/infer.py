@@ -13,6 +13,7 @@ from __future__ import annotations
 import os
 import shutil
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -194,12 +195,14 @@ def assemble(
     with_nll: bool,
     thumb_factor: int,
     extra_tags: dict[str, str] | None = None,
+    on_step: Callable[[], None] = lambda: None,
 ) -> list[str]:
     """Stitch per-tile results into tiled GeoTIFFs, then finish each as a COG with overviews.
 
     The tiles' thumbnails become mosaic_preview.tif, the model's RGB input decimated by
     thumb_factor, which the record and the figures show instead of re-reading the mosaic.
-    Returns the raster file names written into `out_dir` (each appears atomically).
+    Returns the raster file names written into `out_dir` (each appears atomically). on_step is called after
+    each tile is written and after each COG is finished: len(tiles) + 1 + number of rasters steps in all.
     """
     with rasterio.open(mosaic) as ds:
         width, height = ds.width, ds.height
@@ -225,6 +228,7 @@ def assemble(
                         dsts[n].write(a if a.ndim == 3 else a[None], window=tile.core)
                     _, (dr, dc) = thumbnail_slices(tile.core, height, width, f)
                     thumb[:, dr, dc] = z["thumb"]
+                on_step()
             for n, d in dsts.items():
                 d.update_tags(**tags, riskflow_raster=n)
                 if n == "label":
@@ -243,11 +247,13 @@ def assemble(
             d.update_tags(**tags, riskflow_raster="mosaic_preview", riskflow_decimation=str(f))
         with atomic_path(out_dir / "mosaic_preview.tif") as tmp:  # a COG like every raster of the run folder
             rasterio.shutil.copy(work / "mosaic_preview.tif", tmp, **cog_options("average"))
+        on_step()
         written = ["mosaic_preview.tif"]
         for n in names:
             final = out_dir / f"{n}.tif"
             with atomic_path(final) as tmp:
                 rasterio.shutil.copy(work / f"{n}.tif", tmp, **cog_options(RASTERS[n][2]), **ALL_CORES)
             written.append(final.name)
+            on_step()
     shutil.rmtree(work, ignore_errors=True)
     return written

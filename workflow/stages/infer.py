@@ -106,7 +106,8 @@ def run(run: Run) -> tuple[list[str], dict]:
     if job.record.mcap:
         write_tile_record(run, results)
     release_free_heap()  # the worker threads' arenas, before assembly allocates in the main thread
-    run.progress.say(f"infer: stitching {len(tiles)} tiles into COGs")
+    rasters = [n for n in infer_mod.RASTERS if n != "nll" or run.labels is not None]
+    run.progress.start("stitch", len(tiles) + 1 + len(rasters), unit="step", note=f"{len(tiles)} tiles, then {1 + len(rasters)} COGs")
     names = infer_mod.assemble(
         tiles,
         tile_dir,
@@ -119,7 +120,9 @@ def run(run: Run) -> tuple[list[str], dict]:
         with_nll=run.labels is not None,
         thumb_factor=spec.thumb_factor,
         extra_tags=grid_tags(grid),
+        on_step=run.progress.advance,
     )
+    run.progress.finish()
     names += [p.name for p in write_label_styles(run.dir.file("label.tif"), job.class_specs)]
     return names, {
         "tiles": len(tiles),
@@ -153,9 +156,12 @@ def record(run: Run) -> None:
     rec.image("/input/mosaic", np.moveaxis(rgb, 0, -1), max_px=max_px)
     labels, t = decimated(run.dir.file("label.tif"), max_px)
     rec.label_grid("/maps/label", labels, palette(job.class_specs), t, max_px=max_px)
+    run.progress.start("record maps", 3, unit="raster")
     for name in ("variance", "entropy", "mutual_info"):
         a, t = decimated(run.dir.file(f"{name}.tif"), max_px)
         rec.float_grid(f"/maps/{name}", a, t, max_px=max_px, field=name)
+        run.progress.advance()
+    run.progress.finish()
 
 
 def replay(run: Run) -> None:
@@ -167,9 +173,13 @@ def replay(run: Run) -> None:
         return
     pal = palette(run.job.class_specs)
     with np.load(path) as z:
-        for r in json.loads(str(z["results"])):
+        results = json.loads(str(z["results"]))
+        run.progress.start("record infer", len(results), unit="tile")
+        for r in results:
             key = f"preview_{r['key']}"
             publish_tile(run, pal, r, z[key] if key in z.files else None)
+            run.progress.advance()
+    run.progress.finish()
 
 
 STAGE = Stage("infer", run, settings, commands=frozenset({"run", "infer"}), record=record, replay=replay, scratch=TILES)
