@@ -10,15 +10,19 @@ import copy
 import math
 from pathlib import Path
 
+import cv2
 import numpy as np
 import shapely
+from matplotlib import colormaps
 
+from riskflow.classes import palette
 from riskflow.colours import hex_colour, lambda_colours, route_colours
 from riskflow.figures import fig_class_xent, fig_demand_efficiency, fig_paths, fig_surprise, fig_total_efficiency, fig_variance, save_figure
 from riskflow.geopackage import write_layers
 from riskflow.risk import cvar
 from riskflow.route_table import route_row
 from riskflow.summary import summary_markdown
+from riskflow.web_map import data_uri, map_html, route_groups
 
 from ..artefacts import (
     Assignments,
@@ -41,6 +45,8 @@ from ..run import NullRecorder, Run, Stage, scene_job, section
 from ..rundir import RunDir, write_json, write_text
 
 FIG_PX = 1600
+MAP_PX = 1024  # longer side of map.html's image layers
+MAP_HTML = "map.html"
 ROUTES_GPKG = "routes.gpkg"
 
 
@@ -115,6 +121,51 @@ def write_routes_gpkg(run: Run, plan: Candidates, rows: dict[str, dict]) -> str:
     return ROUTES_GPKG
 
 
+def png(rgba: np.ndarray) -> str:
+    """An (h, w, 3|4) uint8 RGB(A) array as a PNG data URI."""
+    ok, buf = cv2.imencode(".png", cv2.cvtColor(rgba, cv2.COLOR_RGBA2BGRA if rgba.shape[2] == 4 else cv2.COLOR_RGB2BGR))
+    return data_uri(buf.tobytes(), "image/png")
+
+
+def write_map(run: Run, plan: Candidates, rows: dict[str, dict]) -> str:
+    """map.html: mosaic, labels and variance as image layers, routes per λ and per α, popups (riskflow.web_map)."""
+    job, grid = run.job, run.grid
+    rgb = np.moveaxis(decimated(run.dir.file("mosaic_preview.tif"), MAP_PX, band=None)[0], 0, -1)
+    labels = decimated(run.dir.file("label.tif"), MAP_PX)[0]
+    var = decimated(run.dir.file("variance.tif"), MAP_PX // 2)[0]  # noisy: a PNG of it is large
+    finite = var[np.isfinite(var)]
+    scaled = np.nan_to_num(var / (np.percentile(finite, 99.5) if finite.size and finite.max() > 0 else 1.0), nan=0.0)
+    heat = (colormaps["magma"](np.clip(scaled, 0, 1)) * 255).astype(np.uint8)
+    heat[..., 3] = np.where(np.isfinite(var), 200, 0)
+    left, bottom, right, top = grid.bounds()
+    if grid.nominal:
+        where = lambda xy: np.round(xy[:, ::-1], 3).tolist()  # noqa: E731  [y, x] local metres
+        bounds = [[bottom, left], [top, right]]
+        note = "NOMINAL grid: local metres on a nominal pixel size, NOT a real location; no basemap."
+    else:
+        def where(xy: np.ndarray) -> list:
+            lon, lat = grid.lonlat(xy[:, 0], xy[:, 1])
+            return np.round(np.column_stack([lat, lon]), 7).tolist()
+
+        corners = np.array(where(np.array([[left, bottom], [left, top], [right, bottom], [right, top]])))
+        bounds = [corners.min(axis=0).tolist(), corners.max(axis=0).tolist()]
+        note = f"{job.name}: routes over the mosaic ({grid.crs.to_string()}); click a route for its numbers. Works offline."
+    by_lambda = lambda_colours(job.planning.lambdas)
+    routes = [{"latlngs": where(xy), "properties": rows[pid], "lambda_colour": hex_colour(by_lambda[rows[pid]["lambda"]])}
+              for pid, xy in route_lines(grid, plan, job.report.simplify_m).items()]  # fmt: skip
+    spec = {
+        "nominal": grid.nominal,
+        "bounds": bounds,
+        "images": [{"name": "mosaic", "url": data_uri(cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))[1].tobytes(), "image/jpeg"), "opacity": 1},
+                   {"name": "predicted labels", "url": png(palette(job.class_specs)[labels]), "opacity": 0.6},
+                   {"name": "perception variance", "url": png(heat), "opacity": 0.8}],  # fmt: skip
+        "groups": route_groups(routes, job.assignment.alphas, job.planning.lambdas),
+        "points": [{"latlng": where(np.array([xy]))[0], "properties": row} for row, xy in route_points(grid, plan)],
+    }
+    write_text(run.dir.file(MAP_HTML), map_html(f"riskflow: {job.name}", spec, note))
+    return MAP_HTML
+
+
 def write_report(run: Run) -> list[str]:
     job = run.job
     plan, s, assignment = load_candidates(run.dir.path), load_samples(run.dir.path), load_assignment(run.dir.path)
@@ -123,7 +174,7 @@ def write_report(run: Run) -> list[str]:
     rows = route_rows(run, stats, assignment, evaluation)
     routes = "paths_nominal_grid.json" if run.grid.nominal else "paths.geojson"
     write_json(run.dir.file(routes), paths_feature_collection(run.grid, plan, job.name, rows, job.report.simplify_m))
-    outs = [routes, write_routes_gpkg(run, plan, rows)]
+    outs = [routes, write_routes_gpkg(run, plan, rows), write_map(run, plan, rows)]
     figures = []
     fig_dir = "figures"
 
