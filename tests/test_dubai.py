@@ -135,6 +135,12 @@ def test_dubai_run_says_the_grid_is_nominal(run):
     paths = json.loads((run / "paths_nominal_grid.json").read_text())
     assert "NOT WGS84" in paths["riskflow"]["grid"]
     assert len(paths["features"]) >= 6  # every (vehicle, demand) pair has a route
+    import pyogrio
+
+    meta = pyogrio.read_info(run / "routes.gpkg", layer="routes")["layer_metadata"]
+    assert "NOMINAL" in meta["riskflow_grid"] and "not a real location" in pyogrio.read_info(run / "routes.gpkg", layer="routes")["crs"]
+    page = (run / "map.html").read_text()
+    assert '"nominal": true' in page and "NOMINAL grid: local metres" in page
 
 
 def test_dubai_run_scores_against_the_colour_mask(run):
