@@ -6,13 +6,17 @@ points, is not enough), and every column is typed: text, integer, real or boolea
 
 from __future__ import annotations
 
+import errno
 import os
+import resource
+import shutil
 import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pyogrio.errors
 import pyogrio.raw
 import shapely
 
@@ -40,10 +44,31 @@ def write_layers(path: str | os.PathLike, layers: Mapping[str, tuple[str, Sequen
     with atomic_path(path) as tmp, warnings.catch_warnings():
         warnings.filterwarnings("ignore", ".*(extension should be|non conformant file extension)")  # the temporary name's
         tmp.unlink()  # GDAL creates the GeoPackage itself
-        for i, (name, (geom_type, geoms, rows)) in enumerate(layers.items()):
-            keys = list(rows[0]) if rows else []
-            pyogrio.raw.write(
-                tmp, np.asarray(shapely.to_wkb(list(geoms)), dtype=object), [_column([r[k] for r in rows]) for k in keys], keys,
-                layer=name, driver="GPKG", geometry_type=geom_type, crs=crs_wkt, append=i > 0, layer_metadata=dict(metadata),
-            )  # fmt: skip
+        try:
+            for i, (name, (geom_type, geoms, rows)) in enumerate(layers.items()):
+                keys = list(rows[0]) if rows else []
+                pyogrio.raw.write(
+                    tmp, np.asarray(shapely.to_wkb(list(geoms)), dtype=object), [_column([r[k] for r in rows]) for k in keys], keys,
+                    layer=name, driver="GPKG", geometry_type=geom_type, crs=crs_wkt, append=i > 0, layer_metadata=dict(metadata),
+                )  # fmt: skip
+        except (pyogrio.errors.DataSourceError, pyogrio.errors.DataLayerError) as e:
+            cause = _out_of_room(tmp)
+            if cause is None:
+                raise
+            raise OSError(cause, os.strerror(cause), str(path)) from e
+        finally:
+            for side in ("-journal", "-wal", "-shm"):  # SQLite's own files beside a GeoPackage it failed to finish
+                tmp.with_name(tmp.name + side).unlink(missing_ok=True)
     return path
+
+
+def _out_of_room(tmp: Path) -> int | None:
+    """EFBIG or ENOSPC when a failed GDAL write ran into the process's file-size limit or a full disk (GDAL's own
+    message only says that an SQLite statement failed), else None."""
+    soft, _ = resource.getrlimit(resource.RLIMIT_FSIZE)
+    size = tmp.stat().st_size if tmp.exists() else 0
+    if soft != resource.RLIM_INFINITY and size + 65536 >= soft:
+        return errno.EFBIG
+    if shutil.disk_usage(tmp.parent).free < 1 << 20:
+        return errno.ENOSPC
+    return None

@@ -18,6 +18,7 @@ from matplotlib import colormaps
 from riskflow.classes import palette
 from riskflow.colours import hex_colour, lambda_colours, route_colours
 from riskflow.figures import fig_class_xent, fig_demand_efficiency, fig_paths, fig_surprise, fig_total_efficiency, fig_variance, save_figure
+from riskflow.geo import Grid
 from riskflow.geopackage import write_layers
 from riskflow.risk import cvar
 from riskflow.route_table import route_row
@@ -84,11 +85,7 @@ def map_inputs(run: Run, plan: Candidates, assignment: Assignments):
         x, y = run.grid.xy(c.rows, c.cols)
         paths.append({"id": c.id, "xy": np.column_stack([x, y]), "lambdas": c.lambdas, "vehicle": c.vehicle, "demand": c.demand,
                       "assigned_alphas": assigned.get(c.id, []), "rgba": colours.get(c.id)})  # fmt: skip
-    points = {}
-    for kind, pts in plan.points.items():
-        for name, (r, col) in pts.items():
-            x, y = run.grid.xy([r], [col])
-            points[name] = {"xy": (float(x[0]), float(y[0])), "kind": kind[:-1]}
+    points = {row["name"]: {"xy": xy, "kind": row["kind"]} for row, xy in route_points(run.grid, plan)}
     return rgb, (left, right, bottom, top), paths, points
 
 
@@ -127,6 +124,14 @@ def png(rgba: np.ndarray) -> str:
     return data_uri(buf.tobytes(), "image/png")
 
 
+def leaflet_positions(grid: Grid, xy: np.ndarray) -> list:
+    """Map (x, y) as Leaflet takes them: [lat, lon] on a real grid, [y, x] local metres on a nominal one."""
+    if grid.nominal:
+        return np.round(xy[:, ::-1], 3).tolist()
+    lon, lat = grid.lonlat(xy[:, 0], xy[:, 1])
+    return np.round(np.column_stack([lat, lon]), 7).tolist()
+
+
 def write_map(run: Run, plan: Candidates, rows: dict[str, dict]) -> str:
     """map.html: mosaic, labels and variance as image layers, routes per λ and per α, popups (riskflow.web_map)."""
     job, grid = run.job, run.grid
@@ -138,20 +143,14 @@ def write_map(run: Run, plan: Candidates, rows: dict[str, dict]) -> str:
     heat = (colormaps["magma"](np.clip(scaled, 0, 1)) * 255).astype(np.uint8)
     heat[..., 3] = np.where(np.isfinite(var), 200, 0)
     left, bottom, right, top = grid.bounds()
+    corners = leaflet_positions(grid, np.array([[left, bottom], [left, top], [right, bottom], [right, top]]))
+    bounds = [np.min(corners, axis=0).tolist(), np.max(corners, axis=0).tolist()]
     if grid.nominal:
-        where = lambda xy: np.round(xy[:, ::-1], 3).tolist()  # noqa: E731  [y, x] local metres
-        bounds = [[bottom, left], [top, right]]
         note = "NOMINAL grid: local metres on a nominal pixel size, NOT a real location; no basemap."
     else:
-        def where(xy: np.ndarray) -> list:
-            lon, lat = grid.lonlat(xy[:, 0], xy[:, 1])
-            return np.round(np.column_stack([lat, lon]), 7).tolist()
-
-        corners = np.array(where(np.array([[left, bottom], [left, top], [right, bottom], [right, top]])))
-        bounds = [corners.min(axis=0).tolist(), corners.max(axis=0).tolist()]
         note = f"{job.name}: routes over the mosaic ({grid.crs.to_string()}); click a route for its numbers. Works offline."
     by_lambda = lambda_colours(job.planning.lambdas)
-    routes = [{"latlngs": where(xy), "properties": rows[pid], "lambda_colour": hex_colour(by_lambda[rows[pid]["lambda"]])}
+    routes = [{"latlngs": leaflet_positions(grid, xy), "properties": rows[pid], "lambda_colour": hex_colour(by_lambda[rows[pid]["lambda"]])}
               for pid, xy in route_lines(grid, plan, job.report.simplify_m).items()]  # fmt: skip
     spec = {
         "nominal": grid.nominal,
@@ -160,7 +159,7 @@ def write_map(run: Run, plan: Candidates, rows: dict[str, dict]) -> str:
                    {"name": "predicted labels", "url": png(palette(job.class_specs)[labels]), "opacity": 0.6},
                    {"name": "perception variance", "url": png(heat), "opacity": 0.8}],  # fmt: skip
         "groups": route_groups(routes, job.assignment.alphas, job.planning.lambdas),
-        "points": [{"latlng": where(np.array([xy]))[0], "properties": row} for row, xy in route_points(grid, plan)],
+        "points": [{"latlng": leaflet_positions(grid, np.array([xy]))[0], "properties": row} for row, xy in route_points(grid, plan)],
     }
     write_text(run.dir.file(MAP_HTML), map_html(f"riskflow: {job.name}", spec, note))
     return MAP_HTML
