@@ -3,9 +3,13 @@
 from __future__ import annotations
 
 import copy
+import json
+import shutil
+import subprocess
 from pathlib import Path
 
 import numpy as np
+import pytest
 import rasterio
 import torch
 import yaml
@@ -81,3 +85,26 @@ def assert_same_raster(a: Path, b: Path) -> None:
         np.testing.assert_allclose(x, y, rtol=1e-6, atol=1e-12, equal_nan=True, err_msg=str(a.name))
     else:
         assert np.array_equal(x, y), a.name
+
+
+SCREENSHOTS = Path(__file__).resolve().parents[1] / "outputs" / "test-screenshots"  # kept for people to look at
+
+
+def open_in_chromium(page: Path, screenshot: Path) -> dict:
+    """Open an HTML page in headless Chromium (skip the test where there is none): assert it printed no console
+    message and caught no error, save a screenshot (its path printed), and return the page's `window.riskflow`."""
+    browser = shutil.which("chromium") or shutil.which("chromium-browser")
+    if browser is None:
+        pytest.skip("no chromium on PATH (.ci/run installs Debian's chromium with apt-get where it can)")
+    flags = [browser, "--headless=new", "--no-sandbox", "--disable-gpu", "--hide-scrollbars", "--window-size=1200,900",
+             "--virtual-time-budget=5000", "--enable-logging=stderr", "--v=0"]  # fmt: skip
+    run = subprocess.run([*flags, "--dump-dom", page.resolve().as_uri()], capture_output=True, text=True, timeout=120)
+    console = [ln for ln in run.stderr.splitlines() if ":CONSOLE" in ln]
+    assert not console, console
+    status = json.loads(run.stdout.split('<pre id="riskflow-status">', 1)[1].split("</pre>", 1)[0])
+    assert status["errors"] == [], status
+    screenshot.parent.mkdir(parents=True, exist_ok=True)
+    subprocess.run([*flags, f"--screenshot={screenshot}", page.resolve().as_uri()], capture_output=True, timeout=120, check=True)
+    assert screenshot.stat().st_size > 10_000
+    print(f"\n{page.name} screenshot: {screenshot}")
+    return status

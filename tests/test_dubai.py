@@ -12,6 +12,8 @@ import pytest
 import rasterio
 import yaml
 
+from helpers import SCREENSHOTS, open_in_chromium
+
 from riskflow.classes import parse_color
 from riskflow.datasets import decode_color_mask
 from workflow.cli import main
@@ -141,6 +143,8 @@ def test_dubai_run_says_the_grid_is_nominal(run):
     assert "NOMINAL" in meta["riskflow_grid"] and "not a real location" in pyogrio.read_info(run / "routes.gpkg", layer="routes")["crs"]
     page = (run / "map.html").read_text()
     assert '"nominal": true' in page and "NOMINAL grid: local metres" in page
+    status = open_in_chromium(run / "map.html", SCREENSHOTS / "map_nominal.png")  # Leaflet's CRS.Simple, in metres
+    assert "assigned at α = 0.01" in status["layers"] and not any("OpenStreetMap" in n for n in status["layers"])
 
 
 def test_dubai_run_scores_against_the_colour_mask(run):

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import rasterio
-from helpers import assert_same_raster, make_model, make_scene, write_job
+from helpers import SCREENSHOTS, assert_same_raster, make_model, make_scene, open_in_chromium, write_job
 
 from riskflow.geojson import check_geojson
 from workflow.cli import main
@@ -364,30 +364,13 @@ def test_foxglove_layout_matches_the_layout_format_and_the_record(case):
     assert first[topic][field] and "vehicle" in first[topic][field][0]
 
 
-SCREENSHOTS = Path(__file__).resolve().parents[1] / "outputs" / "test-screenshots"
-
-
 def test_map_html_renders_offline_in_headless_chromium(case):
     """map.html in a real browser (Debian's chromium, headless, no network needed): no console message at all,
     no error caught by the page, the route layers per λ and per α present; a screenshot is kept for people."""
-    browser = shutil.which("chromium") or shutil.which("chromium-browser")
-    if browser is None:
-        pytest.skip("no chromium on PATH (.ci/run installs Debian's chromium with apt-get where it can)")
     root, _ = case
-    page = (root / "out/map.html").resolve()
+    page = root / "out/map.html"
     text = page.read_text()
     assert "<script src=" not in text and "<link rel=\"stylesheet\"" not in text  # everything inlined
-    flags = [browser, "--headless=new", "--no-sandbox", "--disable-gpu", "--hide-scrollbars", "--window-size=1200,900",
-             "--virtual-time-budget=5000", "--enable-logging=stderr", "--v=0"]  # fmt: skip
-    run = subprocess.run([*flags, "--dump-dom", page.as_uri()], capture_output=True, text=True, timeout=120)
-    console = [ln for ln in run.stderr.splitlines() if ":CONSOLE" in ln]
-    assert not console, console
-    status = json.loads(run.stdout.split('<pre id="riskflow-status">', 1)[1].split("</pre>", 1)[0])
-    assert status["errors"] == []
+    status = open_in_chromium(page, SCREENSHOTS / "map.png")
     assert {"mosaic", "predicted labels", "perception variance", "candidates, λ = 0", "candidates, λ = 50",
             "assigned at α = 0.1", "assigned at α = 1", "vehicles and demands"} <= set(status["layers"])  # fmt: skip
-    SCREENSHOTS.mkdir(parents=True, exist_ok=True)
-    shot = SCREENSHOTS / "map.png"
-    subprocess.run([*flags, f"--screenshot={shot}", page.as_uri()], capture_output=True, timeout=120, check=True)
-    assert shot.stat().st_size > 10_000
-    print(f"\nmap.html screenshot: {shot}")
