@@ -22,6 +22,10 @@ Map frame: Grids and SceneUpdates are in one frame (``frame_id``, default
 FrameTransform is published: with a single frame and no transforms, the 3D panel
 uses that frame as its display frame, and a world→map transform would bring the
 large CRS offsets back. The origin is recorded as metadata "riskflow.map_frame".
+
+Grids side by side: the first Grid topic (the label map, under the routes) sits where the raster is;
+each further Grid topic is shifted east by GRID_SPACING raster widths, so all of them show at once in a
+3D panel instead of overlapping (metadata "riskflow.grid_offsets" lists each topic's shift in metres).
 """
 
 from __future__ import annotations
@@ -53,12 +57,14 @@ if TYPE_CHECKING:
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 STAGES_TOPIC = "/stages"
 LOG_TOPIC = "/log"
+SKIPPED = "skipped (up to date)"  # the status of a stage event for a stage a rerun did not need to run
 _STAGE_SCHEMA: dict[str, Any] = {
     "title": "riskflow.StageEvent",
     "type": "object",
     "properties": {
         "stage": {"type": "string"},
         "event": {"type": "string", "enum": ["start", "end"]},
+        "status": {"type": "string", "enum": ["ran", SKIPPED]},
         "seconds": {"type": "number"},
     },
     "required": ["stage", "event"],
@@ -75,15 +81,7 @@ _LEVELS = {
 }
 _IDENTITY = fm.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
 _SCENE_Z = 0.5  # lines and markers sit just above the grids (z = 0)
-
-
-def lambda_rgba(lambdas: list[float]) -> dict[float, tuple[float, float, float, float]]:
-    """One colour per λ (low λ yellow → high λ purple) for the paths the record shows."""
-    from matplotlib import colormaps
-
-    cmap = colormaps["plasma_r"]
-    n = max(len(lambdas) - 1, 1)
-    return {lam: tuple(float(x) for x in cmap(0.1 + 0.8 * i / n)) for i, lam in enumerate(sorted(lambdas))}
+GRID_SPACING = 1.1  # a Grid topic's eastward shift per slot, in widths of its raster
 
 
 class Recorder:
@@ -107,6 +105,7 @@ class Recorder:
         self._lock = threading.RLock()
         self._last_ns = 0
         self._channels: dict[str, tuple[str, Any]] = {}
+        self._grid_offsets: dict[str, float] = {}
         self._previous_sigterm: Any = None
         self._sigterm_installed = False
         self._context = foxglove.Context()
@@ -142,6 +141,8 @@ class Recorder:
         with self._lock:
             if self._writer is None:
                 return
+            if self._grid_offsets:
+                self.metadata("riskflow.grid_offsets", {k: f"{v:.3f}" for k, v in self._grid_offsets.items()})
             writer, self._writer = self._writer, None
             writer.close()
             os.replace(self.partial_path, self.path)
@@ -185,16 +186,19 @@ class Recorder:
             msg = fm.Log(timestamp=_stamp(t), level=lvl, message=message, name=stage)
             self._typed(LOG_TOPIC, fch.LogChannel).log(msg, log_time=t)
 
-    def stage_start(self, stage: str) -> None:
-        """Mark the start of a stage: a Log and a /stages event."""
-        self.log(stage, "info", f"{stage}: start")
-        self.json(STAGES_TOPIC, {"stage": stage, "event": "start"}, "riskflow.StageEvent", schema=_STAGE_SCHEMA)
+    def stage_start(self, stage: str, status: str = "ran") -> None:
+        """Mark the start of a stage: a Log and a /stages event (status "skipped (up to date)" for a skipped one)."""
+        self.log(stage, "info", f"{stage}: start" if status == "ran" else f"{stage}: {status}")
+        self.json(STAGES_TOPIC, {"stage": stage, "event": "start", "status": status}, "riskflow.StageEvent", schema=_STAGE_SCHEMA)
 
-    def stage_end(self, stage: str, seconds: float, **info: Any) -> None:
-        """Mark the end of a stage (a Log and a /stages event with ``seconds`` and ``info``), then flush."""
+    def stage_end(self, stage: str, seconds: float, status: str = "ran", **info: Any) -> None:
+        """Mark the end of a stage (a Log and a /stages event with ``seconds`` and ``info``), then flush.
+
+        A skipped stage ends with status "skipped (up to date)" and the seconds it took when it ran."""
         extra = "".join(f", {k}={v}" for k, v in info.items())
-        self.log(stage, "info", f"{stage}: done in {seconds:.3f} s{extra}")
-        event: dict[str, Any] = {"stage": stage, "event": "end", "seconds": float(seconds)}
+        done = f"done in {seconds:.3f} s" if status == "ran" else f"{status}; it ran in {seconds:.3f} s"
+        self.log(stage, "info", f"{stage}: {done}{extra}")
+        event: dict[str, Any] = {"stage": stage, "event": "end", "status": status, "seconds": float(seconds)}
         event.update((k, v) for k, v in info.items() if k not in event)
         self.json(STAGES_TOPIC, event, "riskflow.StageEvent", schema=_STAGE_SCHEMA)
         self.flush()
@@ -272,11 +276,14 @@ class Recorder:
         x0, y0 = self._origin_for(transform.c, transform.f)
         bottom = transform.f + transform.e * f * h
         with self._lock:
+            if topic not in self._grid_offsets:
+                self._grid_offsets[topic] = len(self._grid_offsets) * GRID_SPACING * transform.a * f * w
+            dx = self._grid_offsets[topic]
             t = self._now()
             msg = fm.Grid(
                 timestamp=_stamp(t),
                 frame_id=self.frame_id,
-                pose=fm.Pose(position=fm.Vector3(x=transform.c - x0, y=bottom - y0, z=0.0), orientation=_IDENTITY),
+                pose=fm.Pose(position=fm.Vector3(x=transform.c - x0 + dx, y=bottom - y0, z=0.0), orientation=_IDENTITY),
                 column_count=w,
                 cell_size=fm.Vector2(x=transform.a * f, y=-transform.e * f),
                 row_stride=w * cell_bytes,

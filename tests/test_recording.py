@@ -144,8 +144,8 @@ def test_messages_decode_with_expected_values(recorded: tuple[Path, int, int]) -
     assert logs[0].timestamp.seconds == msgs["/log"][0][0] // 10**9
 
     assert [m for _, m in msgs["/stages"]] == [
-        {"stage": "infer", "event": "start"},
-        {"stage": "infer", "event": "end", "seconds": 1.5, "tiles": 4},
+        {"stage": "infer", "event": "start", "status": "ran"},
+        {"stage": "infer", "event": "end", "status": "ran", "seconds": 1.5, "tiles": 4},
     ]
     assert msgs["/eff"][0][1] == {"path": "v1-d1", "e": 0.25, "c": None, "s": [0, 1, 2]}
 
@@ -166,6 +166,7 @@ def test_messages_decode_with_expected_values(recorded: tuple[Path, int, int]) -
     assert tuple(cells[-1, 0]) == (255, 0, 0, 255)  # last data row = northernmost = class 0
 
     var = msgs["/var"][0][1]
+    assert (var.pose.position.x, var.pose.position.y) == (pytest.approx(22.0), -15.0)  # beside /labels, 1.1 widths east
     assert [(f.name, f.type) for f in var.fields] == [("variance", 7)]  # FLOAT32
     v = np.frombuffer(var.data, "<f4").reshape(15, 20)
     assert v[-1, 0] == pytest.approx((1 + 40 + 41) / 3)  # north-west block, NaN ignored
@@ -192,8 +193,8 @@ def test_summarize_and_format(recorded: tuple[Path, int, int]) -> None:
     assert d["message_count"] == sum(n for *_, n in EXPECTED.values())
     assert t0 <= d["start_time"] <= d["end_time"] <= t1
     assert d["compression"] == ["zstd"] and d["attachments"] == ["job.yaml"]
-    assert d["metadata"] == ["run", "riskflow.map_frame"]
-    assert d["stages"] == [{"stage": "infer", "seconds": 1.5, "tiles": 4}]
+    assert d["metadata"] == ["run", "riskflow.map_frame", "riskflow.grid_offsets"]
+    assert d["stages"] == [{"stage": "infer", "status": "ran", "seconds": 1.5, "tiles": 4}]
     text = format_summary(d)
     rows = [ln for ln in text.splitlines() if ln.startswith("/")]
     assert len(rows) == len(EXPECTED)
@@ -207,7 +208,7 @@ def test_recover_of_a_complete_file_keeps_everything(recorded: tuple[Path, int, 
     assert recover(path, out) == summarize(path)["message_count"]
     assert is_complete(out)
     assert _raw(out) == _raw(path)
-    assert summarize(out)["metadata"] == ["run", "riskflow.map_frame", "riskflow.recovered"]
+    assert summarize(out)["metadata"] == ["run", "riskflow.map_frame", "riskflow.grid_offsets", "riskflow.recovered"]
 
 
 def test_partial_name_until_close_and_close_is_idempotent(tmp_path: Path) -> None:
@@ -313,7 +314,7 @@ def test_sigkill_after_flush_is_recoverable(tmp_path: Path) -> None:
     progress = [m["i"] for _, m in msgs["/progress"]]
     assert progress == list(range(len(progress)))  # in order, no gaps
     assert FLUSHED < len(progress) < FLUSHED + 30  # all flushed ones, plus part of the open chunk
-    assert [m for _, m in msgs["/stages"]] == [{"stage": "infer", "event": "end", "seconds": 0.5}]
+    assert [m for _, m in msgs["/stages"]] == [{"stage": "infer", "event": "end", "status": "ran", "seconds": 0.5}]
     assert n == len(progress) + 2  # + the stage Log and /stages event
     d = summarize(out)
     assert d["attachments"] == ["job.yaml"] and d["metadata"] == ["run", "riskflow.recovered"]

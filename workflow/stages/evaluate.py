@@ -11,7 +11,16 @@ from riskflow.checkpoint import load_checkpoint
 from riskflow.classes import class_costs
 from riskflow.evaluation import Scores, path_label_costs, surprise
 
-from ..artefacts import Evaluation, blocks, labels_at, load_assignment, load_candidates, load_evaluation, path_matrix, write_evaluation
+from ..artefacts import (
+    Evaluation,
+    blocks,
+    labels_at,
+    load_assignment,
+    load_candidates,
+    load_evaluation,
+    path_matrix,
+    write_evaluation,
+)
 from ..run import Run, Stage
 
 

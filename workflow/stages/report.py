@@ -9,17 +9,34 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import cv2
 import numpy as np
+import shapely
+from matplotlib import colormaps
 from pydantic import ValidationError
 
-from riskflow.geo import read_grid
-from riskflow.figures import fig_class_xent, fig_demand_efficiency, fig_paths, fig_surprise, fig_total_efficiency, fig_variance, save_figure
+from riskflow.classes import palette
+from riskflow.colours import hex_colour, lambda_colours, route_colours
+from riskflow.figures import (
+    fig_class_xent,
+    fig_demand_efficiency,
+    fig_paths,
+    fig_surprise,
+    fig_total_efficiency,
+    fig_variance,
+    save_figure,
+)
+from riskflow.geo import Grid, read_grid
+from riskflow.geopackage import write_layers
 from riskflow.risk import cvar
+from riskflow.route_table import route_row
 from riskflow.summary import summary_markdown
+from riskflow.web_map import data_uri, map_html, route_groups
 
 from ..artefacts import (
     Assignments,
     Candidates,
+    Evaluation,
     PathSamples,
     decimated,
     load_assignment,
@@ -27,6 +44,8 @@ from ..artefacts import (
     load_evaluation,
     load_samples,
     paths_feature_collection,
+    route_lines,
+    route_points,
 )
 from ..checks import Checked
 from ..filenames import slug
@@ -37,6 +56,9 @@ from ..run import NullRecorder, Run, Stage, section
 from ..rundir import RunDir, write_json, write_text
 
 FIG_PX = 1600
+MAP_PX = 1024  # longer side of map.html's image layers
+MAP_HTML = "map.html"
+ROUTES_GPKG = "routes.gpkg"
 
 
 def path_stats(run: Run, plan: Candidates, s: PathSamples, assignment: Assignments) -> list[dict]:
@@ -67,25 +89,101 @@ def map_inputs(run: Run, plan: Candidates, assignment: Assignments):
     rgb = np.moveaxis(decimated(run.dir.file("mosaic_preview.tif"), FIG_PX, band=None)[0], 0, -1)
     left, bottom, right, top = run.grid.bounds()
     assigned = assignment.alphas_by_path()
+    colours = route_colours(assignment.assigned_paths())
     paths = []
     for c in plan.candidates:
         x, y = run.grid.xy(c.rows, c.cols)
-        paths.append({"xy": np.column_stack([x, y]), "lambdas": c.lambdas, "vehicle": c.vehicle, "demand": c.demand, "assigned_alphas": assigned.get(c.id, [])})
-    points = {}
-    for kind, pts in plan.points.items():
-        for name, (r, col) in pts.items():
-            x, y = run.grid.xy([r], [col])
-            points[name] = {"xy": (float(x[0]), float(y[0])), "kind": kind[:-1]}
+        paths.append({"id": c.id, "xy": np.column_stack([x, y]), "lambdas": c.lambdas, "vehicle": c.vehicle, "demand": c.demand,
+                      "assigned_alphas": assigned.get(c.id, []), "rgba": colours.get(c.id)})  # fmt: skip
+    points = {row["name"]: {"xy": xy, "kind": row["kind"]} for row, xy in route_points(run.grid, plan)}
     return rgb, (left, right, bottom, top), paths, points
+
+
+def route_rows(run: Run, stats: list[dict], assignment: Assignments, evaluation: Evaluation | None) -> dict[str, dict]:
+    """Each route's flat attributes, with its colour: the assignment palette if assigned, else the λ ramp."""
+    by_lambda = lambda_colours(run.job.planning.lambdas)
+    assigned = route_colours(assignment.assigned_paths())
+    truth = {p["path"]: p for p in evaluation.paths} if evaluation else {}
+    return {
+        p["id"]: route_row(p, run.job.assignment.alphas, hex_colour(assigned.get(p["id"], by_lambda[float(p["lambdas"][0])])), truth.get(p["id"]))
+        for p in stats
+    }
+
+
+def write_routes_gpkg(run: Run, plan: Candidates, rows: dict[str, dict]) -> str:
+    """routes.gpkg: a "routes" and a "points" layer in the mosaic's CRS (a nominal grid's local CRS, and it says so)."""
+    grid, simplify = run.grid, run.job.report.simplify_m
+    lines = route_lines(grid, plan, simplify)
+    points = route_points(grid, plan)
+    where = f"NOMINAL grid: local metres, NOT a real location ({grid.crs.to_string()})" if grid.nominal else grid.crs.to_string()
+    write_layers(
+        run.dir.file(ROUTES_GPKG),
+        {
+            "routes": ("LineString", [shapely.LineString(xy) for xy in lines.values()], [rows[pid] for pid in lines]),
+            "points": ("Point", [shapely.Point(xy) for _, xy in points], [row for row, _ in points]),
+        },
+        grid.crs.to_wkt() if grid.crs else None,
+        {"riskflow_job": run.job.name, "riskflow_grid": where, "riskflow_simplify_m": f"{simplify:g}"},
+    )
+    return ROUTES_GPKG
+
+
+def png(rgba: np.ndarray) -> str:
+    """An (h, w, 3|4) uint8 RGB(A) array as a PNG data URI."""
+    ok, buf = cv2.imencode(".png", cv2.cvtColor(rgba, cv2.COLOR_RGBA2BGRA if rgba.shape[2] == 4 else cv2.COLOR_RGB2BGR))
+    return data_uri(buf.tobytes(), "image/png")
+
+
+def leaflet_positions(grid: Grid, xy: np.ndarray) -> list:
+    """Map (x, y) as Leaflet takes them: [lat, lon] on a real grid, [y, x] local metres on a nominal one."""
+    if grid.nominal:
+        return np.round(xy[:, ::-1], 3).tolist()
+    lon, lat = grid.lonlat(xy[:, 0], xy[:, 1])
+    return np.round(np.column_stack([lat, lon]), 7).tolist()
+
+
+def write_map(run: Run, plan: Candidates, rows: dict[str, dict]) -> str:
+    """map.html: mosaic, labels and variance as image layers, routes per λ and per α, popups (riskflow.web_map)."""
+    job, grid = run.job, run.grid
+    rgb = np.moveaxis(decimated(run.dir.file("mosaic_preview.tif"), MAP_PX, band=None)[0], 0, -1)
+    labels = decimated(run.dir.file("label.tif"), MAP_PX)[0]
+    var = decimated(run.dir.file("variance.tif"), MAP_PX // 2)[0]  # noisy: a PNG of it is large
+    finite = var[np.isfinite(var)]
+    scaled = np.nan_to_num(var / (np.percentile(finite, 99.5) if finite.size and finite.max() > 0 else 1.0), nan=0.0)
+    heat = (colormaps["magma"](np.clip(scaled, 0, 1)) * 255).astype(np.uint8)
+    heat[..., 3] = np.where(np.isfinite(var), 200, 0)
+    left, bottom, right, top = grid.bounds()
+    corners = leaflet_positions(grid, np.array([[left, bottom], [left, top], [right, bottom], [right, top]]))
+    bounds = [np.min(corners, axis=0).tolist(), np.max(corners, axis=0).tolist()]
+    if grid.nominal:
+        note = "NOMINAL grid: local metres on a nominal pixel size, NOT a real location; no basemap."
+    else:
+        note = f"{job.name}: routes over the mosaic ({grid.crs.to_string()}); click a route for its numbers. Works offline."
+    by_lambda = lambda_colours(job.planning.lambdas)
+    routes = [{"latlngs": leaflet_positions(grid, xy), "properties": rows[pid], "lambda_colour": hex_colour(by_lambda[rows[pid]["lambda"]])}
+              for pid, xy in route_lines(grid, plan, job.report.simplify_m).items()]  # fmt: skip
+    spec = {
+        "nominal": grid.nominal,
+        "bounds": bounds,
+        "images": [{"name": "mosaic", "url": data_uri(cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))[1].tobytes(), "image/jpeg"), "opacity": 1},
+                   {"name": "predicted labels", "url": png(palette(job.class_specs)[labels]), "opacity": 0.6},
+                   {"name": "perception variance", "url": png(heat), "opacity": 0.8}],  # fmt: skip
+        "groups": route_groups(routes, job.assignment.alphas, job.planning.lambdas),
+        "points": [{"latlng": leaflet_positions(grid, np.array([xy]))[0], "properties": row} for row, xy in route_points(grid, plan)],
+    }
+    write_text(run.dir.file(MAP_HTML), map_html(f"riskflow: {job.name}", spec, note))
+    return MAP_HTML
 
 
 def write_report(run: Run) -> list[str]:
     job = run.job
     plan, s, assignment = load_candidates(run.dir.path), load_samples(run.dir.path), load_assignment(run.dir.path)
+    evaluation = load_evaluation(run.dir.path) if run.dir.file("evaluation.json").exists() and run.labels else None
     stats = path_stats(run, plan, s, assignment)
+    rows = route_rows(run, stats, assignment, evaluation)
     routes = "paths_nominal_grid.json" if run.grid.nominal else "paths.geojson"
-    write_json(run.dir.file(routes), paths_feature_collection(run.grid, plan, job.name, {p["id"]: p for p in stats}))
-    outs = [routes]
+    write_json(run.dir.file(routes), paths_feature_collection(run.grid, plan, job.name, rows, job.report.simplify_m))
+    outs = [routes, write_routes_gpkg(run, plan, rows), write_map(run, plan, rows)]
     figures = []
     fig_dir = "figures"
 
@@ -97,7 +195,7 @@ def write_report(run: Run) -> list[str]:
     rgb, extent, paths, points = map_inputs(run, plan, assignment)
     nominal = " (NOMINAL grid, not a real location)" if run.grid.nominal else ""
     save(fig_paths(rgb, extent, paths, points, job.planning.lambdas, f"{job.name}: candidate paths by λ{nominal}"),
-         "paths.png", "Candidate paths over the mosaic, coloured by λ; assigned paths thick")
+         "paths.png", "Candidate paths over the mosaic, thin in their λ's colour; assigned routes thick, each in its own colour")
     var, _ = decimated(run.dir.file("variance.tif"), FIG_PX)
     save(fig_variance(var, extent, paths, points), "variance.png", "Perception uncertainty (variance) with the paths (paper Fig. 3)")
 
@@ -106,7 +204,6 @@ def write_report(run: Run) -> list[str]:
         rows = [{"id": p["id"], "vehicle": p["vehicle"], "lambdas": p["lambdas"], "efficiency": s.efficiency[i]} for i, p in enumerate(stats) if p["demand"] == d]
         if rows:
             save(fig_demand_efficiency(d, rows, assigned), f"efficiency_{slug(d)}.png", f"Efficiency distributions of the paths to {d}, assigned ones marked (paper Figs. 6–7)")
-    evaluation = load_evaluation(run.dir.path) if run.dir.file("evaluation.json").exists() and run.labels else None
     truth_by_alpha = {r["alpha"]: r["truth_total_efficiency"] for r in evaluation.assignment} if evaluation else None
     save(
         fig_total_efficiency({r.alpha: np.asarray(r.f_samples) for r in assignment.alphas}, {r.alpha: r.cvar for r in assignment.alphas}, truth_by_alpha),
@@ -176,7 +273,7 @@ def run(run: Run) -> tuple[list[str], dict]:
 
 
 def settings(run: Run) -> tuple:
-    return (section(run.job.record), run.job.name)
+    return (section(run.job.record), run.job.name, section(run.job.report))
 
 
 def report_run_dir(path: Path) -> list[Path]:

@@ -5,11 +5,23 @@ from __future__ import annotations
 import numpy as np
 
 from riskflow.classes import class_costs
-from riskflow.path_samples import efficiency, independent_sample_costs, p_blocked, sample_costs
+from riskflow.path_samples import (
+    efficiency,
+    independent_sample_costs,
+    p_blocked,
+    sample_costs,
+)
 from riskflow.risk import cvar
 from riskflow.seeding import numpy_rng
 
-from ..artefacts import PathSamples, labels_at, load_candidates, load_samples, path_matrix, write_samples
+from ..artefacts import (
+    PathSamples,
+    labels_at,
+    load_candidates,
+    load_samples,
+    path_matrix,
+    write_samples,
+)
 from ..run import Run, Stage
 
 
