@@ -17,10 +17,8 @@ from typing import NamedTuple
 import numpy as np
 from affine import Affine
 from rasterio.windows import Window
-from scipy.ndimage import binary_dilation
 from skimage.graph import MCP_Geometric
 
-from riskflow.cost import coarsen
 
 RC = tuple[int, int]
 
@@ -64,7 +62,8 @@ def path_length_px(rows: np.ndarray, cols: np.ndarray) -> float:
     return float(np.hypot(np.diff(rows.astype(np.int64)), np.diff(cols.astype(np.int64))).sum())
 
 
-def _check_in(shape: tuple[int, int], rc: RC, name: str) -> tuple[int, int]:
+def check_point(shape: tuple[int, int], rc: RC, name: str) -> tuple[int, int]:
+    """(row, col) as ints; ValueError naming the point if it lies outside a raster of this shape."""
     r, c = int(rc[0]), int(rc[1])
     if not (0 <= r < shape[0] and 0 <= c < shape[1]):
         raise ValueError(f"point {name!r} at (row, col) {(r, c)} is outside the raster of shape {tuple(shape)}")
@@ -88,8 +87,8 @@ def _search(
     mcp: MCP_Geometric, cost: np.ndarray, demand_rc: RC, starts: Mapping[str, RC]
 ) -> tuple[dict[str, PathResult | None], np.ndarray | None]:
     """One search on a prepared MCP; also returns the cumulative costs (None if no search ran)."""
-    d = _check_in(cost.shape, demand_rc, "demand")
-    pts = {k: _check_in(cost.shape, v, k) for k, v in starts.items()}
+    d = check_point(cost.shape, demand_rc, "demand")
+    pts = {k: check_point(cost.shape, v, k) for k, v in starts.items()}
     out: dict[str, PathResult | None] = dict.fromkeys(pts)
     if not np.isfinite(cost[d]):
         return out, None
@@ -128,58 +127,6 @@ def search_demands(
     return {name: _search(mcp, cost, d, starts)[0] for name, d in demands.items()}
 
 
-def search_demand_refined(
-    cost: np.ndarray, demand_rc: RC, starts: Mapping[str, RC], factor: int = 8, halo: int = 2
-) -> dict[str, PathResult | None]:
-    """search_demand at full resolution, restricted to a band around coarse-grid paths (near-optimal, fast).
-
-    A search on coarsen(cost, factor) (the endpoints' own coarse cells kept passable)
-    gives each start a coarse path; the fine search then floods only the coarse cells
-    within halo cells of those paths, so it is exact among paths inside that band.
-    Starts with no path in the band (e.g. a passage the coarse grid closed) fall back to
-    the exact whole-raster search, so reachability is the same as search_demand's.
-    """
-    if factor < 1 or halo < 0:
-        raise ValueError(f"need factor >= 1 and halo >= 0, got {factor}, {halo}")
-    cost = np.asarray(cost)
-    d = _check_in(cost.shape, demand_rc, "demand")
-    pts = {k: _check_in(cost.shape, v, k) for k, v in starts.items()}
-    out: dict[str, PathResult | None] = dict.fromkeys(pts)
-    live = {k: p for k, p in pts.items() if np.isfinite(cost[p])}
-    if not np.isfinite(cost[d]) or not live:
-        return out
-    coarse = coarsen(cost, factor)
-    for p in (d, *live.values()):
-        coarse[p[0] // factor, p[1] // factor] = cost[p]
-    guide, _ = _search(
-        _mcp(coarse), coarse, (d[0] // factor, d[1] // factor),
-        {k: (p[0] // factor, p[1] // factor) for k, p in live.items()},
-    )
-    band = np.zeros(coarse.shape, dtype=bool)
-    for g in guide.values():
-        if g is not None:
-            band[g.rows, g.cols] = True
-    if band.any():
-        band = binary_dilation(band, np.ones((2 * halo + 1,) * 2, bool)) if halo else band
-        (br0, bc0), (br1, bc1) = np.argwhere(band).min(0), np.argwhere(band).max(0) + 1
-        r0, c0 = br0 * factor, bc0 * factor
-        r1, c1 = min(br1 * factor, cost.shape[0]), min(bc1 * factor, cost.shape[1])
-        sub = np.asfortranarray(cost[r0:r1, c0:c1], dtype=np.float64)
-        inside = np.repeat(np.repeat(band[br0:br1, bc0:bc1], factor, 0), factor, 1)[: r1 - r0, : c1 - c0]
-        sub[~inside] = np.inf
-        found, _ = _search(
-            _mcp(sub), sub, (d[0] - r0, d[1] - c0),
-            {k: (live[k][0] - r0, live[k][1] - c0) for k, g in guide.items() if g is not None},
-        )
-        for k, p in found.items():
-            if p is not None:
-                out[k] = PathResult(p.rows + np.int32(r0), p.cols + np.int32(c0), p.cost)
-    missing = {k: p for k, p in live.items() if out[k] is None}
-    if missing:
-        out.update(search_demand(cost, d, missing))
-    return out
-
-
 def corridor_window(shape: tuple[int, int], points: list[RC], margin_px: int) -> Window:
     """Bounding box of points widened by margin_px on every side, clipped to the raster."""
     r = [p[0] for p in points]
@@ -208,8 +155,8 @@ def search_demand_windowed(
     coordinates. A path off the edges is the best path inside the window; a better one
     would have to leave the window, i.e. detour more than margin_px around the corridor.
     """
-    d = _check_in(shape, demand_rc, "demand")
-    pts = {k: _check_in(shape, v, k) for k, v in starts.items()}
+    d = check_point(shape, demand_rc, "demand")
+    pts = {k: check_point(shape, v, k) for k, v in starts.items()}
     margin = max(int(margin_px), 1)
     while True:
         win = corridor_window(shape, [d, *pts.values()], margin)
@@ -284,7 +231,7 @@ def snap_to_passable(
     Ties go to the smallest (row, col). ValueError naming the point if it is outside the
     raster or no passable cell lies within the radius. Reads only the radius' window of cost.
     """
-    r, c = _check_in(cost.shape, rc, name)
+    r, c = check_point(cost.shape, rc, name)
     if np.isfinite(cost[r, c]):
         return (r, c), 0.0
     k = int(np.floor(radius_px))

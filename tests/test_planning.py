@@ -14,7 +14,6 @@ from riskflow.planning import (
     corridor_window,
     merge_candidates,
     search_demand,
-    search_demand_refined,
     search_demand_windowed,
     search_demands,
     snap_to_passable,
@@ -128,35 +127,6 @@ def test_search_is_picklable():
     res = search_demand(cost, (0, 0), {"v": (5, 7)})["v"]
     back = pickle.loads(pickle.dumps((search_demand, res)))
     assert back[0] is search_demand and back[1].cost == res.cost
-
-
-def test_refined_is_exact_inside_band_and_never_cheaper():
-    rng = np.random.default_rng(8)
-    cost = gaussian_cost(rng, (90, 110))
-    cost[rng.random(cost.shape) < 0.03] = np.inf
-    demand, *st = passable_points(cost, 7, seed=9)
-    starts = {f"v{i}": p for i, p in enumerate(st)}
-    full = search_demand(cost, demand, starts)
-    got = search_demand_refined(cost, demand, starts, factor=4, halo=2)
-    ratios = []
-    for v, p in starts.items():
-        assert (got[v] is None) == (full[v] is None)
-        if got[v] is not None:
-            assert_valid_path(got[v], cost, p, demand)
-            assert got[v].cost >= full[v].cost * (1 - 1e-12)
-            ratios.append(got[v].cost / full[v].cost)
-    assert len(ratios) >= 5 and np.median(ratios) < 1.001 and max(ratios) < 1.02
-
-
-def test_refined_falls_back_when_coarse_grid_closes_a_passage():
-    cost = np.ones((40, 40))
-    cost[:, 20] = np.inf
-    cost[13, 20] = 1.0  # a one-pixel door: every coarse cell on the wall is impassable
-    got = search_demand_refined(cost, (5, 5), {"v": (30, 35), "wall": (0, 20)}, factor=4, halo=1)
-    full = search_demand(cost, (5, 5), {"v": (30, 35)})
-    assert got["wall"] is None
-    assert got["v"].cost == pytest.approx(full["v"].cost, rel=1e-12)
-    assert (13, 20) in set(zip(got["v"].rows.tolist(), got["v"].cols.tolist()))
 
 
 class Reader:

@@ -1,0 +1,367 @@
+"""Exact least-cost paths from a demand to every start, over cost tiles read on demand.
+
+The metric is MCP_Geometric's (a step a→b costs |d|·(c_a + c_b)/2, |d| ∈ {1, √2},
++inf impassable), so costs equal planning.search_demand's to float rounding. The search
+is A* rooted at the demand toward the starts not yet settled, stopping once all are:
+the heuristic h(x) = c_lb·octile(x, nearest unsettled start) with c_lb ≤ every cell cost
+is admissible and consistent (octile distance is the step-length metric of the 8-connected
+grid, and each step of length |d| costs ≥ |d|·c_lb), and settling a start only raises h,
+which re-keys stale queue entries lazily; c_lb = 0 is plain Dijkstra.
+
+Memory: the raster is cut into tile × tile blocks; a block's costs and tentative distances
+are read when the search first reaches it and dropped once all its cells are settled or
+impassable, so at most `memory_mb` of them are held (the settled front sweeps outward;
+blocks behind it are freed). One byte per reached pixel (state and predecessor direction)
+stays for the tracebacks. The queue is a binary heap in a numba kernel that releases the
+GIL, so searches run in threads.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable, Mapping
+
+import numba
+import numpy as np
+import rasterio
+from rasterio.windows import Window
+
+from riskflow.planning import RC, PathResult, check_point
+
+TILE = 512  # the cost COGs' block size: a tile is one block read
+MEMORY_MB = 1024
+
+# cell state: low 2 bits status, high 4 bits the direction index of the step that reached it
+UNSEEN, OPEN, SETTLED, BLOCKED = 0, 1, 2, 3
+SOURCE_DIR = 8
+DR = np.array([-1, -1, -1, 0, 0, 1, 1, 1], dtype=np.int64)
+DC = np.array([-1, 0, 1, -1, 1, -1, 0, 1], dtype=np.int64)
+DLEN = np.hypot(DR, DC).astype(np.float64)
+
+# kernel return codes
+FINISHED, NEED_TILE, HEAP_FULL = 0, 1, 2
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _octile(r0, c0, r1, c1):
+    a = abs(r0 - r1)
+    b = abs(c0 - c1)
+    return max(a, b) + (np.sqrt(2.0) - 1.0) * min(a, b)
+
+
+@numba.njit(cache=True, nogil=True)
+def cost_to_go_bound(r, c, tr, tc, live, c_lb):
+    """A*'s h at (r, c): c_lb × octile distance to the nearest live target (tr, tc); 0 if none is live."""
+    if c_lb == 0.0:
+        return 0.0
+    best = np.inf
+    for i in range(tr.size):
+        if live[i]:
+            d = _octile(r, c, tr[i], tc[i])
+            if d < best:
+                best = d
+    return c_lb * best if best < np.inf else 0.0
+
+
+@numba.njit(cache=True, nogil=True)
+def _push(hk, hv, n, key, val):
+    """Insert into a 4-ary min-heap of n entries (keys hk, values hv)."""
+    i = n
+    while i > 0:
+        p = (i - 1) >> 2
+        if hk[p] <= key:
+            break
+        hk[i] = hk[p]
+        hv[i] = hv[p]
+        i = p
+    hk[i] = key
+    hv[i] = val
+
+
+@numba.njit(cache=True, nogil=True)
+def _pop(hk, hv, n):
+    """Remove the root of a 4-ary heap of n entries (n ≥ 1); the caller read it first."""
+    n -= 1
+    key, val = hk[n], hv[n]
+    i = 0
+    while True:
+        first = 4 * i + 1
+        if first >= n:
+            break
+        best = first
+        bk = hk[first]
+        for j in range(first + 1, min(first + 4, n)):
+            if hk[j] < bk:
+                best, bk = j, hk[j]
+        if bk >= key:
+            break
+        hk[i] = bk
+        hv[i] = hv[best]
+        i = best
+    if n > 0:
+        hk[i] = key
+        hv[i] = val
+
+
+@numba.njit(cache=True, nogil=True)
+def _search(H, W, S, TW, slot_of, cost_pool, dist_pool, state, done, tile_cells, free, ctr,
+            hk, hv, tr, tc, live, found, c_lb, dr, dc, dlen):
+    """Run the A* until every start is settled, the queue is empty, or a tile or heap space is missing.
+
+    Tiles are 2**S cells a side. ctr: [heap size, free-slot count, live starts, missing
+    tile id, settled cells, pushes]. Returns FINISHED, NEED_TILE (ctr[3] names the tile;
+    nothing was popped) or HEAP_FULL.
+    """
+    T = 1 << S
+    M = T - 1
+    n = ctr[0]
+    while n > 0 and ctr[2] > 0:
+        key, v = hk[0], hv[0]
+        r, c = v >> 32, v & 0xFFFFFFFF
+        t = (r >> S) * TW + (c >> S)
+        lr, lc = r & M, c & M
+        st = state[t, lr, lc]
+        if st & 3 == SETTLED:
+            _pop(hk, hv, n)
+            n -= 1
+            continue
+        s = slot_of[t]
+        g = dist_pool[s, lr, lc]
+        f = g + cost_to_go_bound(r, c, tr, tc, live, c_lb)
+        if f > key:  # a start was settled since this entry was pushed: re-key it
+            _pop(hk, hv, n)
+            _push(hk, hv, n - 1, f, v)
+            continue
+        inner = 0 < lr < M and 0 < lc < M  # all neighbours in this tile
+        if not inner:  # every neighbour's tile must be in memory before this cell is settled
+            for k in range(8):
+                nr, nc = r + dr[k], c + dc[k]
+                if 0 <= nr < H and 0 <= nc < W:
+                    nt = (nr >> S) * TW + (nc >> S)
+                    if slot_of[nt] == -1:
+                        ctr[0] = n
+                        ctr[3] = nt
+                        return NEED_TILE
+        if n + 8 > hk.size:
+            ctr[0] = n
+            return HEAP_FULL
+        _pop(hk, hv, n)
+        n -= 1
+        state[t, lr, lc] = (st & 0xF0) | SETTLED
+        ctr[4] += 1
+        for i in range(tr.size):
+            if live[i] and tr[i] == r and tc[i] == c:
+                live[i] = False
+                found[i] = g
+                ctr[2] -= 1
+        cu = np.float64(cost_pool[s, lr, lc])
+        for k in range(8):
+            nr, nc = r + dr[k], c + dc[k]
+            if inner:
+                nt, ns, nlr, nlc = t, s, lr + dr[k], lc + dc[k]
+            else:
+                if not (0 <= nr < H and 0 <= nc < W):
+                    continue
+                nt = (nr >> S) * TW + (nc >> S)
+                ns, nlr, nlc = slot_of[nt], nr & M, nc & M
+            nst = state[nt, nlr, nlc] & 3
+            if nst == SETTLED or nst == BLOCKED:
+                continue
+            nd = g + dlen[k] * 0.5 * (cu + np.float64(cost_pool[ns, nlr, nlc]))
+            if nst == UNSEEN or nd < dist_pool[ns, nlr, nlc]:
+                dist_pool[ns, nlr, nlc] = nd
+                state[nt, nlr, nlc] = (k << 4) | OPEN
+                _push(hk, hv, n, nd + cost_to_go_bound(nr, nc, tr, tc, live, c_lb), (nr << 32) | nc)
+                n += 1
+                ctr[5] += 1
+        done[t] += 1
+        if done[t] == tile_cells[t]:  # every cell settled or impassable: free its slot
+            free[ctr[1]] = s
+            ctr[1] += 1
+            slot_of[t] = -2
+    ctr[0] = n
+    return FINISHED
+
+
+@numba.njit(cache=True, nogil=True)
+def _traceback(state, S, TW, r, c, dr, dc):
+    """Cells from (r, c) back to the source along the stored step directions."""
+    M = (1 << S) - 1
+    rows, cols = [r], [c]
+    while True:
+        k = state[(r >> S) * TW + (c >> S), r & M, c & M] >> 4
+        if k == SOURCE_DIR:
+            break
+        r, c = r - dr[k], c - dc[k]
+        rows.append(r)
+        cols.append(c)
+    return np.array(rows, dtype=np.int32), np.array(cols, dtype=np.int32)
+
+
+class _Tiles:
+    """The search's tile bookkeeping and the pools of resident cost and distance tiles."""
+
+    def __init__(self, read_block, shape, tile, memory_mb, first, min_cost):
+        H, W = shape
+        self.read, self.shape, self.T = read_block, shape, tile
+        self.TH, self.TW = -(-H // tile), -(-W // tile)
+        n = self.TH * self.TW
+        self.dtype = np.float64 if first.dtype == np.float64 else np.float32
+        per_tile = tile * tile * (8 + np.dtype(self.dtype).itemsize)
+        slots = int(min(n, max(9, memory_mb * 2**20 // per_tile)))
+        self.memory_mb, self.min_cost = memory_mb, min_cost
+        self.resident_max = 0
+        # np.empty does not touch its pages: only slots and state tiles in use become resident.
+        self.cost = np.empty((slots, tile, tile), self.dtype)
+        self.dist = np.empty((slots, tile, tile), np.float64)
+        self.state = np.empty((n, tile, tile), np.uint8)
+        self.slot_of = np.full(n, -1, np.int64)
+        self.done = np.zeros(n, np.int64)
+        self.tile_cells = np.full(n, tile * tile, np.int64)
+        self.free = np.arange(slots - 1, -1, -1, dtype=np.int64)
+        self.nfree = slots
+        self.loaded = 0
+
+    def load(self, t: int, block: np.ndarray | None = None) -> None:
+        if self.nfree == 0:
+            raise MemoryError(
+                f"the search front needs more than {self.cost.shape[0]} resident {self.T}² tiles "
+                f"(planning.search_memory_mb = {self.memory_mb}); raise it"
+            )
+        tr, tc = divmod(t, self.TW)
+        T = self.T
+        win = Window(tc * T, tr * T, min(T, self.shape[1] - tc * T), min(T, self.shape[0] - tr * T))
+        a = np.asarray(self.read(win) if block is None else block)
+        if a.shape != (win.height, win.width):
+            raise ValueError(f"read_block returned shape {a.shape} for a window of {(win.height, win.width)}")
+        if np.isnan(a).any():
+            raise ValueError(f"cost map contains NaN in window {win}; impassable cells must be +inf")
+        if (a < self.min_cost).any():  # the heuristic's bound must hold, or the search would not be exact
+            raise ValueError(f"cost map has costs below min_cost = {self.min_cost} in window {win}")
+        self.nfree -= 1
+        s = self.free[self.nfree]
+        self.slot_of[t] = s
+        self.cost[s] = np.inf
+        self.cost[s, : a.shape[0], : a.shape[1]] = a
+        self.dist[s] = np.inf
+        self.state[t] = np.where(np.isfinite(self.cost[s]), UNSEEN, BLOCKED).astype(np.uint8)
+        self.done[t] = int(T * T - np.isfinite(a).sum())
+        self.loaded += 1
+        self.resident_max = max(self.resident_max, self.cost.shape[0] - self.nfree)
+        if self.done[t] == T * T:
+            self.free[self.nfree] = s
+            self.nfree += 1
+            self.slot_of[t] = -2
+
+
+def least_cost_paths(
+    read_block: Callable[[Window], np.ndarray],
+    shape: tuple[int, int],
+    demand_rc: RC,
+    starts: Mapping[str, RC],
+    min_cost: float = 0.0,
+    tile: int = TILE,
+    memory_mb: float = MEMORY_MB,
+    stats: dict | None = None,
+) -> dict[str, PathResult | None]:
+    """Least-cost path from every start to the demand, exact, reading tile × tile cost blocks on demand.
+
+    read_block(window) returns the cost raster's (height, width) block for a rasterio
+    Window inside the raster (float32 or float64, +inf impassable, never NaN or negative).
+    min_cost must not exceed any finite cell cost (e.g. the smallest finite class cost;
+    0 gives Dijkstra); the larger it is, the fewer cells the search settles. A point
+    outside the raster raises ValueError naming it; an impassable start, one on an
+    impassable demand, or one not connected to it maps to None. memory_mb bounds the
+    resident cost and distance tiles (MemoryError naming the setting if the front needs
+    more). stats, if given, receives settled cells, pushes, tiles read and the most
+    tiles resident at once.
+    """
+    if not (np.isfinite(min_cost) and min_cost >= 0):
+        raise ValueError(f"min_cost must be finite and >= 0, got {min_cost}")
+    c_lb = float(min_cost) * (1 - 1e-12)  # so float rounding of octile × cost never overshoots a path's sum
+    d = check_point(shape, demand_rc, "demand")
+    pts = {k: check_point(shape, v, k) for k, v in starts.items()}
+    out: dict[str, PathResult | None] = dict.fromkeys(pts)
+    if not pts:
+        return out
+    T = int(tile)
+    if T < 8 or T & (T - 1):
+        raise ValueError(f"tile must be a power of two >= 8, got {tile}")
+    dt = (d[0] // T) * -(-shape[1] // T) + d[1] // T
+    first_win = Window((d[1] // T) * T, (d[0] // T) * T,
+                       min(T, shape[1] - (d[1] // T) * T), min(T, shape[0] - (d[0] // T) * T))
+    first = np.asarray(read_block(first_win))
+    tiles = _Tiles(read_block, shape, T, memory_mb, first, float(min_cost))
+    tiles.load(dt, first)
+    if tiles.state[dt, d[0] % T, d[1] % T] == BLOCKED:
+        return out
+    cells = sorted(set(pts.values()))
+    tr = np.array([p[0] for p in cells], np.int64)
+    tc = np.array([p[1] for p in cells], np.int64)
+    live = np.ones(len(cells), bool)
+    found = np.full(len(cells), np.inf)
+    hk = np.empty(1 << 16, np.float64)
+    hv = np.empty(1 << 16, np.int64)
+    s = tiles.slot_of[dt]
+    lr, lc = d[0] % T, d[1] % T
+    tiles.dist[s, lr, lc] = 0.0
+    tiles.state[dt, lr, lc] = (SOURCE_DIR << 4) | OPEN
+    hk[0], hv[0] = cost_to_go_bound(d[0], d[1], tr, tc, live, c_lb), (d[0] << 32) | d[1]
+    ctr = np.array([1, tiles.nfree, len(cells), -1, 0, 1], np.int64)
+    while True:
+        code = _search(shape[0], shape[1], T.bit_length() - 1, tiles.TW, tiles.slot_of, tiles.cost, tiles.dist, tiles.state,
+                       tiles.done, tiles.tile_cells, tiles.free, ctr, hk, hv, tr, tc, live, found,
+                       c_lb, DR, DC, DLEN)
+        if code == NEED_TILE:
+            tiles.nfree = int(ctr[1])
+            tiles.load(int(ctr[3]))
+            ctr[1] = tiles.nfree
+        elif code == HEAP_FULL:
+            hk = np.concatenate([hk, np.empty_like(hk)])
+            hv = np.concatenate([hv, np.empty_like(hv)])
+        else:
+            break
+    if stats is not None:
+        stats.update(settled=int(ctr[4]), pushes=int(ctr[5]), tiles_read=tiles.loaded,
+                     tiles_resident_max=tiles.resident_max)
+    for name, p in pts.items():
+        i = cells.index(p)
+        if np.isfinite(found[i]):
+            rows, cols = _traceback(tiles.state, T.bit_length() - 1, tiles.TW, p[0], p[1], DR, DC)
+            out[name] = PathResult(rows, cols, float(found[i]))
+    return out
+
+
+def array_reader(cost: np.ndarray, window: Window) -> np.ndarray:
+    """read_block over an in-memory cost array."""
+    return cost[window.row_off : window.row_off + window.height, window.col_off : window.col_off + window.width]
+
+
+def search_demand_exact(
+    cost: np.ndarray, demand_rc: RC, starts: Mapping[str, RC], min_cost: float | None = None, tile: int = TILE
+) -> dict[str, PathResult | None]:
+    """least_cost_paths over an in-memory cost array; min_cost defaults to the array's smallest finite cost."""
+    cost = np.asarray(cost)
+    if min_cost is None:
+        finite = cost[np.isfinite(cost)]
+        min_cost = float(finite.min()) if finite.size else 0.0
+    return least_cost_paths(functools.partial(array_reader, cost), cost.shape, demand_rc, starts, min_cost, tile)
+
+
+def read_cog_block(ds: rasterio.DatasetReader, window: Window) -> np.ndarray:
+    """Band 1 of an open raster in a window (a cost COG's tile-aligned block)."""
+    return ds.read(1, window=window)
+
+
+def search_demand_cog(
+    cost_path: str, shape: tuple[int, int], demand_rc: RC, starts: dict, min_cost: float = 0.0,
+    memory_mb: float = MEMORY_MB,
+) -> dict[str, PathResult | None]:
+    """One plan-stage search: least_cost_paths reading the tiled cost COG at cost_path on the worker."""
+    with rasterio.open(cost_path) as ds:
+        if (ds.height, ds.width) != tuple(shape):
+            raise ValueError(f"{cost_path}: raster is {(ds.height, ds.width)}, the job's grid is {tuple(shape)}")
+        bh, bw = ds.block_shapes[0]
+        tile = bh if bh == bw and bh >= 64 and not bh & (bh - 1) else TILE
+        return least_cost_paths(functools.partial(read_cog_block, ds), shape, demand_rc, starts, min_cost,
+                                tile, memory_mb)

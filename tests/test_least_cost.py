@@ -1,0 +1,204 @@
+"""Exact tiled A*: equal to MCP_Geometric, admissible heuristic, bounded tiles, COG reading, schedulers."""
+
+import functools
+
+import dask
+import numpy as np
+import pytest
+import rasterio
+from rasterio.transform import from_origin
+from skimage.graph import MCP_Geometric
+
+from riskflow.cost import inflate_obstacles, risk_cost
+from riskflow.least_cost import (
+    array_reader,
+    cost_to_go_bound,
+    least_cost_paths,
+    search_demand_cog,
+    search_demand_exact,
+)
+from riskflow.planning import search_demand
+from test_planning import assert_valid_path, gaussian_cost, reference_costs
+
+
+def assert_same_as_mcp(cost, demand, starts, got):
+    ref = search_demand(cost, demand, starts)
+    for v, p in starts.items():
+        assert (got[v] is None) == (ref[v] is None), v
+        if ref[v] is not None:
+            assert got[v].cost == pytest.approx(ref[v].cost, rel=1e-9, abs=1e-12)
+            assert_valid_path(got[v], np.asarray(cost, np.float64), tuple(p), tuple(demand))
+    return ref
+
+
+def risk_field(rng, shape, lam):
+    """A float32 cost map as the cost stage makes it: class costs + λ·Var, cars inflated by 1 px."""
+    label = np.digitize(gaussian_cost(rng, shape), [1.7, 2.3]).astype(np.uint8)  # road / tree / building
+    label[gaussian_cost(rng, shape) > 2.5] = 3  # car blobs: impassable
+    var = (0.2 * rng.random(shape)).astype(np.float32)
+    lut = np.full(256, np.inf)
+    lut[:4] = [1.0, 2.0, 3.0, np.inf]  # road, tree, building, car (riskflow.classes.class_costs' table)
+    return inflate_obstacles(risk_cost(label, var, lut, lam), 1.0), float(lut[np.isfinite(lut)].min())
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_equals_mcp_on_random_fields_with_obstacles(seed):
+    rng = np.random.default_rng(seed)
+    shape = tuple(int(v) for v in rng.integers(20, 110, 2))
+    cost = rng.uniform(0.2, 4, shape) if seed % 2 else gaussian_cost(rng, shape)
+    cost[rng.random(shape) < 0.25] = np.inf
+    pts = [tuple(int(v) for v in rng.integers(0, shape)) for _ in range(9)]
+    demand, starts = pts[0], {f"v{i}": p for i, p in enumerate(pts[1:])}
+    for tile in (8, 32, 512):
+        assert_same_as_mcp(cost, demand, starts, search_demand_exact(cost, demand, starts, tile=tile))
+    # min_cost = 0 is Dijkstra: same costs
+    assert_same_as_mcp(cost, demand, starts, search_demand_exact(cost, demand, starts, min_cost=0.0, tile=16))
+
+
+@pytest.mark.parametrize("lam", [0.0, 10.0, 50.0])
+def test_equals_mcp_with_variance_terms(lam):
+    rng = np.random.default_rng(int(lam))
+    cost, c_min = risk_field(rng, (96, 130), lam)
+    assert cost.dtype == np.float32
+    rc = np.argwhere(np.isfinite(cost))
+    pts = [tuple(int(v) for v in rc[i]) for i in rng.choice(len(rc), 8, replace=False)]
+    demand, starts = pts[0], {f"v{i}": p for i, p in enumerate(pts[1:])}
+    got = search_demand_exact(cost, demand, starts, min_cost=c_min, tile=16)
+    ref = assert_same_as_mcp(cost, demand, starts, got)
+    assert sum(p is not None for p in ref.values()) >= 5
+
+
+def test_unreachable_edges_corners_and_duplicates():
+    cost = np.ones((40, 40))
+    cost[9:18, 9] = cost[9:18, 17] = cost[9, 9:18] = cost[17, 9:18] = np.inf  # walled pocket around (13, 13)
+    cost[0, 39] = np.inf
+    starts = {"pocket": (13, 13), "wall": (0, 39), "corner": (39, 0), "edge": (0, 20), "corner2": (39, 39),
+              "same": (39, 0), "here": (25, 30)}
+    got = search_demand_exact(cost, (25, 30), starts, tile=8)
+    assert got["pocket"] is None and got["wall"] is None
+    assert got["here"].cost == 0 and len(got["here"].rows) == 1
+    assert got["same"].cost == got["corner"].cost
+    assert_same_as_mcp(cost, (25, 30), starts, got)
+    # an impassable or walled-in demand: nothing is reachable
+    assert all(p is None for p in search_demand_exact(cost, (0, 39), {"a": (5, 5)}, tile=8).values())
+    assert all(p is None for p in search_demand_exact(cost, (13, 13), {"a": (5, 5), "b": (30, 30)}, tile=8).values())
+    with pytest.raises(ValueError, match="'v9'"):
+        search_demand_exact(cost, (12, 12), {"v9": (40, 0)})
+    with pytest.raises(ValueError, match="'demand'"):
+        search_demand_exact(cost, (-1, 12), {"v": (0, 0)})
+
+
+def test_bad_cost_blocks_are_refused_naming_the_window():
+    cost = np.ones((40, 40))
+    cost[30, 30] = np.nan
+    with pytest.raises(ValueError, match="NaN in window"):
+        search_demand_exact(cost, (0, 0), {"v": (35, 35)}, tile=8)
+    cost[30, 30] = 0.5
+    with pytest.raises(ValueError, match="below min_cost = 1.0"):
+        search_demand_exact(cost, (0, 0), {"v": (35, 35)}, min_cost=1.0, tile=8)
+    with pytest.raises(ValueError, match="min_cost"):
+        search_demand_exact(cost, (0, 0), {"v": (35, 35)}, min_cost=-1.0)
+    with pytest.raises(ValueError, match="power of two"):
+        search_demand_exact(cost, (0, 0), {"v": (35, 35)}, tile=12)
+
+
+def test_heuristic_never_exceeds_the_true_cost_to_go():
+    """h(x) = c_min × octile distance to the nearest target is admissible and consistent on real-like fields."""
+    rng = np.random.default_rng(3)
+    for lam in (0.0, 50.0):
+        cost, c_min = risk_field(rng, (50, 60), lam)
+        cost = cost.astype(np.float64)
+        rc = np.argwhere(np.isfinite(cost))
+        targets = [tuple(int(v) for v in rc[i]) for i in rng.choice(len(rc), 3, replace=False)]
+        to_go = np.min([reference_costs(cost, t) for t in targets], axis=0)
+        tr = np.array([t[0] for t in targets], np.int64)
+        tc = np.array([t[1] for t in targets], np.int64)
+        live = np.ones(3, bool)
+        h = np.array([[cost_to_go_bound(r, c, tr, tc, live, c_min) for c in range(60)] for r in range(50)])
+        reach = np.isfinite(to_go)
+        assert (h[reach] <= to_go[reach]).all()
+        assert (3 * h[reach] > to_go[reach]).any()  # the check catches a bound 3× too high
+        # consistency: h(a) - h(b) <= step cost for every passable 8-neighbour step
+        for dr, dc in [(0, 1), (1, 0), (1, 1), (1, -1)]:
+            a = np.s_[max(0, -dr) : 50 - max(0, dr), max(0, -dc) : 60 - max(0, dc)]
+            b = np.s_[max(0, dr) : 50 + min(0, dr) or None, max(0, dc) : 60 + min(0, dc) or None]
+            w = np.hypot(dr, dc) * (cost[a] + cost[b]) / 2
+            ok = np.isfinite(w)
+            assert (np.abs(h[a] - h[b])[ok] <= w[ok] + 1e-12).all()
+        # settling a target only raises h: the bound over fewer targets is >= the bound over all
+        live[0] = False
+        h2 = np.array([[cost_to_go_bound(r, c, tr, tc, live, c_min) for c in range(60)] for r in range(50)])
+        assert (h2 >= h).all()
+
+
+def test_memory_is_bounded_by_tiles_not_map():
+    rng = np.random.default_rng(5)
+    cost = gaussian_cost(rng, (256, 256))
+    demand, starts = (128, 128), {"a": (2, 3), "b": (250, 250), "c": (5, 240)}
+    stats = {}
+    got = least_cost_paths(functools.partial(array_reader, cost), cost.shape, demand, starts, 1.0, 16,
+                           memory_mb=0.5, stats=stats)
+    assert_same_as_mcp(cost, demand, starts, got)
+    # 0.5 MB holds 170 tiles of 16² (12 B a cell); of 256 tiles read, far fewer were held at once
+    assert stats["tiles_read"] > 150 and stats["tiles_resident_max"] < 0.6 * stats["tiles_read"]
+    with pytest.raises(MemoryError, match="search_memory_mb"):
+        least_cost_paths(functools.partial(array_reader, cost), cost.shape, demand, starts, 1.0, 16, memory_mb=0.01)
+
+
+def test_heuristic_settles_fewer_cells_than_dijkstra():
+    rng = np.random.default_rng(6)
+    cost = gaussian_cost(rng, (200, 200))
+    demand, starts = (100, 100), {"a": (100, 190), "b": (110, 180)}
+    s0, s1 = {}, {}
+    a = least_cost_paths(functools.partial(array_reader, cost), cost.shape, demand, starts, 0.0, 32, stats=s0)
+    b = least_cost_paths(functools.partial(array_reader, cost), cost.shape, demand, starts, 1.0, 32, stats=s1)
+    assert [a[k].cost for k in starts] == pytest.approx([b[k].cost for k in starts], rel=1e-12)
+    assert s1["settled"] < 0.5 * s0["settled"]
+
+
+def write_cog(path, cost, block=16):
+    with rasterio.open(path, "w", driver="GTiff", height=cost.shape[0], width=cost.shape[1], count=1,
+                       dtype="float32", tiled=True, blockxsize=block, blockysize=block, compress="deflate",
+                       transform=from_origin(0, 0, 1, 1), crs="EPSG:32640") as dst:
+        dst.write(cost.astype(np.float32)[None])
+
+
+def test_reads_the_tiled_cost_raster(tmp_path):
+    rng = np.random.default_rng(7)
+    cost, c_min = risk_field(rng, (100, 90), 10.0)
+    write_cog(tmp_path / "cost.tif", cost)
+    rc = np.argwhere(np.isfinite(cost))
+    pts = [tuple(int(v) for v in rc[i]) for i in rng.choice(len(rc), 6, replace=False)]
+    starts = {f"v{i}": p for i, p in enumerate(pts[1:])}
+    got = search_demand_cog(str(tmp_path / "cost.tif"), cost.shape, pts[0], starts, c_min)
+    assert_same_as_mcp(cost, pts[0], starts, got)
+    with pytest.raises(ValueError, match="cost.tif"):
+        search_demand_cog(str(tmp_path / "cost.tif"), (99, 90), pts[0], starts, c_min)
+
+
+def test_same_results_on_every_scheduler(tmp_path):
+    rng = np.random.default_rng(8)
+    cost, c_min = risk_field(rng, (80, 80), 50.0)
+    write_cog(tmp_path / "cost.tif", cost)
+    rc = np.argwhere(np.isfinite(cost))
+    pts = [tuple(int(v) for v in rc[i]) for i in rng.choice(len(rc), 9, replace=False)]
+    starts = {f"v{i}": p for i, p in enumerate(pts[3:])}
+    tasks = [dask.delayed(search_demand_cog)(str(tmp_path / "cost.tif"), cost.shape, d, starts, c_min)
+             for d in pts[:3]]
+    runs = [dask.compute(*tasks, scheduler=s) for s in ("synchronous", "threads", "processes")]
+    for other in runs[1:]:
+        for r0, r1 in zip(runs[0], other):
+            for v in starts:
+                assert (r0[v] is None) == (r1[v] is None)
+                if r0[v] is not None:
+                    assert r0[v].cost == r1[v].cost
+                    np.testing.assert_array_equal(r0[v].rows, r1[v].rows)
+                    np.testing.assert_array_equal(r0[v].cols, r1[v].cols)
+    # MCP_Geometric directly, as the reference the issue names
+    mcp = MCP_Geometric(cost.astype(np.float64), fully_connected=True)
+    cum, _ = mcp.find_costs([pts[0]])
+    for v, p in starts.items():
+        r = runs[0][0][v]
+        assert (r is None) == (not np.isfinite(cum[p]))
+        if r is not None:
+            assert r.cost == pytest.approx(cum[p], rel=1e-9)
