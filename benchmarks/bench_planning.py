@@ -7,7 +7,6 @@ Compares, on one n×n field (smoothed random label costs in [1, 3], blob obstacl
   per-λ      K search_demands calls, one MCP per λ shared by its M demands
   2-proc     the per-task searches in a pool of 2 forked processes
   coarse f   searches on coarsen(cost, f), paths mapped back and priced on the fine grid
-  refined f  search_demand_refined: full-resolution search in a band around coarse-f paths
   windowed   a clustered scenario (points in the central quarter) with corridor windows
 
 Usage: python benchmarks/bench_planning.py --size 1000 --pairwise
@@ -28,7 +27,6 @@ from riskflow.cost import coarse_to_fine_path, coarsen
 from riskflow.path_samples import path_weights
 from riskflow.planning import (
     search_demand,
-    search_demand_refined,
     search_demand_windowed,
     search_demands,
     snap_to_passable,
@@ -151,15 +149,6 @@ def main() -> None:
                   for (lam, d, v) in cp if ref[lam][d][v] is not None]
         print(f"coarse ×{f}  M·K searches + mapping: {t_c:.2f} s  ({t_task / t_c:.0f}× faster); "
               f"{len(cp)}/{n_found} paths; fine cost / optimum: median {np.median(ratios):.4f}, max {np.max(ratios):.4f}")
-
-    for f in a.coarse:
-        rf, t_r = timed(lambda: {lam: {d: search_demand_refined(costs[lam], rc, starts, factor=f, halo=2)
-                                       for d, rc in demands.items()} for lam in LAMBDAS})
-        ratios = [rf[lam][d][v].cost / ref[lam][d][v].cost
-                  for lam in LAMBDAS for d in demands for v in starts if ref[lam][d][v] is not None]
-        exact = np.mean(np.isclose(ratios, 1.0, rtol=1e-12, atol=0))
-        print(f"refined ×{f} halo 2, M·K searches: {t_r:.1f} s  ({t_task / t_r:.1f}× faster); "
-              f"cost / optimum: median {np.median(ratios):.5f}, max {np.max(ratios):.5f}, {exact:.0%} exact")
 
     # A clustered scenario: points in the central quarter, corridor windows vs the whole raster.
     rng = np.random.default_rng(a.seed + 2)

@@ -49,17 +49,53 @@ def _octile(r0, c0, r1, c1):
     return max(a, b) + (np.sqrt(2.0) - 1.0) * min(a, b)
 
 
+HS = 6  # the heuristic's nearest-target candidates are kept per 2**HS × 2**HS cells
+
+
 @numba.njit(cache=True, nogil=True)
-def cost_to_go_bound(r, c, tr, tc, live, c_lb):
-    """A*'s h at (r, c): c_lb × octile distance to the nearest live target (tr, tc); 0 if none is live."""
+def nearest_candidates(tr, tc, live, H, W, cand, ncand):
+    """For each 2**HS-cell square, the live targets that are the nearest (octile) to some cell in it.
+
+    A target whose octile distance to the square exceeds another's distance to the square's
+    farthest corner is never the nearest there, so the minimum over the candidates equals the
+    minimum over all live targets. cand is (squares, targets), ncand (squares,).
+    """
+    Q = 1 << HS
+    QW = (W + Q - 1) >> HS
+    for q in range(ncand.size):
+        r0, c0 = (q // QW) * Q, (q % QW) * Q
+        r1, c1 = min(r0 + Q, H) - 1, min(c0 + Q, W) - 1
+        best_far = np.inf
+        for i in range(tr.size):
+            if live[i]:
+                far = max(max(_octile(tr[i], tc[i], r0, c0), _octile(tr[i], tc[i], r0, c1)),
+                          max(_octile(tr[i], tc[i], r1, c0), _octile(tr[i], tc[i], r1, c1)))
+                best_far = min(best_far, far)
+        k = 0
+        for i in range(tr.size):
+            if live[i]:
+                near = _octile(tr[i], tc[i], min(max(tr[i], r0), r1), min(max(tc[i], c0), c1))
+                if near <= best_far:
+                    cand[q, k] = i
+                    k += 1
+        ncand[q] = k
+
+
+@numba.njit(cache=True, nogil=True)
+def cost_to_go_bound(r, c, tr, tc, cand, ncand, QW, c_lb):
+    """A*'s h at (r, c): c_lb × octile distance to the nearest live target; 0 if none is live.
+
+    (tr, tc) are the targets, cand / ncand their nearest_candidates over squares QW a row.
+    """
     if c_lb == 0.0:
         return 0.0
+    q = (r >> HS) * QW + (c >> HS)
     best = np.inf
-    for i in range(tr.size):
-        if live[i]:
-            d = _octile(r, c, tr[i], tc[i])
-            if d < best:
-                best = d
+    for j in range(ncand[q]):
+        i = cand[q, j]
+        d = _octile(r, c, tr[i], tc[i])
+        if d < best:
+            best = d
     return c_lb * best if best < np.inf else 0.0
 
 
@@ -105,19 +141,23 @@ def _pop(hk, hv, n):
 
 @numba.njit(cache=True, nogil=True)
 def _search(H, W, S, TW, slot_of, cost_pool, dist_pool, state, done, tile_cells, free, ctr,
-            hk, hv, tr, tc, live, found, c_lb, dr, dc, dlen):
+            hk, hv, tr, tc, live, cand, ncand, found, c_lb, dr, dc, dlen):
     """Run the A* until every start is settled, the queue is empty, or a tile or heap space is missing.
 
     Tiles are 2**S cells a side. ctr: [heap size, free-slot count, live starts, missing
-    tile id, settled cells, pushes]. Returns FINISHED, NEED_TILE (ctr[3] names the tile;
-    nothing was popped) or HEAP_FULL.
+    tile id, settled cells, pushes, targets settled]. Queue values pack (the number of
+    targets settled when pushed, row, col) in 16 + 24 + 24 bits, so an entry's key is
+    known current without recomputing h. Returns FINISHED, NEED_TILE (ctr[3] names the
+    tile; nothing was popped) or HEAP_FULL.
     """
     T = 1 << S
     M = T - 1
+    QW = (W + (1 << HS) - 1) >> HS
     n = ctr[0]
+    gen = ctr[6]
     while n > 0 and ctr[2] > 0:
         key, v = hk[0], hv[0]
-        r, c = v >> 32, v & 0xFFFFFFFF
+        r, c = (v >> 24) & 0xFFFFFF, v & 0xFFFFFF
         t = (r >> S) * TW + (c >> S)
         lr, lc = r & M, c & M
         st = state[t, lr, lc]
@@ -127,11 +167,12 @@ def _search(H, W, S, TW, slot_of, cost_pool, dist_pool, state, done, tile_cells,
             continue
         s = slot_of[t]
         g = dist_pool[s, lr, lc]
-        f = g + cost_to_go_bound(r, c, tr, tc, live, c_lb)
-        if f > key:  # a start was settled since this entry was pushed: re-key it
-            _pop(hk, hv, n)
-            _push(hk, hv, n - 1, f, v)
-            continue
+        if v >> 48 != gen:  # targets were settled since this entry was pushed: h may have grown
+            f = g + cost_to_go_bound(r, c, tr, tc, cand, ncand, QW, c_lb)
+            if f > key:
+                _pop(hk, hv, n)
+                _push(hk, hv, n - 1, f, (gen << 48) | (r << 24) | c)
+                continue
         inner = 0 < lr < M and 0 < lc < M  # all neighbours in this tile
         if not inner:  # every neighbour's tile must be in memory before this cell is settled
             for k in range(8):
@@ -154,6 +195,9 @@ def _search(H, W, S, TW, slot_of, cost_pool, dist_pool, state, done, tile_cells,
                 live[i] = False
                 found[i] = g
                 ctr[2] -= 1
+                gen += 1
+                ctr[6] = gen
+                nearest_candidates(tr, tc, live, H, W, cand, ncand)
         cu = np.float64(cost_pool[s, lr, lc])
         for k in range(8):
             nr, nc = r + dr[k], c + dc[k]
@@ -171,7 +215,8 @@ def _search(H, W, S, TW, slot_of, cost_pool, dist_pool, state, done, tile_cells,
             if nst == UNSEEN or nd < dist_pool[ns, nlr, nlc]:
                 dist_pool[ns, nlr, nlc] = nd
                 state[nt, nlr, nlc] = (k << 4) | OPEN
-                _push(hk, hv, n, nd + cost_to_go_bound(nr, nc, tr, tc, live, c_lb), (nr << 32) | nc)
+                _push(hk, hv, n, nd + cost_to_go_bound(nr, nc, tr, tc, cand, ncand, QW, c_lb),
+                      (gen << 48) | (nr << 24) | nc)
                 n += 1
                 ctr[5] += 1
         done[t] += 1
@@ -279,6 +324,8 @@ def least_cost_paths(
     if not (np.isfinite(min_cost) and min_cost >= 0):
         raise ValueError(f"min_cost must be finite and >= 0, got {min_cost}")
     c_lb = float(min_cost) * (1 - 1e-12)  # so float rounding of octile × cost never overshoots a path's sum
+    if max(shape) >= 1 << 24 or len(starts) >= 1 << 15:
+        raise ValueError(f"a raster of {tuple(shape)} with {len(starts)} starts is beyond the search's 2**24 side, 2**15 starts")
     d = check_point(shape, demand_rc, "demand")
     pts = {k: check_point(shape, v, k) for k, v in starts.items()}
     out: dict[str, PathResult | None] = dict.fromkeys(pts)
@@ -300,17 +347,21 @@ def least_cost_paths(
     tc = np.array([p[1] for p in cells], np.int64)
     live = np.ones(len(cells), bool)
     found = np.full(len(cells), np.inf)
+    QW = -(-shape[1] >> HS)
+    cand = np.empty((-(-shape[0] >> HS) * QW, len(cells)), np.int64)
+    ncand = np.empty(cand.shape[0], np.int64)
+    nearest_candidates(tr, tc, live, shape[0], shape[1], cand, ncand)
     hk = np.empty(1 << 16, np.float64)
     hv = np.empty(1 << 16, np.int64)
     s = tiles.slot_of[dt]
     lr, lc = d[0] % T, d[1] % T
     tiles.dist[s, lr, lc] = 0.0
     tiles.state[dt, lr, lc] = (SOURCE_DIR << 4) | OPEN
-    hk[0], hv[0] = cost_to_go_bound(d[0], d[1], tr, tc, live, c_lb), (d[0] << 32) | d[1]
-    ctr = np.array([1, tiles.nfree, len(cells), -1, 0, 1], np.int64)
+    hk[0], hv[0] = cost_to_go_bound(d[0], d[1], tr, tc, cand, ncand, QW, c_lb), (d[0] << 24) | d[1]
+    ctr = np.array([1, tiles.nfree, len(cells), -1, 0, 1, 0], np.int64)
     while True:
         code = _search(shape[0], shape[1], T.bit_length() - 1, tiles.TW, tiles.slot_of, tiles.cost, tiles.dist, tiles.state,
-                       tiles.done, tiles.tile_cells, tiles.free, ctr, hk, hv, tr, tc, live, found,
+                       tiles.done, tiles.tile_cells, tiles.free, ctr, hk, hv, tr, tc, live, cand, ncand, found,
                        c_lb, DR, DC, DLEN)
         if code == NEED_TILE:
             tiles.nfree = int(ctr[1])

@@ -11,6 +11,8 @@ from skimage.graph import MCP_Geometric
 
 from riskflow.cost import inflate_obstacles, risk_cost
 from riskflow.least_cost import (
+    HS,
+    nearest_candidates,
     array_reader,
     cost_to_go_bound,
     least_cost_paths,
@@ -114,7 +116,15 @@ def test_heuristic_never_exceeds_the_true_cost_to_go():
         tr = np.array([t[0] for t in targets], np.int64)
         tc = np.array([t[1] for t in targets], np.int64)
         live = np.ones(3, bool)
-        h = np.array([[cost_to_go_bound(r, c, tr, tc, live, c_min) for c in range(60)] for r in range(50)])
+
+        def bound():
+            qw = -(-60 >> HS)
+            cand, ncand = np.empty((-(-50 >> HS) * qw, 3), np.int64), np.empty(-(-50 >> HS) * qw, np.int64)
+            nearest_candidates(tr, tc, live, 50, 60, cand, ncand)
+            return np.array([[cost_to_go_bound(r, c, tr, tc, cand, ncand, qw, c_min) for c in range(60)]
+                             for r in range(50)])
+
+        h = bound()
         reach = np.isfinite(to_go)
         assert (h[reach] <= to_go[reach]).all()
         assert (3 * h[reach] > to_go[reach]).any()  # the check catches a bound 3× too high
@@ -127,7 +137,7 @@ def test_heuristic_never_exceeds_the_true_cost_to_go():
             assert (np.abs(h[a] - h[b])[ok] <= w[ok] + 1e-12).all()
         # settling a target only raises h: the bound over fewer targets is >= the bound over all
         live[0] = False
-        h2 = np.array([[cost_to_go_bound(r, c, tr, tc, live, c_min) for c in range(60)] for r in range(50)])
+        h2 = bound()
         assert (h2 >= h).all()
 
 
@@ -202,3 +212,19 @@ def test_same_results_on_every_scheduler(tmp_path):
         assert (r is None) == (not np.isfinite(cum[p]))
         if r is not None:
             assert r.cost == pytest.approx(cum[p], rel=1e-9)
+
+
+def test_nearest_candidates_give_the_minimum_over_all_live_targets():
+    rng = np.random.default_rng(9)
+    H, W = 300, 410
+    tr, tc = rng.integers(0, H, 12), rng.integers(0, W, 12)
+    live = rng.random(12) < 0.7
+    qw = -(-W >> HS)
+    cand, ncand = np.empty((-(-H >> HS) * qw, 12), np.int64), np.empty(-(-H >> HS) * qw, np.int64)
+    nearest_candidates(tr, tc, live, H, W, cand, ncand)
+    assert ncand.min() < live.sum()  # it prunes somewhere, so the comparison below means something
+    r, c = rng.integers(0, H, 2000), rng.integers(0, W, 2000)
+    brute = np.min([np.maximum(abs(r - a), abs(c - b)) + (np.sqrt(2) - 1) * np.minimum(abs(r - a), abs(c - b))
+                    for a, b in zip(tr[live], tc[live])], axis=0)
+    got = [cost_to_go_bound(int(i), int(j), tr, tc, cand, ncand, qw, 1.0) for i, j in zip(r, c)]
+    np.testing.assert_allclose(got, brute, rtol=1e-12)
