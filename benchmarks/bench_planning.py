@@ -3,14 +3,16 @@
 Compares, on one n×n field (smoothed random label costs in [1, 3], blob obstacles,
 + λ·Var with a smoothed variance field in [0, 0.1]):
   pairwise   N·M·K MCP searches, one per (start, demand, λ) (the baseline; --pairwise)
-  per-task   M·K search_demand calls, one MCP per (demand, λ): one dask task each
+  per-task   M·K search_demand calls, one MCP per (demand, λ): today's reference
+  exact      M·K least_cost.search_demand_exact calls (the default: tiled A*, min_cost = 1,
+             the label-cost floor), serial and in 2 threads; costs asserted equal (rel 1e-9)
   per-λ      K search_demands calls, one MCP per λ shared by its M demands
   2-proc     the per-task searches in a pool of 2 forked processes
   coarse f   searches on coarsen(cost, f), paths mapped back and priced on the fine grid
   windowed   a clustered scenario (points in the central quarter) with corridor windows
 
 Usage: python benchmarks/bench_planning.py --size 1000 --pairwise
-       /usr/bin/time -v python benchmarks/bench_planning.py --size 4000
+       /usr/bin/time -v python benchmarks/bench_planning.py --size 4000 [--quick]
 """
 
 from __future__ import annotations
@@ -18,12 +20,13 @@ from __future__ import annotations
 import argparse
 import multiprocessing as mp
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 
 import numpy as np
 from scipy.ndimage import gaussian_filter
 
 from riskflow.cost import coarse_to_fine_path, coarsen
+from riskflow.least_cost import search_demand_exact
 from riskflow.path_samples import path_weights
 from riskflow.planning import (
     search_demand,
@@ -34,6 +37,7 @@ from riskflow.planning import (
 
 LAMBDAS = (0.0, 10.0, 50.0)
 COSTS: dict[float, np.ndarray] = {}  # filled before forking workers
+DEMANDS: dict[str, tuple[int, int]] = {}
 
 
 def unit_field(rng: np.random.Generator, n: int, sigma: float) -> np.ndarray:
@@ -59,8 +63,8 @@ def points(cost: np.ndarray, k: int, rng: np.random.Generator, lo: float = 0.0, 
     return [snap_to_passable(cost, tuple(p), n / 10)[0] for p in raw]
 
 
-def task(lam: float, demand: tuple[int, int], starts: dict) -> dict:
-    return search_demand(COSTS[lam], demand, starts)
+def task(lam: float, demand: str, starts: dict) -> dict:
+    return search_demand(COSTS[lam], DEMANDS[demand], starts)
 
 
 def timed(fn):
@@ -82,6 +86,7 @@ def main() -> None:
     ap.add_argument("--pairwise", action="store_true", help="also run the N·M·K pairwise baseline")
     ap.add_argument("--coarse", type=int, nargs="*", default=[4, 8])
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--quick", action="store_true", help="skip the per-λ and 2-process MCP rows")
     a = ap.parse_args()
     n = a.size
     (costs, t_gen) = timed(lambda: make_costs(n, a.seed))
@@ -90,6 +95,7 @@ def main() -> None:
     base = costs[LAMBDAS[0]]
     starts = {f"v{i}": p for i, p in enumerate(points(base, a.starts, rng))}
     demands = {f"d{j}": p for j, p in enumerate(points(base, a.demands, rng))}
+    DEMANDS.update(demands)
     nm = len(starts) * len(demands)
     print(f"size {n}², N={len(starts)} M={len(demands)} K={len(LAMBDAS)}; fields {t_gen:.1f} s; "
           f"obstacles {np.isinf(base).mean():.1%}")
@@ -99,17 +105,31 @@ def main() -> None:
     n_found = sum(p is not None for lam in LAMBDAS for r in ref[lam].values() for p in r.values())
     print(f"per-task  M·K={len(demands) * len(LAMBDAS)} searches: {t_task:.1f} s  ({n_found}/{nm * len(LAMBDAS)} paths)")
 
-    per_lam, t_lam = timed(lambda: {lam: search_demands(costs[lam], demands, starts) for lam in LAMBDAS})
-    same = all(
-        (ref[lam][d][v] is None and per_lam[lam][d][v] is None) or ref[lam][d][v].cost == per_lam[lam][d][v].cost
-        for lam in LAMBDAS for d in demands for v in starts
-    )
-    print(f"per-λ     K={len(LAMBDAS)} shared MCPs:   {t_lam:.1f} s  (identical costs: {same})")
+    search_demand_exact(np.ones((8, 8), np.float32), (0, 0), {"v": (7, 7)}, 1.0)  # numba's cached compile
+    jobs = [(lam, d) for lam in LAMBDAS for d in demands]
+    for workers in (1, 2):
+        with ThreadPoolExecutor(workers) as pool:
+            ex, t_ex = timed(lambda: list(pool.map(
+                lambda job: search_demand_exact(costs[job[0]], demands[job[1]], starts, 1.0), jobs)))
+        for (lam, d), res in zip(jobs, ex):
+            for v in starts:
+                r, e = ref[lam][d][v], res[v]
+                assert (r is None) == (e is None), (lam, d, v)
+                assert r is None or abs(e.cost - r.cost) <= 1e-9 * r.cost, (lam, d, v, e.cost, r.cost)
+        print(f"exact     M·K searches, {workers} thread{'s' * (workers > 1)}: {t_ex:.1f} s  "
+              f"({t_task / t_ex:.2f}× per-task; all {n_found} costs equal within 1e-9)")
 
-    jobs = [(lam, rc) for lam in LAMBDAS for rc in demands.values()]
-    with ProcessPoolExecutor(2, mp_context=mp.get_context("fork")) as pool:
-        _, t_pool = timed(lambda: list(pool.map(task, *zip(*jobs), [starts] * len(jobs))))
-    print(f"2-proc    M·K searches:          {t_pool:.1f} s  ({t_task / t_pool:.2f}× per-task serial)")
+    if not a.quick:
+        per_lam, t_lam = timed(lambda: {lam: search_demands(costs[lam], demands, starts) for lam in LAMBDAS})
+        same = all(
+            (ref[lam][d][v] is None and per_lam[lam][d][v] is None) or ref[lam][d][v].cost == per_lam[lam][d][v].cost
+            for lam in LAMBDAS for d in demands for v in starts
+        )
+        print(f"per-λ     K={len(LAMBDAS)} shared MCPs:   {t_lam:.1f} s  (identical costs: {same})")
+
+        with ProcessPoolExecutor(2, mp_context=mp.get_context("fork")) as pool:
+            _, t_pool = timed(lambda: list(pool.map(task, *zip(*jobs), [starts] * len(jobs))))
+        print(f"2-proc    M·K searches:          {t_pool:.1f} s  ({t_task / t_pool:.2f}× per-task serial)")
 
     if a.pairwise:
         def pairwise():

@@ -41,6 +41,16 @@ def risk_cost(label: np.ndarray, variance: np.ndarray, class_cost_lut: np.ndarra
     return out
 
 
+def cost_floor(class_cost_lut: np.ndarray) -> float:
+    """The smallest finite class cost: no cell of C(label) + λ·Var (λ, Var ≥ 0) costs less; 0 if none is finite.
+
+    The exact search's heuristic (riskflow.least_cost, min_cost) needs such a floor.
+    """
+    lut = np.asarray(class_cost_lut, dtype=np.float64)
+    finite = lut[np.isfinite(lut)]
+    return float(finite.min()) if finite.size else 0.0
+
+
 def inflate_obstacles(cost: np.ndarray, radius_px: float) -> np.ndarray:
     """Mark every cell whose centre is within radius_px + 0.5 of an impassable cell's centre impassable.
 

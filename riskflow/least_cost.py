@@ -406,7 +406,7 @@ def read_cog_block(ds: rasterio.DatasetReader, window: Window) -> np.ndarray:
 
 def search_demand_cog(
     cost_path: str, shape: tuple[int, int], demand_rc: RC, starts: dict, min_cost: float = 0.0,
-    memory_mb: float = MEMORY_MB,
+    memory_mb: float = MEMORY_MB, stats: dict | None = None,
 ) -> dict[str, PathResult | None]:
     """One plan-stage search: least_cost_paths reading the tiled cost COG at cost_path on the worker."""
     with rasterio.open(cost_path) as ds:
@@ -415,4 +415,4 @@ def search_demand_cog(
         bh, bw = ds.block_shapes[0]
         tile = bh if bh == bw and bh >= 64 and not bh & (bh - 1) else TILE
         return least_cost_paths(functools.partial(read_cog_block, ds), shape, demand_rc, starts, min_cost,
-                                tile, memory_mb)
+                                tile, memory_mb, stats)

@@ -9,7 +9,7 @@ import rasterio
 from rasterio.transform import from_origin
 from skimage.graph import MCP_Geometric
 
-from riskflow.cost import inflate_obstacles, risk_cost
+from riskflow.cost import cost_floor, inflate_obstacles, risk_cost
 from riskflow.least_cost import (
     HS,
     nearest_candidates,
@@ -40,7 +40,9 @@ def risk_field(rng, shape, lam):
     var = (0.2 * rng.random(shape)).astype(np.float32)
     lut = np.full(256, np.inf)
     lut[:4] = [1.0, 2.0, 3.0, np.inf]  # road, tree, building, car (riskflow.classes.class_costs' table)
-    return inflate_obstacles(risk_cost(label, var, lut, lam), 1.0), float(lut[np.isfinite(lut)].min())
+    cost = inflate_obstacles(risk_cost(label, var, lut, lam), 1.0)
+    assert cost[np.isfinite(cost)].min() >= cost_floor(lut) == 1.0
+    return cost, cost_floor(lut)
 
 
 @pytest.mark.parametrize("seed", range(12))
