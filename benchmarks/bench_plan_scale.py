@@ -45,10 +45,10 @@ def sample(field: np.ndarray, n: int, r0: int, h: int) -> np.ndarray:
     return map_coordinates(field, [rr, cc], order=3)
 
 
-def make_rasters(n: int, out: Path, seed: int = 0) -> list[Path]:
+def make_rasters(n: int, out: Path, lambdas=LAMBDAS, seed: int = 0) -> list[Path]:
     rng = np.random.default_rng(seed)
     label_f, blob_f, var_f = coarse_field(rng, 100), coarse_field(rng, 50), coarse_field(rng, 50)
-    paths = [out / f"cost_{n}_lam{lam:g}.tif" for lam in LAMBDAS]
+    paths = [out / f"cost_{n}_lam{lam:g}.tif" for lam in lambdas]
     if all(p.exists() for p in paths):
         return paths
     profile = dict(driver="GTiff", height=n, width=n, count=1, dtype="float32", tiled=True, blockxsize=512,
@@ -60,7 +60,7 @@ def make_rasters(n: int, out: Path, seed: int = 0) -> list[Path]:
         label = 1 + 2 / (1 + np.exp(-1.5 * sample(label_f, n, r0, h)))  # 1–3, smooth
         label[sample(blob_f, n, r0, h) > 1.4] = np.inf  # blob obstacles
         var = 0.1 / (1 + np.exp(-1.5 * sample(var_f, n, r0, h)))
-        for lam, dst in zip(LAMBDAS, dsts):
+        for lam, dst in zip(lambdas, dsts):
             dst.write((label + lam * var).astype(np.float32)[None], window=Window(0, r0, n, h))
     for p, dst in zip(paths, dsts):
         dst.close()
@@ -110,6 +110,7 @@ def main() -> None:
     ap.add_argument("--dir", type=Path, default=Path("/tmp/plan-scale"))
     ap.add_argument("--schedulers", nargs="+", default=["threads", "synchronous"])
     ap.add_argument("--memory-mb", type=float, default=1024)
+    ap.add_argument("--lambdas", type=float, nargs="+", default=list(LAMBDAS), help="a subset: fewer searches")
     ap.add_argument("--child", help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.child:
@@ -117,7 +118,7 @@ def main() -> None:
     a.dir.mkdir(parents=True, exist_ok=True)
     for n in a.sizes:
         t0 = time.perf_counter()
-        paths = make_rasters(n, a.dir)
+        paths = make_rasters(n, a.dir, a.lambdas)
         t_make = time.perf_counter() - t0
         rng = np.random.default_rng(1)
         starts, demands = spread_points(paths[0], 10, rng), spread_points(paths[0], 5, rng)
@@ -133,9 +134,10 @@ def main() -> None:
                 assert res["costs"] == found, "schedulers disagree"
             found = res["costs"]
             n_paths = sum(c is not None for r in res["costs"] for c in r.values())
-            print(f"{n}²: M·K=15 searches, N=10 spread, {sched}: {res['wall_s']:.1f} s, peak RSS {rss:.0f} MB, "
-                  f"settled {res['settled'] / 15 / n / n:.0%} of the map per search, tiles read "
-                  f"{res['tiles_read']}, most resident {res['tiles_resident_max']}; {n_paths}/150 paths "
+            k = 5 * len(paths)
+            print(f"{n}²: M·K={k} searches (λ {a.lambdas}), N=10 spread, {sched}: {res['wall_s']:.1f} s, "
+                  f"peak RSS {rss:.0f} MB, settled {res['settled'] / k / n / n:.0%} of the map per search, tiles "
+                  f"read {res['tiles_read']}, most resident {res['tiles_resident_max']}; {n_paths}/{10 * k} paths "
                   f"(rasters made in {t_make:.0f} s)", flush=True)
 
 

@@ -100,24 +100,44 @@ def main() -> None:
     print(f"size {n}², N={len(starts)} M={len(demands)} K={len(LAMBDAS)}; fields {t_gen:.1f} s; "
           f"obstacles {np.isinf(base).mean():.1%}")
 
-    ref, t_task = timed(lambda: {lam: {d: search_demand(costs[lam], rc, starts) for d, rc in demands.items()}
-                                 for lam in LAMBDAS})
-    n_found = sum(p is not None for lam in LAMBDAS for r in ref[lam].values() for p in r.values())
-    print(f"per-task  M·K={len(demands) * len(LAMBDAS)} searches: {t_task:.1f} s  ({n_found}/{nm * len(LAMBDAS)} paths)")
-
+    # today's per-(demand, λ) MCP and the exact default, interleaved search by search so that the
+    # other jobs on the machine weigh on both alike; wall and CPU seconds of this process
     search_demand_exact(np.ones((8, 8), np.float32), (0, 0), {"v": (7, 7)}, 1.0)  # numba's cached compile
     jobs = [(lam, d) for lam in LAMBDAS for d in demands]
-    for workers in (1, 2):
-        with ThreadPoolExecutor(workers) as pool:
-            ex, t_ex = timed(lambda: list(pool.map(
-                lambda job: search_demand_exact(costs[job[0]], demands[job[1]], starts, 1.0), jobs)))
-        for (lam, d), res in zip(jobs, ex):
+    ref: dict = {lam: {} for lam in LAMBDAS}
+    ex: dict = {}
+    wall = {"mcp": 0.0, "exact": 0.0}
+    cpu = dict(wall)
+    for lam, d in jobs:
+        for name in ("mcp", "exact"):
+            t0, c0 = time.perf_counter(), time.process_time()
+            if name == "mcp":
+                ref[lam][d] = search_demand(costs[lam], demands[d], starts)
+            else:
+                ex[lam, d] = search_demand_exact(costs[lam], demands[d], starts, 1.0)
+            wall[name] += time.perf_counter() - t0
+            cpu[name] += time.process_time() - c0
+    t_task = wall["mcp"]
+    n_found = sum(p is not None for lam in LAMBDAS for r in ref[lam].values() for p in r.values())
+
+    def check(results):
+        for (lam, d), res in zip(jobs, results):
             for v in starts:
                 r, e = ref[lam][d][v], res[v]
                 assert (r is None) == (e is None), (lam, d, v)
                 assert r is None or abs(e.cost - r.cost) <= 1e-9 * r.cost, (lam, d, v, e.cost, r.cost)
-        print(f"exact     M·K searches, {workers} thread{'s' * (workers > 1)}: {t_ex:.1f} s  "
-              f"({t_task / t_ex:.2f}× per-task; all {n_found} costs equal within 1e-9)")
+
+    check([ex[j] for j in jobs])
+    print(f"per-task  M·K={len(jobs)} MCP searches: {wall['mcp']:.1f} s wall, {cpu['mcp']:.1f} s CPU  "
+          f"({n_found}/{nm * len(LAMBDAS)} paths)")
+    print(f"exact     M·K={len(jobs)} searches, serial: {wall['exact']:.1f} s wall, {cpu['exact']:.1f} s CPU  "
+          f"({wall['mcp'] / wall['exact']:.2f}× wall, {cpu['mcp'] / cpu['exact']:.2f}× CPU; "
+          f"all {n_found} costs equal within 1e-9)")
+    with ThreadPoolExecutor(2) as pool:
+        two, t_two = timed(lambda: list(pool.map(
+            lambda job: search_demand_exact(costs[job[0]], demands[job[1]], starts, 1.0), jobs)))
+    check(two)
+    print(f"exact     M·K searches, 2 threads: {t_two:.1f} s wall  ({wall['exact'] / t_two:.2f}× serial exact)")
 
     if not a.quick:
         per_lam, t_lam = timed(lambda: {lam: search_demands(costs[lam], demands, starts) for lam in LAMBDAS})

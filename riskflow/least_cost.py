@@ -12,7 +12,7 @@ Memory: the raster is cut into tile × tile blocks; a block's costs and tentativ
 are read when the search first reaches it and dropped once all its cells are settled or
 impassable, so at most `memory_mb` of them are held (the settled front sweeps outward;
 blocks behind it are freed). One byte per reached pixel (state and predecessor direction)
-stays for the tracebacks. The queue is a binary heap in a numba kernel that releases the
+stays for the tracebacks. The queue is a 4-ary heap in a numba kernel that releases the
 GIL, so searches run in threads.
 """
 
@@ -286,9 +286,9 @@ class _Tiles:
         self.nfree -= 1
         s = self.free[self.nfree]
         self.slot_of[t] = s
-        self.cost[s] = np.inf
-        self.cost[s, : a.shape[0], : a.shape[1]] = a
-        self.dist[s] = np.inf
+        if a.shape != (T, T):  # an edge tile: the part outside the raster is impassable
+            self.cost[s] = np.inf
+        self.cost[s, : a.shape[0], : a.shape[1]] = a  # distances are read only once a cell is OPEN
         self.state[t] = np.where(np.isfinite(self.cost[s]), UNSEEN, BLOCKED).astype(np.uint8)
         self.done[t] = int(T * T - np.isfinite(a).sum())
         self.loaded += 1
