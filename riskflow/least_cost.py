@@ -414,5 +414,8 @@ def search_demand_cog(
             raise ValueError(f"{cost_path}: raster is {(ds.height, ds.width)}, the job's grid is {tuple(shape)}")
         bh, bw = ds.block_shapes[0]
         tile = bh if bh == bw and bh >= 64 and not bh & (bh - 1) else TILE
-        return least_cost_paths(functools.partial(read_cog_block, ds), shape, demand_rc, starts, min_cost,
-                                tile, memory_mb, stats)
+        try:
+            return least_cost_paths(functools.partial(read_cog_block, ds), shape, demand_rc, starts, min_cost,
+                                    tile, memory_mb, stats)
+        except ValueError as e:  # a bad block: say which raster it is in
+            raise ValueError(f"{cost_path}: {e}") from None

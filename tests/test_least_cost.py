@@ -186,6 +186,8 @@ def test_reads_the_tiled_cost_raster(tmp_path):
     assert_same_as_mcp(cost, pts[0], starts, got)
     with pytest.raises(ValueError, match="cost.tif"):
         search_demand_cog(str(tmp_path / "cost.tif"), (99, 90), pts[0], starts, c_min)
+    with pytest.raises(ValueError, match=r"cost.tif: cost map has costs below min_cost = 5"):
+        search_demand_cog(str(tmp_path / "cost.tif"), cost.shape, pts[0], starts, 5.0)
 
 
 def test_same_results_on_every_scheduler(tmp_path):
