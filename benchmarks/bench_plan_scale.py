@@ -5,10 +5,10 @@ float32 GeoTIFFs with 512² blocks (what the cost stage's COGs are, minus overvi
 synthetically — label cost 1 + 2·(smooth field), blob obstacles (≈ 8 %), + λ·Var with Var a
 smooth field in [0, 0.1] (bench_planning's field family; the smooth fields are drawn on a
 coarse grid and interpolated, so a 16384² map is made in window strips, never whole) — then
-N = 10 starts and M = 5 demands spread uniformly over the whole map (snapped to passable),
+N = 10 starts and M = 5 demands spread uniformly over the whole map (redrawn until passable),
 and the M·K searches of least_cost.search_demand_cog run in a child process under
 /usr/bin/time -v, on dask's threads scheduler (2 threads: the kernel releases the GIL) and
-serially. Prints wall time, peak RSS, cells settled and tiles read.
+serially. Prints wall and CPU time, peak RSS, cells settled and tiles read.
 
 Usage: python benchmarks/bench_plan_scale.py --sizes 2048 4096 8192 16384 [--dir /tmp/plan-scale]
 """
@@ -23,11 +23,11 @@ import sys
 import time
 from pathlib import Path
 
+import cv2
 import numpy as np
 import rasterio
 from rasterio.transform import from_origin
 from rasterio.windows import Window
-from scipy.ndimage import map_coordinates
 
 LAMBDAS = (0.0, 10.0, 50.0)
 STRIP = 512
@@ -39,10 +39,12 @@ def coarse_field(rng: np.random.Generator, cells: int) -> np.ndarray:
 
 
 def sample(field: np.ndarray, n: int, r0: int, h: int) -> np.ndarray:
-    """The coarse field cubic-interpolated at rows r0..r0+h of an n × n map."""
+    """The coarse field cubic-interpolated (OpenCV remap) at rows r0..r0+h of an n × n map."""
     scale = (field.shape[0] - 3) / n
-    rr, cc = np.meshgrid(1 + (np.arange(r0, r0 + h) + 0.5) * scale, 1 + (np.arange(n) + 0.5) * scale, indexing="ij")
-    return map_coordinates(field, [rr, cc], order=3)
+    ys = (1 + (np.arange(r0, r0 + h) + 0.5) * scale).astype(np.float32)
+    xs = (1 + (np.arange(n) + 0.5) * scale).astype(np.float32)
+    mx, my = np.broadcast_to(xs, (h, n)), np.broadcast_to(ys[:, None], (h, n))
+    return cv2.remap(field.astype(np.float32), np.ascontiguousarray(mx), np.ascontiguousarray(my), cv2.INTER_CUBIC)
 
 
 def make_rasters(n: int, out: Path, lambdas=LAMBDAS, seed: int = 0) -> list[Path]:
@@ -130,12 +132,14 @@ def main() -> None:
                                capture_output=True, text=True, check=True)
             res = json.loads(p.stdout.strip().splitlines()[-1])
             rss = int(re.search(r"Maximum resident set size \(kbytes\): (\d+)", p.stderr).group(1)) / 1024
+            cpu = sum(float(re.search(rf"{k} time \(seconds\): ([\d.]+)", p.stderr).group(1)) for k in ("User", "System"))
             if found is not None:
                 assert res["costs"] == found, "schedulers disagree"
             found = res["costs"]
             n_paths = sum(c is not None for r in res["costs"] for c in r.values())
             k = 5 * len(paths)
-            print(f"{n}²: M·K={k} searches (λ {a.lambdas}), N=10 spread, {sched}: {res['wall_s']:.1f} s, "
+            print(f"{n}²: M·K={k} searches (λ {a.lambdas}), N=10 spread, {sched}: {res['wall_s']:.1f} s wall "
+                  f"({cpu:.1f} CPU s for the whole child), "
                   f"peak RSS {rss:.0f} MB, settled {res['settled'] / k / n / n:.0%} of the map per search, tiles "
                   f"read {res['tiles_read']}, most resident {res['tiles_resident_max']}; {n_paths}/{10 * k} paths "
                   f"(rasters made in {t_make:.0f} s)", flush=True)
