@@ -319,7 +319,7 @@ def least_cost_paths(
     impassable demand, or one not connected to it maps to None. memory_mb bounds the
     resident cost and distance tiles (MemoryError naming the setting if the front needs
     more). stats, if given, receives settled cells, pushes, tiles read and the most
-    tiles resident at once.
+    tiles resident at once (nothing when no search was needed).
     """
     if not (np.isfinite(min_cost) and min_cost >= 0):
         raise ValueError(f"min_cost must be finite and >= 0, got {min_cost}")
@@ -342,7 +342,11 @@ def least_cost_paths(
     tiles.load(dt, first)
     if tiles.state[dt, d[0] % T, d[1] % T] == BLOCKED:
         return out
-    cells = sorted(set(pts.values()))
+    # an impassable start is never settled: leave it out rather than flood the map looking for it
+    passable = {p for p in set(pts.values()) if np.isfinite(np.asarray(read_block(Window(p[1], p[0], 1, 1)))).all()}
+    cells = sorted(passable)
+    if not cells:
+        return out
     tr = np.array([p[0] for p in cells], np.int64)
     tc = np.array([p[1] for p in cells], np.int64)
     live = np.ones(len(cells), bool)
@@ -376,8 +380,8 @@ def least_cost_paths(
         stats.update(settled=int(ctr[4]), pushes=int(ctr[5]), tiles_read=tiles.loaded,
                      tiles_resident_max=tiles.resident_max)
     for name, p in pts.items():
-        i = cells.index(p)
-        if np.isfinite(found[i]):
+        i = cells.index(p) if p in cells else None
+        if i is not None and np.isfinite(found[i]):
             rows, cols = _traceback(tiles.state, T.bit_length() - 1, tiles.TW, p[0], p[1], DR, DC)
             out[name] = PathResult(rows, cols, float(found[i]))
     return out

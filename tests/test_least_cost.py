@@ -83,6 +83,11 @@ def test_unreachable_edges_corners_and_duplicates():
     assert got["here"].cost == 0 and len(got["here"].rows) == 1
     assert got["same"].cost == got["corner"].cost
     assert_same_as_mcp(cost, (25, 30), starts, got)
+    # an impassable start is left out up front: the search does not flood the map for it
+    stats = {}
+    res = least_cost_paths(functools.partial(array_reader, cost), cost.shape, (25, 30), {"wall": (0, 39)}, 1.0, 8,
+                           stats=stats)
+    assert res == {"wall": None} and stats == {}
     # an impassable or walled-in demand: nothing is reachable
     assert all(p is None for p in search_demand_exact(cost, (0, 39), {"a": (5, 5)}, tile=8).values())
     assert all(p is None for p in search_demand_exact(cost, (13, 13), {"a": (5, 5), "b": (30, 30)}, tile=8).values())
