@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import re
 import subprocess
 import sys
@@ -88,6 +89,7 @@ def run_searches(spec: str) -> None:
     from riskflow.least_cost import search_demand_cog
 
     a = json.loads(spec)
+    os.environ.setdefault("GDAL_CACHEMAX", "128")  # what `riskflow` sets (workflow/cli.py)
     starts = {f"v{i}": tuple(p) for i, p in enumerate(a["starts"])}
     stats = []
 
@@ -113,6 +115,7 @@ def main() -> None:
     ap.add_argument("--schedulers", nargs="+", default=["threads", "synchronous"])
     ap.add_argument("--memory-mb", type=float, default=1024)
     ap.add_argument("--lambdas", type=float, nargs="+", default=list(LAMBDAS), help="a subset: fewer searches")
+    ap.add_argument("--demands", type=int, default=5, help="search from the first this many of the 5 demands")
     ap.add_argument("--child", help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.child:
@@ -123,7 +126,7 @@ def main() -> None:
         paths = make_rasters(n, a.dir, a.lambdas)
         t_make = time.perf_counter() - t0
         rng = np.random.default_rng(1)
-        starts, demands = spread_points(paths[0], 10, rng), spread_points(paths[0], 5, rng)
+        starts, demands = spread_points(paths[0], 10, rng), spread_points(paths[0], 5, rng)[: a.demands]
         found = None
         for sched in a.schedulers:
             spec = json.dumps({"n": n, "paths": [str(p) for p in paths], "starts": starts, "demands": demands,
@@ -137,7 +140,7 @@ def main() -> None:
                 assert res["costs"] == found, "schedulers disagree"
             found = res["costs"]
             n_paths = sum(c is not None for r in res["costs"] for c in r.values())
-            k = 5 * len(paths)
+            k = len(demands) * len(paths)
             print(f"{n}²: M·K={k} searches (λ {a.lambdas}), N=10 spread, {sched}: {res['wall_s']:.1f} s wall "
                   f"({cpu:.1f} CPU s for the whole child), "
                   f"peak RSS {rss:.0f} MB, settled {res['settled'] / k / n / n:.0%} of the map per search, tiles "
