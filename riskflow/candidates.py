@@ -1,34 +1,32 @@
 """Candidate paths of one (demand, λ): every vehicle to the demand on the cost map of λ, read from its COG.
 
-The search reads only a corridor window around the demand and the starts
-(riskflow.planning.search_demand_windowed); with `coarsen` = k > 1 it plans on
-cells of k × k pixels and refines each route back onto the pixel grid.
+On the pixel grid the search is exact (riskflow.least_cost: A* rooted at the
+demand, MCP_Geometric's costs, cost blocks read on demand and freed behind the
+front, at most `memory_mb` of them resident). With `coarsen` = k > 1 it plans,
+approximately, on cells of k × k pixels inside a corridor window around the
+demand and the starts and refines each route back onto the pixel grid.
 Top-level and picklable, so that a scheduler can run one search per process.
 """
 
 from __future__ import annotations
-
-import functools
 
 import numpy as np
 import rasterio
 from rasterio.windows import Window
 
 from riskflow.cost import coarse_to_fine_path, coarsen
+from riskflow.least_cost import search_demand_cog
 from riskflow.planning import PathResult, search_demand_windowed
 
 
-def read_cost_window(path: str, window: Window) -> np.ndarray:
-    """A window of a cost map as float64."""
-    with rasterio.open(path) as ds:
-        return ds.read(1, window=window).astype(np.float64)
+def search_candidates(cost_path: str, shape: tuple[int, int], demand_rc, starts: dict, coarsen_by: int,
+                      min_cost: float, memory_mb: float, margin_px: int):
+    """One search per (demand, λ): the least-cost path of every start to the demand (None where unreachable).
 
-
-def search_candidates(cost_path: str, shape: tuple[int, int], demand_rc, starts: dict, margin_px: int, coarsen_by: int):
-    """One search per (demand, λ): the least-cost path of every start to the demand (None where unreachable)."""
-    read = functools.partial(read_cost_window, cost_path)
+    min_cost: a lower bound on every cell's cost (the A* heuristic's scale, riskflow.cost.cost_floor).
+    """
     if coarsen_by == 1:
-        return search_demand_windowed(read, shape, demand_rc, starts, margin_px)
+        return search_demand_cog(cost_path, shape, demand_rc, starts, min_cost, memory_mb)
     f = coarsen_by
     cshape = (-(-shape[0] // f), -(-shape[1] // f))
 

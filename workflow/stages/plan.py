@@ -9,7 +9,9 @@ import rasterio
 from rasterio.windows import Window
 
 from riskflow.candidates import search_candidates
+from riskflow.classes import class_costs
 from riskflow.colours import lambda_colours
+from riskflow.cost import cost_floor
 from riskflow.geo import GeoError
 from riskflow.planning import merge_candidates, snap_to_passable
 
@@ -59,13 +61,17 @@ def run(run: Run) -> tuple[list[str], dict]:
     job, grid = run.job, run.grid
     points, snapped = snapped_points(run)
     margin = int(job.planning.corridor_margin_m / grid.pixel_size)
+    min_cost = cost_floor(class_costs(job.class_specs))
     items, keys = [], []
     for lam in job.planning.lambdas:
         for d, drc in points["demands"].items():
-            items.append((str(run.dir.file(cost_map_name(lam))), grid.shape, drc, points["vehicles"], margin, job.planning.coarsen))
+            items.append((str(run.dir.file(cost_map_name(lam))), grid.shape, drc, points["vehicles"], job.planning.coarsen,
+                          min_cost, job.planning.search_memory_mb, margin))
             keys.append((lam, d))
     run.progress.start("plan", len(items), unit="search")
-    results = run.sched.map(search_candidates, items, on_done=lambda i, r: run.progress.advance(), name="plan-search", gil_heavy=True)
+    # the exact search's kernel releases the GIL (threads run searches in parallel); the coarse one's MCP holds it
+    results = run.sched.map(search_candidates, items, on_done=lambda i, r: run.progress.advance(), name="plan-search",
+                            gil_heavy=job.planning.coarsen > 1)
     run.progress.finish()
     per_lambda: dict[float, dict[str, dict]] = {}
     for (lam, d), res in zip(keys, results):
