@@ -1,17 +1,26 @@
-"""Risk-aware assignment: SGA speed against a plain loop SGA, and how often sga / default are optimal.
+"""Risk-aware assignment: how often each solver is optimal, its certificate, and speed at the target size.
 
-    python benchmarks/bench_assignment.py [--instances 300] [--repeats 3]
+    python benchmarks/bench_assignment.py [--instances 1000] [--large] [--loop]
 
-1. The lazy, vectorised SGA on N = 50 vehicles, M = 20 demands, 5 paths per
-   pair (5000 candidates), 1000 samples, 100 τ values; the default solver
-   (SGA + local search) once on the same instance.
-2. A plain SGA (Python loops over τ, rounds and candidates, numpy over the
-   samples) and the fast one on a common smaller instance, side by side: the
-   ratio, and that both pick the same sets.
-3. sga and default against the exact optimum (bruteforce) on random instances
-   of 2–3 vehicles, 1–2 demands, 1–2 paths per pair, 50 samples, Δ = 0.05,
-   several α, both rounds settings; and how often Zhou & Tokekar's bound would
-   fail with the paper's κ_f of E f instead of the κ of Ĥ(·, τ) the proof uses.
+1. Random instances of 2–5 vehicles × 1–3 demands × 1–3 paths per pair ×
+   50–200 samples (per-path lognormal / beta / gamma efficiencies of scale
+   0.5–3, some paths blocked in 2% or 10% of samples), α ∈ {0.05, 0.1, 0.3, 1},
+   rounds = vehicles or demands at random, Δ = 0.05: the paper's SGA, the
+   heuristic (local search from every distinct SGA set) and the default against
+   the exact optimum (enumeration, one α at a time); and the default forced past
+   enumeration (heuristic + MILP, time limit 10 s per α) on every 5th
+   instance that has at most 3 vehicles and 100 samples.
+2. --large: N = 50, M = 20, 5 paths per pair (K = 5000), S = 1000, 100 τ: the
+   default for one α and for a 3-α sweep, with its certificate.
+3. --loop: the lazy vectorised SGA against a plain loop SGA (N = 20, M = 10, K = 600).
+4. --beyond N: N instances of 6 vehicles × 3 demands × 3 paths × 100 samples
+   (531,441 assignments: past the default's enumeration limit), the heuristic
+   and the paper's SGA against enumeration.
+5. --demo RUN_DIR: a finished run's samples (plan/samples.npz, candidates.json)
+   and its job file: default, heuristic, sga and
+   the MILP per α of the job.
+6. --large-milp SECONDS: the MILP of the large instance (built past MILP_LIMIT)
+   from the heuristic, stopped after SECONDS: its bound and gap.
 """
 
 from __future__ import annotations
@@ -23,17 +32,24 @@ import time
 import numpy as np
 
 from riskflow.assignment import (
-    curvature,
+    MILP_LIMIT,
+    GreedyRuns,
+    Problem,
+    enumerate_optima,
     exact_bruteforce,
+    exact_milp,
     gamma_auto,
     sga,
-    sga_bound,
     solve,
+    sweep,
     tau_grid,
-    total_efficiency,
 )
-from riskflow.risk import H, value_at_risk
+from riskflow.assignment.dispatch import heuristic
+from riskflow.assignment.milp import CvarMilp, milp_size
+from riskflow.risk import H
 from riskflow.seeding import numpy_rng
+
+ALPHAS = (0.05, 0.1, 0.3, 1.0)
 
 
 def random_instance(rng, n_vehicles, n_demands, n_paths, n_samples):
@@ -91,78 +107,179 @@ def timed(fn, repeats):
     return statistics.median(times), out
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--instances", type=int, default=300)
-    ap.add_argument("--repeats", type=int, default=3)
-    args = ap.parse_args()
-    alpha = 0.1
+def optimality(n_instances: int) -> None:
+    ratios: dict[str, list[float]] = {}
+    times = dict.fromkeys(("exact", "sga", "heuristic", "default", "default past enumeration"), 0.0)
+    forced = 0
+    for i in range(n_instances):
+        rng = numpy_rng(0, "bench-assignment", "sized", i)
+        N, M, P, S = (int(rng.integers(2, 6)), int(rng.integers(1, 4)), int(rng.integers(1, 4)),
+                      int(rng.integers(50, 201)))
+        E, v, d = random_instance(rng, N, M, P, S)
+        rounds = str(rng.choice(["vehicles", "demands"]))
+        t = time.process_time()
+        opt = {a: exact_bruteforce(E, v, d, N, M, a, rounds, max_assignments=10**6) for a in ALPHAS}
+        times["exact"] += time.process_time() - t
+        runs = {}
+        for name, kw in (("sga", {"solver": "sga"}), ("heuristic", {"solver": "heuristic"}), ("default", {})):
+            t = time.process_time()
+            runs[name] = sweep(E, v, d, N, M, ALPHAS, 0.05, rounds=rounds, **kw)
+            times[name] += time.process_time() - t
+        if N <= 3 and S <= 100 and i % 5 == 0:
+            t = time.process_time()
+            runs["default past enumeration"] = sweep(E, v, d, N, M, ALPHAS, 0.05, rounds=rounds, max_enumerated=0,
+                                                     time_limit=10.0)
+            times["default past enumeration"] += time.process_time() - t
+            forced += 1
+        for name, res in runs.items():
+            for a in ALPHAS:
+                ratios.setdefault(name, []).append(res[a].cvar / opt[a].cvar if opt[a].cvar > 0 else 1.0)
+                if name.startswith("default"):
+                    ratios.setdefault(name + " certified optimal", []).append(float(res[a].optimal))
+                    assert res[a].bound >= opt[a].cvar * (1 - 1e-7), "a bound below the optimum"
+    print(f"{n_instances} instances of 2–5 vehicles × 1–3 demands × 1–3 paths × 50–200 samples, α ∈ {ALPHAS}, Δ = 0.05")
+    for name, r in ratios.items():
+        r = np.array(r)
+        if name.endswith("certified optimal"):
+            print(f"  {name:40s}: {r.mean():.2%} of {r.size} runs")
+            continue
+        n_inst = n_instances if name != "default past enumeration" else forced
+        print(f"  {name:40s}: optimal {np.mean(r >= 1 - 1e-9):.2%} of {r.size} runs, mean ratio {r.mean():.5f}, "
+              f"worst {r.min():.4f}; {times[name] / n_inst * 1e3:.0f} ms CPU per instance (4 α)")
+    print(f"  exact (enumeration per α, the reference): {times['exact'] / n_instances * 1e3:.0f} ms CPU per instance")
 
-    # 1. the target instance
+
+def beyond(n: int) -> None:
+    ratios: dict[str, list[float]] = {"sga": [], "heuristic": []}
+    cpu = dict.fromkeys(("exact", "sga", "heuristic"), 0.0)
+    for i in range(n):
+        E, v, d = random_instance(numpy_rng(0, "bench-assignment", "beyond", i), 6, 3, 3, 100)
+        p = Problem(E, v, d, 6, 3)
+        c = time.process_time()
+        opt = enumerate_optima(p, ALPHAS)
+        cpu["exact"] += time.process_time() - c
+        for name in ratios:
+            c = time.process_time()
+            got = sweep(E, v, d, 6, 3, ALPHAS, 0.05, solver=name)
+            cpu[name] += time.process_time() - c
+            ratios[name] += [got[a].cvar / opt[a].cvar for a in ALPHAS]
+    print(f"beyond: {n} instances of 6 vehicles × 3 demands × 3 paths × 100 samples, α ∈ {ALPHAS}")
+    for name, r in ratios.items():
+        r = np.array(r)
+        print(f"  {name:9s}: optimal {np.mean(r >= 1 - 1e-9):.2%} of {r.size} runs, mean ratio {r.mean():.5f}, "
+              f"worst {r.min():.4f}; {cpu[name] / n:.2f} s CPU per instance (4 α)")
+    print(f"  enumeration (the reference): {cpu['exact'] / n:.2f} s CPU per instance (4 α)")
+
+
+def demo(run_dir: str, job_file: str) -> None:
+    import json
+    from pathlib import Path
+
+    import yaml
+
+    cands = json.loads((Path(run_dir) / "plan/candidates.json").read_text())["candidates"]
+    with np.load(Path(run_dir) / "plan/samples.npz") as z:
+        E = z["efficiency"]
+    job = yaml.safe_load(Path(job_file).read_text())
+    vehicles, demands = list(job["points"]["vehicles"]), list(job["points"]["demands"])
+    veh = np.array([vehicles.index(c["vehicle"]) for c in cands])
+    dem = np.array([demands.index(c["demand"]) for c in cands])
+    a = job["assignment"]
+    gamma = gamma_auto(E, dem, len(demands)) if a.get("gamma", "auto") == "auto" else a["gamma"]
+    args = (E, veh, dem, len(vehicles), len(demands), a["alphas"], a.get("delta", 0.05), gamma, a.get("rounds", "vehicles"))
+    got = {name: sweep(*args, solver=name) for name in ("default", "heuristic", "sga")}
+    print(f"demo {run_dir}: K={len(E)} candidates, S={E.shape[1]} samples")
+    for alpha in a["alphas"]:
+        m = exact_milp(E, veh, dem, len(vehicles), len(demands), alpha, a.get("rounds", "vehicles"))
+        d = got["default"][float(alpha)]
+        print(f"  α={alpha:g}: default {d.cvar:.4f} ({d.solver}, {d.certificate_text()}), MILP {m.cvar:.4f}, "
+              f"heuristic {got['heuristic'][float(alpha)].cvar:.4f}, sga {got['sga'][float(alpha)].cvar:.4f}; "
+              + ", ".join(f"{cands[k]['vehicle']}→{cands[k]['demand']} λ={cands[k]['lambdas']}" for k in d.selected))
+
+
+def clocked(fn):
+    """(wall s, CPU s of this process, result)."""
+    w, c = time.perf_counter(), time.process_time()
+    out = fn()
+    return time.perf_counter() - w, time.process_time() - c, out
+
+
+def large() -> None:
     E, v, d = random_instance(numpy_rng(0, "bench-assignment", "large"), 50, 20, 5, 1000)
     gamma = gamma_auto(E, d, 20)
-    delta = gamma / 99  # 100 τ values
-    print(f"large: K={len(E)} candidates, S={E.shape[1]}, {len(tau_grid(delta, gamma))} τ values, α={alpha}")
-    for rounds in ("vehicles", "demands"):
-        t, res = timed(lambda: sga(E, v, d, 50, 20, alpha, delta, gamma, rounds), args.repeats)
-        t_def, res_def = timed(lambda: solve(E, v, d, 50, 20, alpha, delta, gamma, rounds), 1)
-        print(f"  rounds={rounds}: sga {t:.2f} s (median of {args.repeats}), CVaR {res.cvar:.3f}; "
-              f"default {t_def:.2f} s, CVaR {res_def.cvar:.3f} (+{res_def.cvar / res.cvar - 1:.2%})")
+    delta = gamma / 99
+    p = Problem(E, v, d, 50, 20)
+    print(f"large: N=50, M=20, K={len(E)} candidates, S=1000, {len(tau_grid(delta, gamma))} τ, "
+          f"MILP {milp_size(p):,} variables (limit {MILP_LIMIT:,}), {p.n_assignments():.3g} assignments")
+    w, c, _ = clocked(lambda: GreedyRuns(p, delta, gamma))
+    print(f"  SGA greedy runs (shared by a sweep): {w:.1f} s wall, {c:.1f} s CPU")
+    for alpha in (0.05, 1.0):
+        w, c, res = clocked(lambda: solve(E, v, d, 50, 20, alpha, delta, gamma))
+        g = sga(E, v, d, 50, 20, alpha, delta, gamma)
+        print(f"  α={alpha}: default {w:.1f} s wall, {c:.1f} s CPU, solver {res.solver}, CVaR {res.cvar:.4f} "
+              f"(sga {g.cvar:.4f}, +{res.cvar / g.cvar - 1:.2%}), optimal {res.optimal}, bound {res.bound:.4f}, "
+              f"gap {res.gap:.2%}")
+    w, c, out = clocked(lambda: sweep(E, v, d, 50, 20, (0.05, 0.1, 1.0), delta, gamma))
+    print(f"  3-α sweep (0.05, 0.1, 1): {w:.1f} s wall, {c:.1f} s CPU; "
+          + ", ".join(f"α={a}: CVaR {r.cvar:.4f} bound {r.bound:.4f} gap {r.gap:.2%}" for a, r in out.items()))
+    runs = GreedyRuns(p, delta, gamma)
+    g = runs.pick(p, 0.1)
+    for n in (1, 2, 3, 8):
+        w, c, res = clocked(lambda: heuristic(p, runs, 0.1, max_starts=n))
+        print(f"  α=0.1, local search from {n} start(s): {c:.1f} s CPU, CVaR {res.cvar:.4f} (+{res.cvar / g.cvar - 1:.2%} over sga)")
 
-    # 2. loop SGA vs the fast one on a common instance
+
+def large_milp(seconds: float) -> None:
+    E, v, d = random_instance(numpy_rng(0, "bench-assignment", "large"), 50, 20, 5, 1000)
+    gamma = gamma_auto(E, d, 20)
+    p = Problem(E, v, d, 50, 20)
+    runs = GreedyRuns(p, gamma / 99, gamma)
+    for alpha in (0.05, 1.0):
+        start = heuristic(p, runs, alpha)
+        t = time.perf_counter()
+        model = CvarMilp(p, max_variables=10**9)
+        built = time.perf_counter() - t
+        res = model.solve(alpha, start, time_limit=seconds)
+        print(f"large MILP α={alpha}: built in {built:.0f} s, {time.perf_counter() - t - built:.0f} s of HiGHS "
+              f"(limit {seconds:g} s): CVaR {res.cvar:.4f} (heuristic {start.cvar:.4f}), HiGHS bound "
+              f"{res.bound:.4f}, gap {res.gap:.2%}; per-sample bound {start.bound:.4f} (gap {start.gap:.2%})")
+        del model
+
+
+def loop_comparison(repeats: int) -> None:
+    alpha = 0.1
     Es, vs, ds = random_instance(numpy_rng(0, "bench-assignment", "common"), 20, 10, 3, 1000)
     gs = gamma_auto(Es, ds, 10)
     taus = tau_grid(gs / 99, gs)
     t_loop, ref = timed(lambda: loop_sga(Es, vs, ds, 10, alpha, taus, 20), 1)
-    t_fast, fast = timed(lambda: sga(Es, vs, ds, 20, 10, alpha, gs / 99, gs), args.repeats)
-    same = fast.selected == ref[2] and fast.tau == ref[1]
-    print(f"common: K={len(Es)}, S=1000, 100 τ: loop {t_loop:.2f} s, fast {t_fast:.3f} s "
-          f"(median of {args.repeats}), ratio {t_loop / t_fast:.0f}x, same sets: {same}")
-    evals = len(taus) * sum(len(Es) - 3 * 10 * r for r in range(20))  # Ĥ(S ∪ k) evaluations of the loop
-    evals_large = len(tau_grid(delta, gamma)) * sum(len(E) - 100 * r for r in range(50))
-    print(f"  loop on the large instance, extrapolated per Ĥ evaluation: ≈ {t_loop / evals * evals_large:.0f} s")
+    t_fast, fast = timed(lambda: sga(Es, vs, ds, 20, 10, alpha, gs / 99, gs), repeats)
+    same = set(fast.selected) == set(ref[2]) and fast.tau_grid == ref[1]
+    print(f"common: K={len(Es)}, S=1000, {len(taus)} τ: loop {t_loop:.2f} s, fast {t_fast:.3f} s "
+          f"(median of {repeats}), ratio {t_loop / t_fast:.0f}x, same sets: {same}")
 
-    # 3. optimality on small instances
-    stats = {}
-    kappa_f_fail = runs_bound = vacuous = 0
-    t_sga = t_def = t_exact = 0.0
-    for i in range(args.instances):
-        rng = numpy_rng(0, "bench-assignment", "small", i)
-        N, M, P = int(rng.integers(2, 4)), int(rng.integers(1, 3)), int(rng.integers(1, 3))
-        E, v, d = random_instance(rng, N, M, P, 50)
-        gamma = gamma_auto(E, d, M)
-        kappa_f = curvature(E, d, M)
-        for rounds in ("vehicles", "demands"):
-            for a in (0.05, 0.1, 0.3, 1.0):
-                t = time.perf_counter()
-                opt = exact_bruteforce(E, v, d, N, M, a, rounds)
-                t_exact += time.perf_counter() - t
-                t = time.perf_counter()
-                g = sga(E, v, d, N, M, a, 0.05, gamma, rounds)
-                t_sga += time.perf_counter() - t
-                t = time.perf_counter()
-                de = solve(E, v, d, N, M, a, 0.05, gamma, rounds)
-                t_def += time.perf_counter() - t
-                for name, res in (("sga", g), ("default", de)):
-                    ratio = res.cvar / opt.cvar if opt.cvar > 0 else 1.0
-                    stats.setdefault((name, rounds), []).append(ratio)
-                    stats.setdefault((name, "all"), []).append(ratio)
-                tau_i = np.floor(value_at_risk(opt.f, a) / 0.05 + 1e-9) * 0.05
-                bound = sga_bound(opt.cvar, 0.05, curvature(E, d, M, [tau_i]), gamma, a)
-                assert g.h_grid >= bound - 1e-9
-                vacuous += bound <= 0
-                kappa_f_fail += g.h_grid < sga_bound(opt.cvar, 0.05, kappa_f, gamma, a) - 1e-9
-                runs_bound += 1
-                assert np.allclose(total_efficiency(E, d, de.selected, M), de.f)
-    n = runs_bound
-    print(f"small: {args.instances} instances × 4 α (0.05, 0.1, 0.3, 1) × 2 rounds = {n} runs, Δ = 0.05")
-    for (name, rounds), r in sorted(stats.items()):
-        r = np.array(r)
-        print(f"  {name:8s} rounds={rounds:8s}: optimal {np.mean(r >= 1 - 1e-9):.2%}, "
-              f"mean ratio {r.mean():.4f}, worst {r.min():.4f}")
-    print(f"  time per run: exact {t_exact / n * 1e3:.1f} ms, sga {t_sga / n * 1e3:.1f} ms, default {t_def / n * 1e3:.1f} ms")
-    print(f"  bound with κ of Ĥ(·, τ_i): held in all {n}, ≤ 0 (vacuous) in {vacuous / n:.0%}; "
-          f"with the paper's κ_f of E f it fails in {kappa_f_fail}")
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--instances", type=int, default=1000)
+    ap.add_argument("--large", action="store_true")
+    ap.add_argument("--loop", action="store_true")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--beyond", type=int, default=0, metavar="N")
+    ap.add_argument("--demo", nargs=2, metavar=("RUN_DIR", "JOB"), help="e.g. outputs/demo configs/demo.yaml")
+    ap.add_argument("--large-milp", type=float, default=0, metavar="SECONDS")
+    args = ap.parse_args()
+    if args.instances:
+        optimality(args.instances)
+    if args.large:
+        large()
+    if args.loop:
+        loop_comparison(args.repeats)
+    if args.demo:
+        demo(*args.demo)
+    if args.beyond:
+        beyond(args.beyond)
+    if args.large_milp:
+        large_milp(args.large_milp)
 
 
 if __name__ == "__main__":

@@ -25,8 +25,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import torch
-import torch.nn.functional as F
 from dubai_common import DATA, FIGURES, setup
 from scipy import ndimage as ndi
 
@@ -35,7 +33,7 @@ from riskflow.blocking import footprint_cost, obstacles, probability_obstacles, 
 from riskflow.classes import NODATA_LABEL
 from riskflow.cost import expected_cost, impassable_probability, inflate_obstacles, risk_cost, sample_frequencies
 from riskflow.evaluation import auroc, path_label_costs, surprise, truth_shares
-from riskflow.mc_dropout import first_argmax, mc_dropout, sample_generators
+from riskflow.mc_dropout import default_passes
 from riskflow.path_samples import efficiency, independent_sample_costs, path_weights, sample_costs
 from riskflow.planning import merge_candidates, search_demand, snap_to_passable
 from riskflow.figures import fig_surprise, fig_total_efficiency, save_figure
@@ -80,36 +78,14 @@ def snapped(cost: np.ndarray, rc: tuple[int, int], radius_px: float) -> tuple[in
         return rc  # on predicted-impassable ground: the searches report no route
 
 
-@torch.inference_mode()
-def first_passes(model, image: np.ndarray, samples: int, seed: int, chunk: int = 4) -> tuple[np.ndarray, ...]:
-    """(mean softmax (C, H, W), variance (H, W), labels (T, H, W)) of the first `samples` MC passes.
-
-    The same passes (dropout seeds) as mc_dropout(model, image, samples, seed): its variance and labels,
-    and the mean probabilities that the perception issue's p_impassable raster is made of.
-    """
-    h, w = image.shape[1:]
-    m = model.multiple
-    x = torch.from_numpy(np.ascontiguousarray(image, dtype=np.float32))[None]
-    x = F.pad(x, (0, -w % m, 0, -h % m), mode="reflect").contiguous(memory_format=torch.channels_last)
-    features = model.prefix(x).shared()
-    gens = sample_generators(seed, samples)
-    sum_p, sum_p2, labels = 0, 0, []
-    for t0 in range(0, samples, chunk):
-        logits = model.suffix(features, gens[t0 : t0 + chunk]).float()[..., :h, :w]
-        p = torch.softmax(logits, 1)
-        sum_p, sum_p2 = sum_p + p.sum(0), sum_p2 + (p * p).sum(0)
-        labels.append(first_argmax(logits))
-    mean = sum_p / samples
-    return mean.numpy(), (sum_p2 / samples - mean * mean).clamp_min(0).mean(0).numpy(), torch.cat(labels).numpy()
-
-
 def perceive(s, im, T: int, S: int, cache: Path | None) -> dict:
-    """One image's perception: label, variance and mean probabilities of the first T passes, all S passes' labels.
+    """One image's perception: label, variance and p_impassable of the first T passes, all S passes' labels.
 
-    The S passes are the shipped mc_dropout's (same seed: the first T are the inference's); cached on disk by
-    (tile, image, T, S, model) when `cache` is given, so other settings rerun only planning and assignment.
+    Both runs are the shipped setup's (s.stats: the job's method and temperature, same seed: the first T
+    passes of the S are the inference's); cached on disk by (tile, image, T, S, model) when `cache` is
+    given, so other settings rerun only planning and assignment.
     """
-    stem, model = f"tile{s.tile}_{Path(im.name).stem}_T{T}", hash_model(s)
+    stem, model = f"tile{s.tile}_{Path(im.name).stem}_{s.method}_T{T}", hash_model(s)
     path = cache / f"{stem}_S{S}_{model}.npz" if cache else None
     for have in sorted(cache.glob(f"{stem}_S*_{model}.npz")) if cache else []:
         if int(have.stem.split("_S")[-1].split("_")[0]) >= S:  # more passes than asked: their first S are the same
@@ -118,15 +94,14 @@ def perceive(s, im, T: int, S: int, cache: Path | None) -> dict:
     image, _ = im.read(0, 0, *im.shape)
     seed = derive_seed(s.seed, "dubai_risk", im.name)
     t0 = time.perf_counter()
-    probs, variance, first = first_passes(s.model, image, T, seed)
+    first = s.stats(image, seed, T)
     t1 = time.perf_counter()
-    samples = mc_dropout(s.model, image, S, seed, precision=s.precision).samples
+    samples = s.stats(image, seed, S).samples if S > T else first.samples
     t2 = time.perf_counter()
-    mismatch = float((samples[:T] != first).mean())
+    mismatch = float((samples[:T] != first.samples).mean())
     if mismatch > 1e-3:
-        raise AssertionError(f"{im.name}: {mismatch:.2%} of the first {T} of {S} passes' labels differ from mc_dropout's")
-    votes = np.stack([(samples[:T] == c).sum(axis=0) for c in range(len(s.names))])
-    out = {"label": votes.argmax(axis=0).astype(np.uint8), "variance": variance, "probs": probs, "samples": samples,
+        raise AssertionError(f"{im.name}: {mismatch:.2%} of the first {T} of {S} passes' labels differ from the inference's")
+    out = {"label": first.label, "variance": first.variance, "p_imp": first.p_impassable, "samples": samples,
            "seconds": np.array([t1 - t0, t2 - t1]), "mismatch": np.array(mismatch)}
     if path:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -147,15 +122,14 @@ def hash_model(s) -> str:
 def cost_maps(s, stats: dict, T: int, lambdas: dict, penalty: float, radius_px: float, plan: str) -> dict[str, dict[float, np.ndarray]]:
     """Per cost mode and λ the planning map: obstacles inflated by the vehicle radius (the pipeline's cost stage),
     after dropping specks smaller than the vehicle (riskflow.blocking.footprint_cost) when `plan` is footprint."""
-    probs = stats["probs"]
-    p_imp = impassable_probability(probs, s.lut)
-    p_votes = impassable_probability(sample_frequencies(stats["samples"][:T], len(s.names)), s.lut)
+    votes = sample_frequencies(stats["samples"][:T], len(s.names))
+    p_imp, p_votes = stats["p_imp"], impassable_probability(votes, s.lut)
     label, var = stats["label"], stats["variance"]
     make = {
         "variance": lambda lam: risk_cost(label, var, s.lut, lam),
         "p_impassable": lambda lam: risk_cost(label, p_imp, s.lut, lam),
         "p_impassable_votes": lambda lam: risk_cost(label, p_votes, s.lut, lam),
-        "expected": lambda lam: expected_cost(probs, var, s.lut, penalty, lam),
+        "expected": lambda lam: expected_cost(votes, var, s.lut, penalty, lam),  # class shares of the T samples, as the pipeline
     }
     finish = footprint_cost if plan == "footprint" else inflate_obstacles
     return {m: {lam: finish(make[m](lam), radius_px) for lam in lambdas[m]} for m in lambdas}
@@ -302,13 +276,15 @@ def main() -> None:
     ap.add_argument("--margin", type=float, default=6.0, help="px from the nearest truth-impassable cell")
     ap.add_argument("--samples", type=int, help="MC-dropout passes T of the inference (default: the job's)")
     ap.add_argument("--passes", type=int, default=200, help="MC passes S ≥ T for the path efficiencies")
+    ap.add_argument("--method", help="uncertainty method (default: the job's inference.uncertainty)")
     ap.add_argument("--images", type=int, help="only the first N images (quick looks)")
     ap.add_argument("--cache", type=Path, help="keep each image's MC passes here (reruns skip inference)")
     ap.add_argument("--json", type=Path, help="write every candidate and assignment row here")
     ap.add_argument("--figures", type=Path, default=FIGURES)
     args = ap.parse_args()
-    s = setup(args.data, tile=args.tile)
-    T, S = args.samples or s.samples, args.passes
+    s = setup(args.data, tile=args.tile, method=args.method)
+    T = default_passes(s.method, s.model, args.samples or s.samples)
+    S = max(T, default_passes(s.method, s.model, args.passes))
     lambdas = {"variance": args.lambdas, "p_impassable": args.p_lambdas, "p_impassable_votes": args.p_lambdas,
                "expected": args.e_lambdas}
     lambdas = {m: sorted({0.0, *map(float, lambdas[m])}) for m in args.modes}
@@ -326,7 +302,7 @@ def main() -> None:
         obst = {rule: obstacles(stats["samples"], s.lut, radius_px, rule) for rule in ("any_pixel", "footprint") if rule in args.rules}
         if "probability" in args.rules:
             levels = sample_levels(S, numpy_rng(s.seed, "dubai_risk", "levels", im.name))
-            obst["probability"] = probability_obstacles(impassable_probability(stats["probs"], s.lut), levels, radius_px)
+            obst["probability"] = probability_obstacles(stats["p_imp"], levels, radius_px)
         t3 = time.perf_counter()
         times.append((*stats["seconds"], t3 - t2))
         maps = cost_maps(s, stats, T, lambdas, args.penalty, radius_px, args.plan)
@@ -352,7 +328,7 @@ def main() -> None:
     tT, tS, tB = np.sum(times, axis=0)
     n_scen = len(images) * args.scenarios
     print(f"\ntile {args.tile}: {len(images)} images × {args.scenarios} scenarios of {len(VEHICLES)} vehicles and "
-          f"{len(DEMANDS)} demands ({n_scen} scenarios), T = {T}, S = {S}, vehicle radius {args.radius_m:g} m "
+          f"{len(DEMANDS)} demands ({n_scen} scenarios), {s.method} (temperature {s.temperature:.3f}), T = {T}, S = {S}, vehicle radius {args.radius_m:g} m "
           f"({radius_px:g} px), planning map: {args.plan}; {seconds:.0f} s in all")
     print(f"MC passes: T = {T} over whole images {tT:.0f} s, S = {S} {tS:.0f} s ({tS / tT:.1f}×); per-sample blocking "
           f"masks of both rules {tB:.0f} s. Candidate routes cross {tiles[0]} of {tiles[1]} {TILE_PX}² tiles "

@@ -1,25 +1,11 @@
-"""What a run's reader must be told: tails resting on too few samples, pairs that got no route and why.
+"""What a run's reader must be told about the pairs that got no route: why, as the prediction shows it.
 
-Pure functions over the plan's results, shared by the summary (summary.md) and the run log.
+A pure function over the plan's results, for the summary (summary.md).
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-
-MIN_TAIL_SAMPLES = 5  # CVaR_α over fewer worst samples than this is mostly the noise of one or two passes
-
-
-def tail_warnings(alphas: Sequence[float], samples: int) -> list[str]:
-    """One line per α whose tail holds fewer than MIN_TAIL_SAMPLES of the S samples (α·S < 5)."""
-    out = []
-    for a in alphas:
-        tail = a * samples
-        if tail < MIN_TAIL_SAMPLES:
-            what = "the single worst sample" if tail <= 1 else f"the worst {tail:g} samples"
-            out.append(f"α = {a:g} with {samples} samples: CVaR_α is {what} (α·S = {tail:g} < {MIN_TAIL_SAMPLES}); "
-                       f"raise sampling.passes to at least {int(-(-MIN_TAIL_SAMPLES // a))} for a steadier tail")
-    return out
 
 
 def no_route_causes(

@@ -99,6 +99,14 @@ def impassable_probability(probabilities: np.ndarray, class_cost_lut: np.ndarray
     p = np.asarray(probabilities, dtype=np.float32)
     walls = ~np.isfinite(np.asarray(class_cost_lut, dtype=np.float64)[: p.shape[0]])
     return p[walls].sum(axis=0, dtype=np.float32)
+def cost_floor(class_cost_lut: np.ndarray) -> float:
+    """The smallest finite class cost: no cell of C(label) + λ·Var (λ, Var ≥ 0) costs less; 0 if none is finite.
+
+    The exact search's heuristic (riskflow.least_cost, min_cost) needs such a floor.
+    """
+    lut = np.asarray(class_cost_lut, dtype=np.float64)
+    finite = lut[np.isfinite(lut)]
+    return float(finite.min()) if finite.size else 0.0
 
 
 def inflate_obstacles(cost: np.ndarray, radius_px: float) -> np.ndarray:

@@ -12,7 +12,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.stats import mannwhitneyu
 
 from .classes import NODATA_LABEL
 from .risk import cvar
@@ -115,18 +114,20 @@ def surprise(truth_cost: np.ndarray, predicted_cost: np.ndarray) -> np.ndarray:
 
 
 def auroc(score: np.ndarray, positive: np.ndarray) -> float:
-    """Area under the ROC curve of `score` for positive against negative items; ties count one half.
+    """Area under the ROC curve of `score` flagging `positive` (the Mann–Whitney U over both sizes; ties count ½).
 
-    = P(score of a random positive > that of a random negative) + ½·P(equal), the
-    Mann–Whitney U over n₊·n₋. NaN without positives or negatives. For P(blocked) of the
-    candidate routes against "blocked in truth": 0.5 says nothing, 1 separates them.
+    NaN when either class is empty. How well an uncertainty measure ranks the
+    pixels the network gets wrong above those it gets right.
     """
-    score = np.asarray(score, dtype=float)
-    positive = np.asarray(positive, dtype=bool)
-    pos, neg = score[positive], score[~positive]
-    if not pos.size or not neg.size:
+    from scipy.stats import rankdata
+
+    score, positive = np.asarray(score, np.float64).ravel(), np.asarray(positive, bool).ravel()
+    n_pos = int(positive.sum())
+    n_neg = positive.size - n_pos
+    if n_pos == 0 or n_neg == 0:
         return float("nan")
-    return float(mannwhitneyu(pos, neg, alternative="two-sided").statistic / (pos.size * neg.size))
+    ranks = rankdata(score)
+    return float((ranks[positive].sum() - n_pos * (n_pos + 1) / 2) / (n_pos * n_neg))
 
 
 def truth_shares(truth: np.ndarray, best: np.ndarray, alpha: float) -> dict:

@@ -37,6 +37,24 @@ def _cell(text: Any) -> str:
     return str(text).replace("|", "\\|").replace("\n", " ")
 
 
+def _unrouted(summary: Mapping) -> list[str]:
+    """The vehicle–demand pairs with no usable route at some λ, each with its cause (empty when there are none)."""
+    rows = []
+    causes = {(r["vehicle"], r["demand"]): r["cause"] for r in summary.get("no_route") or []}  # riskflow.caveats
+    for u in summary.get("unreachable") or []:
+        generic = "no path of finite cost: impassable cells (cost ∞ or no data) cut the demand off from the vehicle"
+        rows.append((u["vehicle"], u["demand"], format_lambdas([u["lambda"]]), causes.get((u["vehicle"], u["demand"]), generic)))
+    for p in summary.get("paths") or []:
+        if float(p["p_blocked"]) >= 1.0:
+            rows.append((p["vehicle"], p["demand"], format_lambdas(p["lambdas"]),
+                         "the planned path is blocked in every MC sample (an impassable class along it in each pass)"))  # fmt: skip
+    if not rows:
+        return []
+    out = ["## Vehicle–demand pairs without a usable route", "", "| vehicle | demand | λ | cause |", "|---|---|---|---|"]
+    out += [f"| {_cell(v)} | {_cell(d)} | {lam} | {cause} |" for v, d, lam, cause in sorted(rows)]
+    return out + [""]
+
+
 def summary_markdown(summary: Mapping) -> str:
     """The responder's one-page summary of a run, as Markdown.
 
@@ -47,18 +65,21 @@ def summary_markdown(summary: Mapping) -> str:
         grid: {nominal: bool, crs: str, width: int, height: int, pixel_size_m: float}
         samples: int                                MC passes T
         sampling: {blocking: str, samples: int, vehicle_radius_m: float, cost_mode: str, resampled_tiles: int} (optional)
-        warnings: list[str] (optional)              e.g. α·S < 5 (riskflow.caveats.tail_warnings)
-        no_route: [{vehicle, demand, lambdas, cause}] (optional)   pairs without any route
+        no_route: [{vehicle, demand, lambdas, cause}] (optional)   pairs without a route at any λ, with the cause
         blocking_score: {auroc_p_blocked, truth_blocked, truth_passable, ...} | None   (evaluation)
         truth_share: {alpha: share of the best possible on ground truth} | None
         lambdas: list[float]
         stages: [{name: str, seconds: float}]       what ran and how long
         alphas: [{alpha: float, cvar: float, mean: float,
+                  certificate: str (optional)       "optimal" / "within x% of optimal (bound b)"
+                  warning: str | None (optional)    e.g. too few samples in the α tail
                   truth: float | None,              f(S) of this assignment on ground truth
                   tie_break: None | {tied, all_at_zero, by, solver_pick},
                   assignment: [{vehicle: str, demand: str, path: str, lambdas: list[float],
                                 p_blocked: float}]}]  P(blocked) over the MC samples, 0–1
         demands: list[str] (optional)               to list demands no vehicle serves
+        unreachable: [{vehicle, demand, lambda}] (optional)   pairs the planner found no path for
+        paths: [{vehicle, demand, lambdas, p_blocked}] (optional)   a path with p_blocked 1 is listed as unusable
         truth: None | {miou: float, calibration_error: float,   (ECE, 0–1)
                        surprise: [{lam: float, median: float, paths: int, blocked: int}]}
         figures: [{file: str, caption: str}]        file relative to the run folder
@@ -68,8 +89,10 @@ def summary_markdown(summary: Mapping) -> str:
     grid = summary["grid"]
     out = [f"# riskflow run: {summary['name']}", ""]
     if grid.get("nominal"):
-        out += ["> **NOMINAL GRID — not a real location.** The mosaic has no trustworthy georeference: "
-                "coordinates, distances and the GeoJSON positions are placeholders. Do not navigate by them.", ""]
+        out += ["> **NOMINAL GRID — not a real location.** The mosaic has no trustworthy georeference: coordinates "
+                "and distances are placeholders on a nominal pixel size. Routes are written in local metres "
+                "(`paths_nominal_grid.json`, `routes.gpkg` in a local CRS, `map.html` without a basemap), never as "
+                "longitude/latitude. Do not navigate by them.", ""]
     out.append(f"- Grid: {grid['width']} × {grid['height']} px, {_num(grid['pixel_size_m'])} m/px, "
                f"CRS {grid.get('crs') or 'none'}" + (" (nominal)" if grid.get("nominal") else ""))
     if summary.get("mosaic"):
@@ -87,8 +110,6 @@ def summary_markdown(summary: Mapping) -> str:
         total = sum(float(s["seconds"]) for s in stages)
         out.append("- Ran: " + ", ".join(f"{s['name']} {_duration(s['seconds'])}" for s in stages)
                    + f" — total {_duration(total)}")
-    for w in summary.get("warnings") or []:
-        out += ["", f"> **Warning:** {w}"]
     out += ["", "## Assignments", "",
             "Efficiency e = 1000 / cost (per cost-weighted km); f = Σ over demands of the best assigned path's e. "
             "CVaR_α is the mean of f over the worst α share of the MC samples: small α = plan for the bad case.", ""]
@@ -97,7 +118,12 @@ def summary_markdown(summary: Mapping) -> str:
         line = f"### α = {_num(a['alpha'])}: CVaR {_num(a['cvar'])}, mean f {_num(a['mean'])}"
         if a.get("truth") is not None:
             line += f", on ground truth {_num(a['truth'])}"
-        out += [line, "", "| vehicle | → demand | path | λ | P(blocked) |", "|---|---|---|---|---|"]
+        if a.get("certificate"):
+            line += f" — {a['certificate']}"
+        out += [line, ""]
+        if a.get("warning"):
+            out += [f"> {a['warning']}", ""]
+        out += ["| vehicle | → demand | path | λ | P(blocked) |", "|---|---|---|---|---|"]
         for r in a["assignment"]:
             out.append(f"| {_cell(r['vehicle'])} | {_cell(r['demand'])} | {_cell(r['path'])} | "
                        f"{format_lambdas(r['lambdas'])} | {_pct(r.get('p_blocked'))} |")
@@ -111,11 +137,7 @@ def summary_markdown(summary: Mapping) -> str:
         if unserved:
             out += ["", f"**Not served at this α:** {', '.join(unserved)}"]
         out.append("")
-    no_route = summary.get("no_route") or []
-    if no_route:
-        out += ["## Pairs without any route", "", "| vehicle | demand | λ | cause |", "|---|---|---|---|"]
-        out += [f"| {_cell(r['vehicle'])} | {_cell(r['demand'])} | {format_lambdas(r['lambdas'])} | {_cell(r['cause'])} |" for r in no_route]
-        out.append("")
+    out += _unrouted(summary)
     truth = summary.get("truth")
     if truth:
         out += ["## Against ground truth", "",

@@ -103,7 +103,8 @@ def test_fig_surprise_and_class_xent(tmp_path):
     rows = [dict(lam=lam, surprise=s, vehicle="v1", demand="d1")
             for lam, s in [(10, 40.0), (10, 55.0), (10, np.inf), (50, 12.0), (50, -3.0), (100, 1.0)]]
     fig = rp.fig_surprise(rows)
-    assert "1 blocked" in [t.get_text() for t in fig.axes[0].texts]
+    assert "1 of 3" in [t.get_text() for t in fig.axes[0].texts]
+    assert fig.axes[0].get_yticklabels()[-1].get_text() == "blocked\n(∞)"  # its own labelled band, not a made-up height
     assert_png(rp.save_figure(fig, tmp_path / "surprise.png"))
     with pytest.raises(ValueError, match="finite or \\+inf"):
         rp.fig_surprise(rows + [dict(lam=10, surprise=np.nan, vehicle="v1", demand="d1")])
@@ -194,8 +195,8 @@ SUMMARY = {
                            {"lam": 50.0, "median": 8.125, "paths": 6, "blocked": 0}]},
     "figures": [{"file": "figures/paths.png", "caption": "Candidate paths over the mosaic"}],
     "sampling": {"blocking": "footprint", "samples": 20, "vehicle_radius_m": 1.0, "cost_mode": "variance", "resampled_tiles": 0},
-    "warnings": ["α = 0.1 with 20 samples: CVaR_α is the worst 2 samples (α·S = 2 < 5)"],
     "no_route": [{"vehicle": "v3", "demand": "d2", "lambdas": [10.0, 50.0], "cause": "v3 is cut off by predicted-impassable ground"}],
+    "unreachable": [{"vehicle": "v3", "demand": "d2", "lambda": 10.0}],
     "blocking_score": {"auroc_p_blocked": 0.8125, "truth_blocked": 1, "truth_passable": 11},
     "truth_share": {0.1: 1.0, 1.0: 0.7252},
 }
@@ -216,9 +217,8 @@ def test_summary_markdown_reports_the_numbers():
     assert "| 10 | 35.25 | 6 | 1 |" in md and "| 50 | 8.125 | 6 | 0 |" in md
     assert "| 1 | 1.77 | 72.5% | 2.9 | 2.9 |" in md and "| 0.1 | 2.441 | 100.0% |" in md
     assert "Efficiency samples S = 20; blocking rule footprint (a sample blocks a route only where the vehicle of radius 1 m" in md
-    assert "> **Warning:** α = 0.1 with 20 samples: CVaR_α is the worst 2 samples" in md
     assert "Tie: every assignment has CVaR 0 here; chosen by the highest mean f" in md
-    assert "## Pairs without any route" in md and "| v3 | d2 | 10, 50 | v3 is cut off by predicted-impassable ground |" in md
+    assert "| v3 | d2 | 10 | v3 is cut off by predicted-impassable ground |" in md
     assert "AUROC 0.812 over 1 truth-blocked and 11 truth-passable candidates" in md
     assert "- [Candidate paths over the mosaic](figures/paths.png)" in md
 
@@ -234,12 +234,9 @@ def test_summary_markdown_without_truth_or_nominal_grid():
     assert "CVaR 2.9, mean f 2.9" in md
 
 
-def test_caveats_say_thin_tails_and_why_pairs_got_no_route():
-    from riskflow.caveats import no_route_causes, tail_warnings
+def test_caveats_say_why_pairs_got_no_route():
+    from riskflow.caveats import no_route_causes
 
-    w = tail_warnings([0.01, 0.1, 0.5], 20)
-    assert len(w) == 2 and "the single worst sample" in w[0] and "at least 500" in w[0] and "the worst 2 samples" in w[1]
-    assert tail_warnings([0.05], 200) == []
     unreachable = [{"vehicle": "v3", "demand": d, "lambda": lam} for d in ("d1", "d2") for lam in (0.0, 50.0)]
     unreachable += [{"vehicle": "v1", "demand": "d2", "lambda": 50.0}]  # found at λ = 0: not a pair without route
     found = [{"vehicle": v, "demand": d} for v in ("v1", "v2") for d in ("d1", "d2")]
@@ -249,3 +246,15 @@ def test_caveats_say_thin_tails_and_why_pairs_got_no_route():
     cut_d = no_route_causes([{"vehicle": v, "demand": "d2", "lambda": 0.0} for v in ("v1", "v2")],
                             [{"vehicle": "v1", "demand": "d1"}, {"vehicle": "v2", "demand": "d1"}], ["v1", "v2"], ["d1", "d2"])
     assert [r["cause"] for r in cut_d] == ["d2 is cut off by predicted-impassable ground (no vehicle reaches it)"] * 2
+def test_summary_markdown_lists_pairs_without_a_route_with_the_cause():
+    s = copy.deepcopy(SUMMARY)
+    s.pop("no_route")  # without the plan's cause analysis: the generic cause
+    s["unreachable"] = [{"vehicle": "v3", "demand": "d2", "lambda": 50.0}]
+    s["paths"] = [{"vehicle": "v1", "demand": "d1", "lambdas": [10.0], "p_blocked": 1.0},
+                  {"vehicle": "v2", "demand": "d1", "lambdas": [10.0], "p_blocked": 0.2}]
+    md = summary.summary_markdown(s)
+    assert "## Vehicle–demand pairs without a usable route" in md
+    assert "| v3 | d2 | 50 | no path of finite cost: impassable cells" in md
+    assert "| v1 | d1 | 10 | the planned path is blocked in every MC sample" in md and "| v2 | d1 |" not in md.split("usable route")[1]
+    assert "GeoJSON positions" not in md and "local metres" in md  # the nominal banner names what a nominal run writes
+    assert "without a usable route" not in summary.summary_markdown({**SUMMARY, "unreachable": []})

@@ -99,8 +99,29 @@ def test_a_synth_job_writes_its_scene_before_the_mosaic_is_checked(tmp_path):
     assert (tmp_path / "out/scene/shift_mask.tif").exists()
 
 
+def test_assign_stage_writes_a_certificate_and_refuses_a_gamma_below_the_reachable_f(run):
+    from workflow.job import JobError
+
+    r, _, _ = run
+    cost.run(r)
+    plan.run(r)
+    n = len(load_candidates(r.dir.path).candidates)
+    E = np.random.default_rng(2).random((n, 8)) + 1.0
+    write_samples(r.dir.path, PathSamples(1000 / E, E, np.zeros(n)))
+    assign.run(r)
+    for a in load_assignment(r.dir.path).alphas:  # enumeration proves every α of so small an instance
+        assert a.optimal and a.gap == 0 and a.certificate == "optimal" and a.bound >= a.cvar - 1e-12
+        assert a.tail_samples == a.alpha * 8 and (a.warning is not None) == (a.alpha * 8 < 5)
+    assert r.dir.file("assignment.csv").read_text().splitlines()[0].endswith(",optimal,bound,gap")
+    low = r.job.model_copy(update={"assignment": r.job.assignment.model_copy(update={"gamma": 0.5})})
+    r2 = Run(low, r.job_path, r.dir, r.sched, r.progress, r.rec, r.checked)
+    with pytest.raises(JobError, match="assignment.gamma"):
+        assign.run(r2)
+
+
 def test_assign_stage_breaks_ties_at_cvar_zero_by_the_mean(run):
-    from riskflow.assignment import Assignment, total_efficiency
+    from riskflow.assignment import total_efficiency
+    from workflow.artefacts import AlphaAssignment
 
     r, _, _ = run
     cost.run(r)
@@ -121,8 +142,8 @@ def test_assign_stage_breaks_ties_at_cvar_zero_by_the_mean(run):
     veh = np.array([["v1", "v2"].index(c.vehicle) for c in cands])
     worst = tuple(int(np.argmin(np.where(veh == v, E.mean(1), np.inf))) for v in range(2))
     f = total_efficiency(E, dem, worst, 1)
-    picked = Assignment(worst, 0.0, 0.0, float("nan"), float(f.mean()), f, "sga", 0.1)
+    picked = AlphaAssignment(0.1, "sga", 0.0, 0.0, float("nan"), float(f.mean()), [], f.tolist())
     best = tuple(int(np.argmax(np.where(veh == v, E.mean(1), -np.inf))) for v in range(2))
-    out = assign.tie_broken(E, dem, 1, 0.1, picked, [worst, best], cands)
+    out = assign.tie_broken(picked, E, dem, 1, worst, [worst, best], cands, ["v1", "v2"])
     assert out.tie_break == {"tied": 2, "all_at_zero": True, "by": "mean", "solver_pick": [cands[k].id for k in worst]}
     assert sorted(s["path"] for s in out.assignment) == sorted(cands[k].id for k in best) and out.solver == "sga+tie-break"

@@ -14,6 +14,7 @@ import sys
 import warnings
 from pathlib import Path
 
+from riskflow import __version__
 from riskflow.atomic import WRITING
 from riskflow.geo import GeoError
 
@@ -35,25 +36,35 @@ def _synth(args) -> int:
     return 0
 
 
+def _count(n: int, noun: str) -> str:
+    return f"{n} {noun}" + ("" if n == 1 else "s")
+
+
 def _validate(args) -> int:
-    from .checks import check_job
+    from .checks import check_job, check_run_folder
 
     job = load_job(args.job)
     checked = check_job(job, args.job, "validate")
+    check_run_folder(job, _out_dir(job, args))
     parts = [f"{args.job}: ok"]
+    if args.deep:  # every data block of the mosaic and the ground truth decodes
+        from riskflow.block_check import check_blocks
+
+        rasters = [p for p in (job.input.mosaic, job.input.labels) if p is not None] if job.input else []
+        parts.append("every block decodes (" + ", ".join(f"{check_blocks(p):,} in {Path(str(p)).name}" for p in rasters) + ")")
     if checked.grid is not None:
         g = checked.grid
         parts.append(f"mosaic {g.width}×{g.height} px, {g.pixel_size:g} m/px, CRS {g.crs.to_string() if g.crs else None}")
         if checked.scale is not None:
             parts.append("pixel values {:g}–{:g} scaled to 0–255".format(*checked.scale))
     if checked.vehicles is not None:
-        parts.append(f"{len(checked.vehicles)} vehicles, {len(checked.demands)} demands inside the raster")
+        parts.append(f"{_count(len(checked.vehicles), 'vehicle')}, {_count(len(checked.demands), 'demand')} inside the raster")
     print("; ".join(parts))
     return 0
 
 
 def _out_dir(job, args) -> Path:
-    if args.out:
+    if getattr(args, "out", None):  # validate has no --out
         return Path(args.out).resolve()
     if job.output is not None:
         return job.output
@@ -70,7 +81,9 @@ def _run_stages(args, command: str) -> int:
         from_stage=getattr(args, "from_stage", None), quiet=args.quiet, command=command,
     )
     if not args.quiet:
-        done = ", ".join(f"{k} {v['seconds']:.1f} s" for k, v in manifest["stages"].items())
+        ran = manifest.get("last_run", {})
+        done = ", ".join(f"{k} {v['seconds']:.1f} s" + (" (skipped now: up to date)" if ran.get(k) == "skipped" else "")
+                         for k, v in manifest["stages"].items())
         print(f"run folder: {out}\nstages: {done}")
     return 0
 
@@ -104,9 +117,16 @@ def _inspect(args) -> int:
     from riskflow.record_recovery import recover
     from riskflow.record_summary import format_summary, is_complete, summarize
 
+    from riskflow.recording import MCAP_MAGIC
+
     path = Path(args.mcap)
     if not path.exists():
         raise FileNotFoundError(f"{path}: file not found")
+    if path.is_dir():
+        raise ValueError(f"{path}: is a directory, not an MCAP file")
+    with open(path, "rb") as f:
+        if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+            raise ValueError(f"{path}: not an MCAP file (it does not start with the MCAP magic bytes)")
     if args.recover:
         out = Path(args.recover_to) if args.recover_to else path.with_name(path.stem.removesuffix(".mcap") + ".recovered.mcap")
         n = recover(path, out)
@@ -126,9 +146,17 @@ def _report(args) -> int:
     return 0
 
 
+class Parser(argparse.ArgumentParser):
+    """argparse with usage errors in one line (the subcommand parsers are of this class too)."""
+
+    def error(self, message: str):
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message} (`{self.prog} --help` for usage)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="riskflow", description=__doc__.splitlines()[0])
+    parser = Parser(prog="riskflow", description=__doc__.splitlines()[0])
     parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    parser.add_argument("--version", action="version", version=f"riskflow {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     p = sub.add_parser("synth", help="write a synthetic georeferenced scene (image.tif, labels.tif)")
@@ -143,6 +171,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("validate", help="check a job and its inputs without running it")
     p.add_argument("job", help="job YAML file")
+    p.add_argument("--deep", action="store_true", help="also decode every data block of the mosaic and ground truth (reads them in full)")
     p.set_defaults(func=_validate)
 
     def job_command(name: str, help: str, func, *, run: bool = False):
@@ -158,7 +187,7 @@ def build_parser() -> argparse.ArgumentParser:
         p.set_defaults(func=func)
         return p
 
-    p = sub.add_parser("train", help="train a Bayesian SegNet on the job's `train` sources → DIR/model.pt")
+    p = sub.add_parser("train", help="train the segmentation network (train.arch) on the job's `train` sources → DIR/model.pt")
     p.add_argument("job", help="job YAML file with a `train` section")
     p.add_argument("--out", help="folder for model.pt and metrics.json (default: the folder of model.checkpoint)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -13,6 +13,7 @@ from __future__ import annotations
 import os
 import shutil
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -38,8 +39,10 @@ RASTERS = {
     "entropy": ("float32", np.nan, "average"),
     "mutual_info": ("float32", np.nan, "average"),
     "confidence": ("float32", np.nan, "average"),
+    "p_impassable": ("float32", np.nan, "average"),  # only when the job names impassable classes
     "nll": ("float32", np.nan, "average"),
 }
+ASSEMBLE = ".assemble"  # the stitching's work folder in the run folder: never reused, removed at the start of a run
 MOSAIC_PREVIEW_PX = 2048  # longer side of mosaic_preview.tif, enough for the record and the figures
 
 
@@ -62,6 +65,8 @@ class InferSpec:
     preview_px: int
     thumb_factor: int  # each tile keeps its share of the mosaic decimated by this (mosaic_preview.tif)
     scale: tuple[float, float] | None = None  # input.scale resolved by the checks: (value → 0, value → 255)
+    uncertainty: str = "mc_dropout"  # inference.uncertainty: what varies between the T passes
+    impassable: tuple[int, ...] = ()  # class indices of infinite cost: their mean mass is p_impassable.tif
 
 
 _MODELS: dict[tuple, object] = {}
@@ -78,15 +83,16 @@ def resolve_device(device: str) -> str:
 
 
 def worker_model(spec: InferSpec):
-    """The inference-ready model, loaded once per worker process (not once per tile)."""
+    """(inference-ready model, its temperature for spec.uncertainty), loaded once per worker process."""
+    from riskflow.calibration import stored_temperature
     from riskflow.checkpoint import load_checkpoint
     from riskflow.mc_dropout import inference_model
 
-    key = (spec.checkpoint, os.path.getmtime(spec.checkpoint), spec.device, spec.precision)
+    key = (spec.checkpoint, os.path.getmtime(spec.checkpoint), spec.device, spec.precision, spec.uncertainty)
     if key not in _MODELS:
-        model, _ = load_checkpoint(spec.checkpoint, classes=list(spec.class_names), device=spec.device)
+        model, meta = load_checkpoint(spec.checkpoint, classes=list(spec.class_names), device=spec.device)
         _MODELS.clear()
-        _MODELS[key] = inference_model(model, spec.device, spec.precision)
+        _MODELS[key] = inference_model(model, spec.device, spec.precision), stored_temperature(meta, spec.uncertainty)
     return _MODELS[key]
 
 
@@ -141,7 +147,7 @@ def infer_tile(spec: InferSpec, tile: Tile, preview: bool = False) -> dict:
         target = None
         if spec.labels:
             target = read_window(spec.labels, tile.read, [1], fill=NODATA_LABEL)[0][0]
-    model = worker_model(spec)
+    model, temperature = worker_model(spec)
     rs, cs = tile.crop
     stats = mc_dropout(
         model,
@@ -153,6 +159,9 @@ def infer_tile(spec: InferSpec, tile: Tile, preview: bool = False) -> dict:
         precision=spec.precision,
         target=target,
         window=(rs, cs),  # statistics, and the decoder work they need, for the core only
+        method=spec.uncertainty,
+        temperature=temperature,
+        impassable=spec.impassable or None,
     )
     valid = valid[rs, cs]
     (tr, tc), _ = thumbnail_slices(tile.core, spec.height, spec.width, spec.thumb_factor)
@@ -194,17 +203,21 @@ def assemble(
     with_nll: bool,
     thumb_factor: int,
     extra_tags: dict[str, str] | None = None,
+    on_step: Callable[[], None] = lambda: None,
 ) -> list[str]:
     """Stitch per-tile results into tiled GeoTIFFs, then finish each as a COG with overviews.
 
     The tiles' thumbnails become mosaic_preview.tif, the model's RGB input decimated by
     thumb_factor, which the record and the figures show instead of re-reading the mosaic.
-    Returns the raster file names written into `out_dir` (each appears atomically).
+    Returns the raster file names written into `out_dir` (each appears atomically). on_step is called after
+    each tile is written and after each COG is finished: len(tiles) + 1 + number of rasters steps in all.
     """
     with rasterio.open(mosaic) as ds:
         width, height = ds.width, ds.height
-    names = [n for n in RASTERS if n != "nll" or with_nll]
-    work = out_dir / ".assemble"
+    with np.load(tile_path(tile_dir, tiles[0])) as z:
+        present = set(z.files)  # p_impassable only where the job names impassable classes
+    names = [n for n in RASTERS if (n != "nll" or with_nll) and n in present]
+    work = out_dir / ASSEMBLE
     work.mkdir(parents=True, exist_ok=True)
     tags = {"riskflow_classes": ",".join(c.name for c in classes), **(extra_tags or {})}
     with rasterio.Env(**GDAL_ENV), writing(work):
@@ -225,6 +238,7 @@ def assemble(
                         dsts[n].write(a if a.ndim == 3 else a[None], window=tile.core)
                     _, (dr, dc) = thumbnail_slices(tile.core, height, width, f)
                     thumb[:, dr, dc] = z["thumb"]
+                on_step()
             for n, d in dsts.items():
                 d.update_tags(**tags, riskflow_raster=n)
                 if n == "label":
@@ -235,18 +249,21 @@ def assemble(
         finally:
             for d in dsts.values():
                 d.close()
-        with atomic_path(out_dir / "mosaic_preview.tif") as tmp:
-            with rasterio.open(
-                tmp, "w", width=thumb.shape[2], height=thumb.shape[1], count=3, crs=grid_crs,
-                transform=grid_transform * Affine.scale(f), photometric="RGB", **gtiff_options("uint8"),
-            ) as d:
-                d.write(thumb)
-                d.update_tags(**tags, riskflow_raster="mosaic_preview", riskflow_decimation=str(f))
+        with rasterio.open(
+            work / "mosaic_preview.tif", "w", width=thumb.shape[2], height=thumb.shape[1], count=3, crs=grid_crs,
+            transform=grid_transform * Affine.scale(f), photometric="RGB", **gtiff_options("uint8"),
+        ) as d:
+            d.write(thumb)
+            d.update_tags(**tags, riskflow_raster="mosaic_preview", riskflow_decimation=str(f))
+        with atomic_path(out_dir / "mosaic_preview.tif") as tmp:  # a COG like every raster of the run folder
+            rasterio.shutil.copy(work / "mosaic_preview.tif", tmp, **cog_options("average"))
+        on_step()
         written = ["mosaic_preview.tif"]
         for n in names:
             final = out_dir / f"{n}.tif"
             with atomic_path(final) as tmp:
                 rasterio.shutil.copy(work / f"{n}.tif", tmp, **cog_options(RASTERS[n][2]), **ALL_CORES)
             written.append(final.name)
+            on_step()
     shutil.rmtree(work, ignore_errors=True)
     return written

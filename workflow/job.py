@@ -17,14 +17,18 @@ from pydantic import (
     BaseModel,
     BeforeValidator,
     ConfigDict,
+    Discriminator,
     Field,
     PlainSerializer,
+    Tag,
     ValidationError,
     ValidationInfo,
     model_validator,
 )
 
 from riskflow.classes import ClassSpec, parse_color
+from riskflow.gdal_paths import is_virtual
+from riskflow.gdal_paths import resolve as resolve_virtual
 
 
 class JobError(ValueError):
@@ -34,8 +38,15 @@ class JobError(ValueError):
 # --- YAML: safe, strict -------------------------------------------------------
 
 
+MAX_DEPTH = 32  # nesting levels; a job needs 4, and deeper would run into Python's recursion limit
+MAX_INT_DIGITS = 30  # any number a job needs has fewer; Python refuses to convert over 4300
+
+
 class _StrictLoader(yaml.SafeLoader):
-    """yaml.SafeLoader that refuses duplicate keys and aliases (anchors that may expand hugely)."""
+    """yaml.SafeLoader that refuses duplicate keys, aliases (anchors that may expand hugely), complex keys,
+    nesting over MAX_DEPTH levels and integers over MAX_INT_DIGITS digits, each at its line and column."""
+
+    depth = 0
 
     def compose_node(self, parent, index):  # noqa: D401 - yaml API
         if self.check_event(yaml.AliasEvent):
@@ -43,11 +54,21 @@ class _StrictLoader(yaml.SafeLoader):
             raise yaml.constructor.ConstructorError(
                 None, None, "aliases (*name) are not allowed in a job file", event.start_mark
             )
-        return super().compose_node(parent, index)
+        if self.depth >= MAX_DEPTH:
+            raise yaml.composer.ComposerError(None, None, f"nested deeper than {MAX_DEPTH} levels", self.peek_event().start_mark)
+        self.depth += 1
+        try:
+            return super().compose_node(parent, index)
+        finally:
+            self.depth -= 1
 
     def construct_mapping(self, node, deep=False):
         seen: dict[Any, Any] = {}
         for key_node, _ in node.value:
+            if not isinstance(key_node, yaml.ScalarNode):
+                raise yaml.constructor.ConstructorError(
+                    None, None, "a key must be a plain value, not a list or mapping ('? ...' keys are not allowed)", key_node.start_mark
+                )
             key = self.construct_object(key_node, deep=deep)
             if key in seen:
                 raise yaml.constructor.ConstructorError(
@@ -55,6 +76,17 @@ class _StrictLoader(yaml.SafeLoader):
                 )
             seen[key] = True
         return super().construct_mapping(node, deep=deep)
+
+    def construct_yaml_int(self, node):
+        digits = sum(ch.isdigit() for ch in str(node.value))
+        if digits > MAX_INT_DIGITS:
+            raise yaml.constructor.ConstructorError(
+                None, None, f"integer of {digits} digits is too large (at most {MAX_INT_DIGITS})", node.start_mark
+            )
+        return super().construct_yaml_int(node)
+
+
+_StrictLoader.add_constructor("tag:yaml.org,2002:int", _StrictLoader.construct_yaml_int)
 
 
 def read_yaml(path: Path) -> Any:
@@ -73,15 +105,18 @@ def read_yaml(path: Path) -> Any:
         mark = e.problem_mark or e.context_mark
         where = f" line {mark.line + 1}, column {mark.column + 1}" if mark else ""
         raise JobError(f"{path}:{where}: {e.problem or e.context}") from None
-    except yaml.YAMLError as e:
-        raise JobError(f"{path}: invalid YAML ({e})") from None
+    except (yaml.YAMLError, ValueError, TypeError, RecursionError) as e:  # anything else a hostile file can provoke
+        detail = " ".join(str(e).split())[:200] or type(e).__name__
+        raise JobError(f"{path}: invalid YAML ({detail})") from None
 
 
 # --- field types ----------------------------------------------------------------
 
 
-def _resolve(value: str, info: ValidationInfo) -> Path:
+def _resolve(value: str, info: ValidationInfo) -> Path | str:
     base = (info.context or {}).get("base", Path.cwd())
+    if is_virtual(value):  # a GDAL virtual path stays a string: pathlib would collapse its '//'
+        return resolve_virtual(value, Path(base))
     p = Path(value).expanduser()
     return p if p.is_absolute() else (Path(base) / p).resolve()
 
@@ -104,9 +139,20 @@ def _finite(value: float) -> float:
 Finite = Annotated[float, AfterValidator(_finite)]
 Positive = Annotated[float, Field(gt=0), AfterValidator(_finite)]
 Alpha = Annotated[float, Field(gt=0, le=1)]
-Cost = Annotated[float, BeforeValidator(_cost), Field(ge=0)]
+# JSON has no inf: an impassable cost is written "inf" (manifest.json, the record) and read back as inf.
+Cost = Annotated[
+    float, BeforeValidator(_cost), Field(ge=0), PlainSerializer(lambda v: "inf" if math.isinf(v) else v, when_used="json")
+]
 Color = Annotated[str, AfterValidator(lambda s: (parse_color(s), s)[1])]
-Point = Annotated[list[Finite], Field(min_length=2, max_length=2)]
+# Limits that keep a job's size sane: a coordinate within 1e12 (numpy's int64 pixel maths), at most
+# MAX_LIST λ or α values and MAX_POINTS vehicles or demands (candidate paths grow as λ × vehicles × demands).
+MAX_COORD = 1e12
+MAX_LIST = 64
+MAX_POINTS = 1000
+MAX_PX = 1 << 20
+Seed = Annotated[int, Field(ge=-(2**63), lt=2**63)]
+Coordinate = Annotated[float, AfterValidator(_finite), Field(ge=-MAX_COORD, le=MAX_COORD)]
+Point = Annotated[list[Coordinate], Field(min_length=2, max_length=2)]
 
 
 class Section(BaseModel):
@@ -116,9 +162,9 @@ class Section(BaseModel):
 class SynthInput(Section):
     """A synthetic scene made by the job itself (riskflow synth)."""
 
-    width: int = Field(gt=0)
-    height: int = Field(gt=0)
-    seed: int = 0
+    width: int = Field(gt=0, le=MAX_PX)
+    height: int = Field(gt=0, le=MAX_PX)
+    seed: Seed = 0
     shift: bool = False
 
 
@@ -176,8 +222,17 @@ class Model(Section):
 class Inference(Section):
     tile: int = Field(default=256, ge=16, le=8192, description="core tile size (grid step), pixels")
     halo: int = Field(default=32, ge=0, le=1024, description="context read around each core tile, pixels")
-    samples: int = Field(default=20, ge=2, le=1000, description="MC-dropout passes T")
+    samples: int = Field(default=20, ge=2, le=1000, description="stochastic passes T (MC dropout and/or TTA)")
+    uncertainty: Literal["mc_dropout", "tta", "tta_mc_dropout"] = Field(
+        default="mc_dropout", description="what varies between passes: dropout masks, the 8 flips/rotations, or both"
+    )
     chunk: int = Field(default=4, ge=1, le=1000, description="MC passes batched together")
+
+    @model_validator(mode="after")
+    def _tta_passes(self):
+        if self.uncertainty == "tta" and self.samples > 8:
+            raise ValueError(f"samples: tta has 8 distinct passes (the flips/rotations), not {self.samples}")
+        return self
 
 
 class ClassEntry(Section):
@@ -191,57 +246,51 @@ class ClassEntry(Section):
 
 class Points(Section):
     frame: Literal["crs", "lonlat", "pixel"] = "crs"
-    vehicles: dict[str, Point] = Field(min_length=1)
-    demands: dict[str, Point] = Field(min_length=1)
+    vehicles: dict[str, Point] = Field(min_length=1, max_length=MAX_POINTS)
+    demands: dict[str, Point] = Field(min_length=1, max_length=MAX_POINTS)
     snap_radius_m: Annotated[float, Field(ge=0), AfterValidator(_finite)] = 2.0
 
 
 class Planning(Section):
-    lambdas: list[Annotated[float, Field(ge=0), AfterValidator(_finite)]] = Field(min_length=1)
+    lambdas: list[Annotated[float, Field(ge=0), AfterValidator(_finite)]] = Field(min_length=1, max_length=MAX_LIST)
     vehicle_radius_m: Annotated[float, Field(ge=0), AfterValidator(_finite)] = 0.0
     path_sampling: Literal["joint", "independent"] = "joint"
-    independent_samples: int = Field(default=200, ge=2)
+    independent_samples: int = Field(default=200, ge=2, le=100_000)
     corridor_margin_m: Positive = 100.0
     coarsen: int = Field(default=1, ge=1, le=64, description="planning cell = coarsen × coarsen pixels")
+    search_memory_mb: Positive = Field(
+        default=1024.0, description="cost and distance tiles one exact search holds at once (riskflow.least_cost)"
+    )
 
 
 class Sampling(Section):
-    """How the candidates' efficiency samples are drawn (riskflow.blocking, riskflow.path_samples)."""
-
-    blocking: Literal["any_pixel", "footprint", "probability"] = Field(
-        default="footprint",
-        description="when one MC sample blocks a route: any impassable cell, what stops the vehicle, or where the mean "
-        "impassable probability exceeds the sample's level (riskflow.blocking)",
-    )
-    passes: int | None = Field(
-        default=None, ge=2, le=10000,
-        description="MC passes S for the efficiencies, rerun only on the tiles the candidates cross (≥ inference.samples; "
-        "default: the inference's T)",
-    )
+    """How the candidates' efficiency samples are drawn (riskflow.blocking): the blocking rule and S."""
+    blocking: Literal["any_pixel", "footprint", "probability"] = "footprint"
+    passes: int | None = Field(default=None, ge=2, le=10000, description="MC passes S ≥ inference.samples on the routes' tiles")
 
 
 class CostMap(Section):
-    """Which uncertainty the cost maps price (riskflow.cost)."""
-
-    mode: Literal["variance", "p_impassable", "expected"] = Field(
-        default="variance", description="C(l) + λ·Var | C(l) + λ·p_impassable | Σ_c p̄_c·C̃(c) + λ·Var"
-    )
+    """Which uncertainty the cost maps price (riskflow.cost): variance, p_impassable or expected."""
+    mode: Literal["variance", "p_impassable", "expected"] = "variance"
     impassable_penalty: Positive = Field(default=10.0, description="expected mode: cost per unit impassable probability")
 
 
 class Assignment(Section):
-    alphas: list[Alpha] = Field(min_length=1)
+    alphas: list[Alpha] = Field(min_length=1, max_length=MAX_LIST)
     delta: Positive = 0.05
     gamma: Positive | Literal["auto"] = "auto"
     rounds: Literal["vehicles", "demands"] = "vehicles"
-    solver: Literal["default", "sga", "exact"] = "default"
+    solver: Literal["default", "heuristic", "sga", "exact"] = "default"
+    time_limit_s: Annotated[float, Field(ge=0, le=86400), AfterValidator(_finite)] = Field(
+        default=10.0, description="seconds of MILP per α when enumeration is unaffordable; 0 = heuristic + bound only"
+    )
 
 
 class LocalCluster(Section):
-    workers: int = Field(default=2, ge=1)
-    threads_per_worker: int = Field(default=1, ge=1)
+    workers: int = Field(default=2, ge=1, le=1024)
+    threads_per_worker: int = Field(default=1, ge=1, le=1024)
     memory_limit: str = "auto"
-    gpus: int = Field(default=0, ge=0, description="one worker per GPU, each with dask resource GPU=1")
+    gpus: int = Field(default=0, ge=0, le=1024, description="one worker per GPU, each with dask resource GPU=1")
 
 
 class ClusterScheduler(Section):
@@ -251,9 +300,34 @@ class ClusterScheduler(Section):
 SchedulerName = Literal["synchronous", "threads", "processes"]
 
 
+def _remote(value: str) -> str:
+    if not value.startswith(("tcp://", "tls://")):
+        raise ValueError("must be a tcp://host:port or tls://host:port address")
+    return value
+
+
+def _scheduler_kind(value: Any) -> str:
+    """Which form a scheduler entry takes, so that an error names the fields of that form only."""
+    if isinstance(value, dict):
+        return "ClusterScheduler" if "local_cluster" in value else "RemoteScheduler"
+    if isinstance(value, (ClusterScheduler, RemoteScheduler)):
+        return type(value).__name__
+    return "str"
+
+
+class RemoteScheduler(Section):
+    """A running dask.distributed scheduler, and how long to wait for it before giving up."""
+
+    address: Annotated[str, AfterValidator(_remote)]
+    connect_timeout_s: Annotated[float, Field(gt=0, le=600)] = 5.0
+
+
 def _address(value: str) -> str:
     if value not in ("synchronous", "threads", "processes") and not value.startswith(("tcp://", "tls://")):
-        raise ValueError("must be synchronous, threads, processes, a tcp://host:port address or {local_cluster: {...}}")
+        raise ValueError(
+            "must be synchronous, threads, processes, a tcp://host:port address, {address: ..., connect_timeout_s: ...} "
+            "or {local_cluster: {...}}"
+        )
     return value
 
 
@@ -261,6 +335,10 @@ class Record(Section):
     mcap: bool = True
     preview_max_px: int = Field(default=1024, ge=16, le=16384)
     tile_previews: int = Field(default=64, ge=0, le=100000)
+
+
+class Report(Section):
+    simplify_m: float = Field(default=0.5, ge=0, description="route simplification tolerance (m) of paths.geojson, routes.gpkg, map.html; 0 keeps every pixel")
 
 
 class TrainSource(Section):
@@ -281,10 +359,19 @@ class TrainSource(Section):
 
 
 class Architecture(Section):
-    width: int = Field(default=32, ge=4, le=512)
-    depth: int = Field(default=4, ge=2, le=6)
-    dropout: float = Field(default=0.5, ge=0, lt=1)
+    """The network to train; keys left out take the architecture's defaults."""
+
+    name: Literal["bayesian_segnet", "efficientnet_lite0_unet"] = "bayesian_segnet"
+    pretrained: bool = Field(default=False, description="start the encoder from ImageNet (efficientnet_lite0_unet)")
+    width: int | None = Field(default=None, ge=4, le=512, description="bayesian_segnet: channels")
+    depth: int | None = Field(default=None, ge=2, le=6, description="bayesian_segnet: encoder blocks")
+    decoder: list[int] | None = Field(default=None, description="efficientnet_lite0_unet: decoder widths, strides 16..2")
+    dropout: float | None = Field(default=None, ge=0, lt=1)
     dropout_blocks: list[str] | None = None
+
+    def keywords(self) -> dict:
+        """The constructor's keywords that the job sets."""
+        return {k: v for k, v in self.model_dump(exclude={"name", "pretrained"}).items() if v is not None}
 
 
 class Train(Section):
@@ -294,16 +381,28 @@ class Train(Section):
         default=None, description="colour mask '#rrggbb' -> class name (for image/mask folders)"
     )
     arch: Architecture = Architecture()
-    epochs: int = Field(default=20, ge=1)
-    batch_size: int = Field(default=8, ge=1)
-    window: int = Field(default=128, ge=16)
-    windows_per_epoch: int = Field(default=200, ge=1)
+    epochs: int = Field(default=20, ge=1, le=100_000)
+    batch_size: int = Field(default=8, ge=1, le=100_000)
+    window: int = Field(default=128, ge=16, le=MAX_PX)
+    windows_per_epoch: int = Field(default=200, ge=1, le=10_000_000)
     lr: Positive = 1e-3
+    weight_decay: float = Field(default=0.0, ge=0)
+    class_weighting: Literal["median_frequency", "sqrt_median_frequency", "none"] = "median_frequency"
+    max_class_weight: Positive | None = 10.0
+    freeze_blocks: int = Field(default=0, ge=0, le=16, description="pretrained encoder: stem + this many blocks frozen")
+    patience: int | None = Field(default=None, ge=1, description="stop after this many epochs without a better val mIoU")
+    jitter: float = Field(default=0.0, ge=0, lt=1, description="colour jitter amount")
+    scale: list[Positive] = Field(default=[1.0, 1.0], min_length=2, max_length=2, description="window zoom range [lo, hi]")
+    half: bool = Field(default=False, description="store the checkpoint in fp16")
+    members: int = Field(default=1, ge=1, le=8, description="a deep ensemble of this many networks (seeds seed, seed+1, …)")
+    calibrate: list[Literal["mc_dropout", "tta", "tta_mc_dropout", "none"]] = Field(
+        default_factory=list, description="uncertainty methods to fit a temperature for on the validation images"
+    )
 
 
 class Job(Section):
     name: str = "job"
-    seed: int = 0
+    seed: Seed = 0
     input: Input | None = None
     model: Model | None = None
     inference: Inference = Inference()
@@ -313,9 +412,15 @@ class Job(Section):
     assignment: Assignment | None = None
     sampling: Sampling = Sampling()
     cost: CostMap = CostMap()
-    scheduler: Annotated[str, AfterValidator(_address)] | ClusterScheduler = "threads"
+    scheduler: Annotated[
+        Annotated[Annotated[str, AfterValidator(_address)], Tag("str")]
+        | Annotated[ClusterScheduler, Tag("ClusterScheduler")]
+        | Annotated[RemoteScheduler, Tag("RemoteScheduler")],
+        Discriminator(_scheduler_kind),
+    ] = "threads"
     output: FilePath | None = None
     record: Record = Record()
+    report: Report = Report()
     train: Train | None = None
 
     @model_validator(mode="after")
@@ -333,22 +438,9 @@ class Job(Section):
                     raise ValueError(f"{key}: class {unknown[0]!r} is not in the class table")
             finite = [c.cost for c in self.classes if math.isfinite(c.cost)]
             if self.cost.mode == "expected" and finite and self.cost.impassable_penalty < max(finite):
-                raise ValueError(
-                    f"cost.impassable_penalty: {self.cost.impassable_penalty:g} is below the dearest passable class "
-                    f"({max(finite):g}): sure water would be cheaper than that ground"
-                )
-        if self.sampling.passes is not None and self.sampling.passes < self.inference.samples:
-            raise ValueError(
-                f"sampling.passes: {self.sampling.passes} is fewer than inference.samples ({self.inference.samples}); "
-                "the first T passes are the inference's"
-            )
-        if (
-            self.planning is not None
-            and self.planning.path_sampling == "independent"
-            and "blocking" in self.sampling.model_fields_set
-            and self.sampling.blocking != "any_pixel"
-        ):
-            raise ValueError("sampling.blocking: planning.path_sampling independent draws every pixel alone; use any_pixel")
+                raise ValueError(f"cost.impassable_penalty: {self.cost.impassable_penalty:g} is below the dearest passable class ({max(finite):g})")
+        if (self.sampling.passes or self.inference.samples) < self.inference.samples:
+            raise ValueError(f"sampling.passes: {self.sampling.passes} is fewer than inference.samples ({self.inference.samples})")
         if self.points is not None:
             p = self.points
             both = sorted(set(p.vehicles) & set(p.demands))
@@ -363,7 +455,7 @@ class Job(Section):
 
 def _format(err: dict, path: Path) -> str:
     loc = ".".join(str(x) for x in err["loc"] if not (isinstance(x, str) and x.startswith(("function-", "literal["))))
-    loc = loc.replace(".ClusterScheduler", "").replace(".str", "")
+    loc = loc.replace(".ClusterScheduler", "").replace(".RemoteScheduler", "").replace(".str", "")
     kind, msg = err["type"], err["msg"]
     got = err.get("input")
     if kind == "extra_forbidden":

@@ -18,10 +18,13 @@ from pathlib import Path
 import numpy as np
 
 from riskflow import __version__
-from riskflow.recording import Recorder
+from riskflow.foxglove_layout import write_layout
+from riskflow.recording import SKIPPED, Recorder
 
-from .checks import Checked, check_job
+from .checks import Checked, check_job, check_run_folder
+from .infer import ASSEMBLE
 from .job import Job, JobError
+from .lock import hold
 from .memory import peak_rss_mb, release_free_heap
 from .progress import Progress
 from .run import NullRecorder, Run, Stage, scene_job
@@ -61,15 +64,30 @@ def run_job(
     job: Job, job_path: Path, out: Path, *, command: str = "run", force: bool = False, from_stage: str | None = None, quiet: bool = False
 ) -> dict:
     """Run (or resume) the stages of `command` (run / infer / plan) of a job into run folder `out`; returns the manifest."""
-    # Everything that can be checked before work starts is checked here (synthetic inputs after synth).
+    # Everything that can be checked is checked here (synthetic inputs after synth), before the run folder exists.
     checked = check_job(job, job_path, command) if job.input.synth is None else Checked()
-    run_dir = RunDir(out)
-    run_dir.remove_temporaries()  # a killed run's half-written files (a COG being finished can be gigabytes)
-    progress = Progress(run_dir.file("run.log"), quiet=quiet)
+    check_run_folder(job, out)
     stages = planned_stages(job, command)
     names = [s.name for s in stages]
     if from_stage is not None and from_stage not in names:
         raise JobError(f"--from {from_stage}: not a stage of this job (stages: {', '.join(names)})")
+    with hold(out, command):  # before any write into the folder: one run at a time
+        return run_locked(job, job_path, RunDir(out), checked, stages, command=command, force=force, from_stage=from_stage, quiet=quiet)
+
+
+def run_locked(
+    job: Job, job_path: Path, run_dir: RunDir, checked: Checked, stages: list[Stage], *, command: str, force: bool, from_stage: str | None, quiet: bool
+) -> dict:
+    """run_job's body, run while this process holds the run folder's lock."""
+    # A killed run's half-written files (a COG being finished can be gigabytes) and the stitching's work folder.
+    run_dir.remove_temporaries((ASSEMBLE,))
+    if force:  # start clean: nothing of the planned stages is reused, even if this run is killed too
+        for s in stages:
+            run_dir.forget(s.name)
+            if s.scratch:
+                shutil.rmtree(run_dir.file(s.scratch), ignore_errors=True)
+        run_dir.save()
+    progress = Progress(run_dir.file("run.log"), quiet=quiet)
     # `riskflow run` records to run.mcap; `infer` and `plan` alone to infer.mcap / plan.mcap.
     recorder = Recorder(run_dir.file(f"{command}.mcap")) if job.record.mcap else None
     rec = recorder if recorder is not None else NullRecorder()
@@ -89,7 +107,7 @@ def run_job(
                 stage_fingerprints(run, stages[: i + 1])
                 rerun = rerun or stage.name == from_stage
                 run_stage(run, stage, rerun)
-            run_dir.manifest.update(provenance(run))
+            run_dir.manifest.update(provenance(run), last_run=dict(run.ran))
             run_dir.save()
             rec.attachment("manifest.json", json.dumps(run_dir.manifest, indent=2, default=str).encode(), "application/json")
             rec.metadata("manifest", {k: f"{v['seconds']} s, fingerprint {v['fingerprint']}" for k, v in run_dir.manifest["stages"].items()})
@@ -97,6 +115,8 @@ def run_job(
             progress.finish()
             if recorder is not None:
                 recorder.close()
+    if recorder is not None and run.grid is not None:  # the layout for the channels the record now holds
+        write_layout(recorder.path, (run.grid.width * run.grid.pixel_size, run.grid.height * run.grid.pixel_size), run.grid.nominal)
     return run_dir.manifest
 
 
@@ -104,10 +124,15 @@ def run_stage(run: Run, stage: Stage, rerun: bool) -> None:
     """Skip a stage that is up to date, else run it; either way publish its outputs to the record."""
     name, fp, run_dir, progress, rec = stage.name, run.fps[stage.name], run.dir, run.progress, run.rec
     skipped = not rerun and run_dir.is_done(name, fp)
+    run.ran[name] = "skipped" if skipped else "ran"
     if skipped:
         progress.event(event="skip", stage=name)
         progress.say(f"{name}: up to date, skipped")
-        rec.log(name, "info", "up to date, skipped")
+        done = run_dir.manifest["stages"][name]
+        rec.stage_start(name, SKIPPED)
+        if run.job.record.mcap:
+            stage.replay(run)
+        rec.stage_end(name, done["seconds"], SKIPPED, finished=done["finished"])
     else:
         if rerun:
             run_dir.forget(name)
@@ -128,8 +153,7 @@ def run_stage(run: Run, stage: Stage, rerun: bool) -> None:
         progress.say(f"{name}: done in {seconds:.1f} s")
     if run.job.record.mcap:
         stage.record(run)
-    if not skipped:
-        rec.flush()
+    rec.flush()
 
 
 def provenance(run: Run) -> dict:

@@ -2,7 +2,8 @@
 
 A `Stage` holds everything the driver needs about a stage: its body, the
 settings its fingerprint hashes, what it publishes to the MCAP record (read
-back from its files, so a skipped stage records the same as a fresh one), the
+back from its files, so a skipped stage records the same as a fresh one), what
+it published while running (replayed from its files when it is skipped), the
 jobs it applies to and the commands that plan it.
 """
 
@@ -19,7 +20,7 @@ from riskflow.recording import Recorder
 from .checks import Checked
 from .job import Job
 from .progress import Progress
-from .rundir import RunDir, file_hash
+from .rundir import RunDir, input_hash
 from .schedulers import Scheduler
 
 class NullRecorder:
@@ -42,9 +43,10 @@ class Run:
     checked: Checked = field(default_factory=Checked)
     fps: dict[str, str] = field(default_factory=dict)
     hashes: dict[str, str] = field(default_factory=dict)
+    ran: dict[str, str] = field(default_factory=dict)  # stage → "ran" / "skipped" in this invocation
 
     @property
-    def mosaic(self) -> Path:
+    def mosaic(self) -> Path | str:
         if self.job.input.synth is not None:
             return self.dir.file("scene/image.tif")
         return self.job.input.mosaic
@@ -61,13 +63,13 @@ class Run:
     def grid(self) -> Grid:
         return self.checked.grid
 
-    def input_hash(self, path: Path | None) -> str | None:
-        """The hash of an input file, computed once per run (None for no file)."""
+    def input_hash(self, path: Path | str | None) -> str | None:
+        """The hash of an input file (or GDAL virtual path), computed once per run (None for no file)."""
         if path is None:
             return None
         key = str(path)
         if key not in self.hashes:
-            self.hashes[key] = file_hash(path)
+            self.hashes[key] = input_hash(path)
         return self.hashes[key]
 
 
@@ -89,6 +91,7 @@ class Stage:
     settings: Callable[[Run], tuple]  # what its fingerprint hashes besides the code version and the stage before
     commands: frozenset[str]  # the commands that plan it: `riskflow run` / `infer` / `plan`
     record: Callable[[Run], None] = no_record  # what it publishes to MCAP, read from its files
+    replay: Callable[[Run], None] = no_record  # what it published while running, republished from its files when skipped
     applies: Callable[[Job], bool] = always  # e.g. evaluate only with ground truth
     scratch: str | None = None  # a folder kept until the stage completes (dropped on --force / --from)
     needs_grid: bool = True  # checks the job's mosaic before it runs (not synth, which writes the mosaic)

@@ -10,11 +10,13 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import shutil
 import time
 from pathlib import Path
 from typing import Any
 
 from riskflow.atomic import atomic_path
+from riskflow.gdal_paths import is_virtual, local_file
 from riskflow.jsonable import jsonable
 
 
@@ -41,14 +43,35 @@ def file_hash(path: Path) -> str:
     return h.hexdigest()
 
 
+def input_hash(path: str | Path) -> str:
+    """The hash of an input: its bytes; for a GDAL virtual path, the path and its archive's bytes or dataset metadata.
+
+    A remote mosaic (/vsicurl/, /vsis3/) is not read twice to hash it: its path, size, CRS, transform and
+    tags stand for it, so a remote file replaced by another of the same shape at the same path is not
+    noticed (give it a new path, or run with --force).
+    """
+    if not is_virtual(path):
+        return file_hash(Path(path))
+    local = local_file(path)
+    if local is not None and local.is_file():
+        return fingerprint(path, file_hash(local))
+    import rasterio
+
+    with rasterio.open(path) as ds:
+        return fingerprint(path, {k: str(v) for k, v in ds.profile.items()}, ds.tags())
+
+
 def fingerprint(*parts: Any) -> str:
     """A stable hash of JSON-able settings and upstream fingerprints."""
     text = json.dumps(jsonable(parts), sort_keys=True, default=str)
     return hashlib.blake2b(text.encode(), digest_size=16).hexdigest()
 
 
+WORK_FILES = (".*.partial", ".*.strips.tif")  # atomic_path's temporaries; write_float_cog's working GeoTIFFs
+
+
 class RunDir:
-    """One run folder and its manifest."""
+    """One run folder and its manifest (the caller holds the folder's lock: workflow.lock.hold)."""
 
     def __init__(self, path: Path):
         self.path = Path(path)
@@ -83,10 +106,17 @@ class RunDir:
         }
         self.save()
 
-    def remove_temporaries(self) -> None:
-        """Delete what a killed run left mid-write: atomic_path's hidden `.NAME.*.partial` files."""
-        for p in self.path.rglob(".*.partial"):
-            p.unlink(missing_ok=True)
+    def remove_temporaries(self, folders: tuple[str, ...] = ()) -> None:
+        """Delete what a killed run left mid-write: hidden temporaries and the work `folders` (never reused).
+
+        A half-written GeoTIFF left in a work folder would otherwise make GDAL fail on every later
+        run (it opens an existing file to delete it before creating a new one).
+        """
+        for pattern in WORK_FILES:
+            for p in self.path.rglob(pattern):
+                p.unlink(missing_ok=True)
+        for name in folders:
+            shutil.rmtree(self.file(name), ignore_errors=True)
 
     def forget(self, stage: str) -> None:
         self.manifest["stages"].pop(stage, None)

@@ -1,7 +1,8 @@
-"""`riskflow train`: a Bayesian SegNet from the job's training sources, into DIR/model.pt."""
+"""`riskflow train`: a segmentation network from the job's training sources into DIR/model.pt, then calibrated."""
 
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 
@@ -36,30 +37,78 @@ def train_job(job: Job, job_path: Path, out_dir: Path, *, quiet: bool = False) -
     from riskflow.training import train
 
     t = job.train
+    if t.arch.pretrained:  # before any data is read: the weights package is there and its tensors fit
+        from riskflow.efficient_unet import EfficientUNet
+        from riskflow.efficientnet import EncoderWeightsError, imagenet_encoder_state
+
+        if t.arch.name != "efficientnet_lite0_unet":
+            raise JobError(f"{job_path}: train.arch.pretrained: only efficientnet_lite0_unet has ImageNet weights")
+        try:
+            imagenet_encoder_state(EfficientUNet(len(job.classes)).encoder)
+        except EncoderWeightsError as e:
+            raise JobError(f"{job_path}: train.arch.pretrained: {e}") from None
     train_sources = _sources(job, t.data, "data", job_path)
     val_sources = _sources(job, t.validation, "validation", job_path)
-    arch = t.arch.model_dump()
-    if arch["dropout_blocks"] is None:
-        arch.pop("dropout_blocks")
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    metrics = train(
-        train_sources,
-        val_sources,
-        [c.name for c in job.classes],
-        [list(c.color) for c in job.class_specs],
-        arch=arch,
-        epochs=t.epochs,
-        batch_size=t.batch_size,
-        window=t.window,
-        lr=t.lr,
-        seed=job.seed,
-        out_path=out_dir / "model.pt",
-        windows_per_epoch=t.windows_per_epoch,
-        device=resolve_device(job.model.device if job.model else "auto"),
-        precision=job.model.precision if job.model else "auto",
-        progress=not quiet,
-    )
+    device = resolve_device(job.model.device if job.model else "auto")
+    precision = job.model.precision if job.model else "auto"
+    names = [c.name for c in job.classes]
+    runs = []
+    for i in range(t.members):  # a deep ensemble: member i from seed + i
+        target = out_dir / ("model.pt" if t.members == 1 else f"member{i}.pt")
+        runs.append(train(
+            train_sources,
+            val_sources,
+            names,
+            [list(c.color) for c in job.class_specs],
+            arch=t.arch.keywords(),
+            arch_name=t.arch.name,
+            pretrained=t.arch.pretrained,
+            freeze_blocks=t.freeze_blocks,
+            epochs=t.epochs,
+            batch_size=t.batch_size,
+            window=t.window,
+            lr=t.lr,
+            seed=job.seed + i,
+            out_path=target,
+            windows_per_epoch=t.windows_per_epoch,
+            device=device,
+            precision=precision,
+            progress=not quiet,
+            log=lambda record: print(json.dumps({"event": "epoch", **record}), flush=True) if quiet else None,
+            max_class_weight=t.max_class_weight,
+            class_weighting=t.class_weighting,
+            weight_decay=t.weight_decay,
+            patience=t.patience,
+            jitter=t.jitter,
+            scale=tuple(t.scale),
+            half=t.half,
+        ))  # fmt: skip
+    metrics = runs[0] if t.members == 1 else combine_members(
+        [out_dir / f"member{i}.pt" for i in range(t.members)], out_dir / "model.pt", runs, half=t.half
+    )  # fmt: skip
+    if t.calibrate:
+        from riskflow.calibration import calibrate_checkpoint
+
+        metrics["temperature"] = calibrate_checkpoint(
+            out_dir / "model.pt", val_sources, t.calibrate, samples=job.inference.samples if job.inference else 20,
+            seed=job.seed, device=device, precision=precision, half=t.half,
+        )  # fmt: skip
     metrics = {"seconds": round(time.perf_counter() - t0, 1), **metrics}
     write_json(out_dir / "metrics.json", metrics)
     return metrics
+
+
+def combine_members(paths: list[Path], out: Path, runs: list[dict], *, half: bool) -> dict:
+    """The members' checkpoints as one deep-ensemble checkpoint at `out` (members' files removed); its metrics."""
+    from riskflow.checkpoint import load_checkpoint, save_checkpoint
+    from riskflow.ensemble import ensemble_of
+
+    loaded = [load_checkpoint(p) for p in paths]
+    meta = {k: v for k, v in loaded[0][1].items() if k not in ("arch", "metrics", "temperature")}
+    meta["members"] = [{"training": m["training"], "metrics": m["metrics"]} for _, m in loaded]
+    save_checkpoint(out, ensemble_of([m for m, _ in loaded]), meta, half=half)
+    for p in paths:
+        p.unlink()
+    return {"members": runs, "best": runs[0]["best"]}

@@ -1,10 +1,14 @@
 """The cost stage: one cost map per λ in the job's cost mode, obstacles inflated by the vehicle radius, as float32 COGs.
 
-cost.mode variance is the paper's C(label) + λ·Var; p_impassable and expected use the
+cost.mode variance is the paper's C(label) + λ·Var; p_impassable uses p_impassable.tif (the
+inference's mean impassable probability mass) where the job has impassable classes, expected the
 share of the T MC samples whose label is each class (samples.tif), see riskflow.cost.
 Under sampling.blocking footprint (or probability), impassable specks smaller than the vehicle are
 dropped from the map before inflation, as the per-sample rule drops them
 (riskflow.blocking.footprint_cost), so planner and samples agree on what blocks.
+
+Impassable cells hold +inf, declared as the rasters' nodata value: the planner reads +inf as a wall as it
+always did, while GDAL statistics (gdalinfo -stats) and GIS colour stretches skip those cells and stay finite.
 """
 
 from __future__ import annotations
@@ -21,7 +25,10 @@ from riskflow.classes import class_costs
 from riskflow.cost import cost_block, expected_cost, impassable_probability, inflate_obstacles, risk_cost, sample_frequencies
 
 from ..artefacts import decimated, write_float_cog
-from ..run import Run, Stage, cost_map_name
+from ..run import Run, Stage, cost_map_name, grid_tags
+
+# GDAL's statistics and QGIS's stretch skip nodata, so an impassable cell (+inf, as the planner reads it) is the nodata value.
+IMPASSABLE = "+inf, which is also the nodata value"
 
 
 def read(run: Run, name: str, win: Window, fill) -> np.ndarray:
@@ -42,7 +49,9 @@ def pricer(run: Run, lam: float):
             return risk_cost(read(run, "label.tif", win, 255)[0], var, lut, lam)
         p = sample_frequencies(read(run, "samples.tif", win, 255), n)
         if mode == "p_impassable":
-            return risk_cost(read(run, "label.tif", win, 255)[0], impassable_probability(p, lut), lut, lam)
+            own = run.dir.file("p_impassable.tif")
+            p_imp = read(run, "p_impassable.tif", win, np.nan)[0] if own.exists() else impassable_probability(p, lut)
+            return risk_cost(read(run, "label.tif", win, 255)[0], p_imp, lut, lam)
         return expected_cost(p, var, lut, job.cost.impassable_penalty, lam)
 
     return price
@@ -59,7 +68,8 @@ def run(run: Run) -> tuple[list[str], dict]:
     for lam in job.planning.lambdas:
         name = cost_map_name(lam)
         price = pricer(run, lam)
-        write_float_cog(run.dir.file(name), grid, lambda win, price=price: cost_block(price, win, grid.shape, finish, halo))
+        write_float_cog(run.dir.file(name), grid, lambda win, price=price: cost_block(price, win, grid.shape, finish, halo),
+                        nodata=np.inf, tags={**grid_tags(grid), "riskflow_raster": f"cost_lambda_{lam:g}", "riskflow_impassable": IMPASSABLE})  # fmt: skip
         outs.append(name)
     return outs, {"lambdas": job.planning.lambdas, "vehicle_radius_px": radius_px, "mode": job.cost.mode}
 

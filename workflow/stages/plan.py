@@ -9,11 +9,19 @@ import rasterio
 from rasterio.windows import Window
 
 from riskflow.candidates import search_candidates
+from riskflow.classes import class_costs
+from riskflow.colours import lambda_colours
+from riskflow.cost import cost_floor
 from riskflow.geo import GeoError
 from riskflow.planning import merge_candidates, snap_to_passable
-from riskflow.recording import lambda_rgba
 
-from ..artefacts import CandidatePath, Candidates, load_candidates, paths_feature_collection, write_candidates
+from ..artefacts import (
+    CandidatePath,
+    Candidates,
+    load_candidates,
+    paths_feature_collection,
+    write_candidates,
+)
 from ..run import Run, Stage, cost_map_name, section
 
 
@@ -38,21 +46,32 @@ def snapped_points(run: Run) -> tuple[dict[str, dict[str, tuple[int, int]]], dic
                 points[kind][name] = (r + rr - k, c + cc - k)
                 if moved:
                     snapped[name] = {"from": [r, c], "to": list(points[kind][name]), "moved_m": moved * grid.pixel_size}
-                    run.rec.log("plan", "warning", f"{name} snapped {moved * grid.pixel_size:.2f} m to a passable cell")
     return points, snapped
+
+
+def warn(run: Run, plan: Candidates) -> None:
+    """The plan's warnings on /log: points moved to a passable cell, pairs with no path."""
+    for name, s in plan.snapped.items():
+        run.rec.log("plan", "warning", f"{name} snapped {s['moved_m']:.2f} m to a passable cell")
+    for u in plan.unreachable:
+        run.rec.log("plan", "warning", f"no path from {u['vehicle']} to {u['demand']} at λ={u['lambda']:g}")
 
 
 def run(run: Run) -> tuple[list[str], dict]:
     job, grid = run.job, run.grid
     points, snapped = snapped_points(run)
     margin = int(job.planning.corridor_margin_m / grid.pixel_size)
+    min_cost = cost_floor(class_costs(job.class_specs))
     items, keys = [], []
     for lam in job.planning.lambdas:
         for d, drc in points["demands"].items():
-            items.append((str(run.dir.file(cost_map_name(lam))), grid.shape, drc, points["vehicles"], margin, job.planning.coarsen))
+            items.append((str(run.dir.file(cost_map_name(lam))), grid.shape, drc, points["vehicles"], job.planning.coarsen,
+                          min_cost, job.planning.search_memory_mb, margin))
             keys.append((lam, d))
     run.progress.start("plan", len(items), unit="search")
-    results = run.sched.map(search_candidates, items, on_done=lambda i, r: run.progress.advance(), name="plan-search", gil_heavy=True)
+    # the exact search's kernel releases the GIL (threads run searches in parallel); the coarse one's MCP holds it
+    results = run.sched.map(search_candidates, items, on_done=lambda i, r: run.progress.advance(), name="plan-search",
+                            gil_heavy=job.planning.coarsen > 1)
     run.progress.finish()
     per_lambda: dict[float, dict[str, dict]] = {}
     for (lam, d), res in zip(keys, results):
@@ -77,8 +96,7 @@ def run(run: Run) -> tuple[list[str], dict]:
         ],
     )
     out = write_candidates(run.dir.path, plan)
-    for u in plan.unreachable:
-        run.rec.log("plan", "warning", f"no path from {u['vehicle']} to {u['demand']} at λ={u['lambda']:g}")
+    warn(run, plan)
     return [out], {"candidates": len(candidates), "unreachable": len(unreachable), "searches": len(items)}
 
 
@@ -90,7 +108,7 @@ def settings(run: Run) -> tuple:
 def record(run: Run) -> None:
     grid = run.grid
     plan = load_candidates(run.dir.path)
-    colours = lambda_rgba(run.job.planning.lambdas)
+    colours = lambda_colours(run.job.planning.lambdas)
     lines = []
     for c in plan.candidates:
         x, y = grid.xy(c.rows, c.cols)
@@ -103,10 +121,11 @@ def record(run: Run) -> None:
             points.append({"id": name, "xy": (float(x[0]), float(y[0])), "rgba": rgba, "label": name, "size": 3 * grid.pixel_size * 4})
     run.rec.scene("/plan/scene", lines, points)
     if grid.crs is not None and not grid.nominal:  # a nominal grid has no WGS84 position
-        run.rec.geojson("/plan/geojson", paths_feature_collection(grid, plan, run.job.name))
+        run.rec.geojson("/plan/geojson", paths_feature_collection(grid, plan, run.job.name, simplify_m=run.job.report.simplify_m))
         for p in points:
             lon, lat = grid.lonlat([p["xy"][0]], [p["xy"][1]])
             run.rec.location_fix(f"/plan/fix/{p['id']}", float(lat[0]), float(lon[0]))
 
 
-STAGE = Stage("plan", run, settings, commands=frozenset({"run", "plan"}), record=record)
+STAGE = Stage("plan", run, settings, commands=frozenset({"run", "plan"}), record=record,
+              replay=lambda run: warn(run, load_candidates(run.dir.path)))  # fmt: skip
