@@ -290,7 +290,7 @@ def main() -> None:
     lambdas = {m: sorted({0.0, *map(float, lambdas[m])}) for m in args.modes}
     all_configs = {"any_pixel": [("any_pixel", T), ("any_pixel", S)], "footprint": [("footprint", T), ("footprint", S)],
                    "independent": [("independent", S)], "probability": [("probability", S)]}
-    configs = [c for rule in args.rules for c in all_configs[rule]]
+    configs = list(dict.fromkeys(c for rule in args.rules for c in all_configs[rule]))  # S = T: one of each
     radius_px = args.radius_m / s.pixel_size
     images = s.images[: args.images]
     cands, assigned, missing, fig9, times, tiles = [], [], [], [], [], [0, 0]

@@ -436,9 +436,8 @@ class Job(Section):
                 unknown = sorted(set((table or {}).values()) - set(names))
                 if unknown:
                     raise ValueError(f"{key}: class {unknown[0]!r} is not in the class table")
-            finite = [c.cost for c in self.classes if math.isfinite(c.cost)]
-            if self.cost.mode == "expected" and finite and self.cost.impassable_penalty < max(finite):
-                raise ValueError(f"cost.impassable_penalty: {self.cost.impassable_penalty:g} is below the dearest passable class ({max(finite):g})")
+            if self.cost.mode == "expected" and self.cost.impassable_penalty < (top := max((c.cost for c in self.classes if math.isfinite(c.cost)), default=0)):
+                raise ValueError(f"cost.impassable_penalty: {self.cost.impassable_penalty:g} is below the dearest passable class ({top:g})")
         if (self.sampling.passes or self.inference.samples) < self.inference.samples:
             raise ValueError(f"sampling.passes: {self.sampling.passes} is fewer than inference.samples ({self.inference.samples})")
         if self.points is not None:
