@@ -14,6 +14,8 @@ import math
 
 from torch import nn
 
+from riskflow.networks import NETWORKS, build_from, registered_name
+
 ARCH_NAME = "deep_ensemble"
 
 
@@ -22,8 +24,6 @@ class DeepEnsemble(nn.Module):
 
     def __init__(self, num_classes: int, members: list[dict], in_channels: int = 3):
         super().__init__()
-        from riskflow.architectures import build_model
-
         if len(members) < 2:
             raise ValueError(f"an ensemble needs at least 2 members, got {len(members)}")
         nets = []
@@ -32,7 +32,7 @@ class DeepEnsemble(nn.Module):
             name = spec.pop("name")
             if name == ARCH_NAME:
                 raise ValueError("an ensemble member cannot be an ensemble")
-            nets.append(build_model(name, **{**spec, "num_classes": num_classes, "in_channels": in_channels}))
+            nets.append(build_from(NETWORKS, name, num_classes, **{**spec, "in_channels": in_channels}))
         self.members = nn.ModuleList(nets)
         self.arch = {"num_classes": int(num_classes), "in_channels": int(in_channels), "members": [dict(m) for m in members]}
         self.classifier = nets[0].classifier  # the weights' dtype, as the members' prefix reads it
@@ -56,15 +56,13 @@ class DeepEnsemble(nn.Module):
 
 def ensemble_of(models: list[nn.Module]) -> DeepEnsemble:
     """The ensemble of trained `models` (same classes and input bands), their weights copied in."""
-    from riskflow.architectures import arch_name
-
     first = models[0].arch
     specs = []
     for m in models:
         if (m.arch["num_classes"], m.arch["in_channels"]) != (first["num_classes"], first["in_channels"]):
             raise ValueError("ensemble members must share the class table and the input bands")
         spec = {k: v for k, v in m.arch.items() if k not in ("num_classes", "in_channels")}
-        specs.append({"name": arch_name(m), **spec})
+        specs.append({"name": registered_name(m, NETWORKS), **spec})
     ens = DeepEnsemble(first["num_classes"], specs, first["in_channels"])
     for target, source in zip(ens.members, models):
         target.load_state_dict(source.state_dict(), strict=True)

@@ -57,7 +57,7 @@ def test_names_with_commas_quotes_and_300_characters_are_safe(done):
     root, _ = done
     with open(root / "out/assignment.csv", newline="", encoding="utf-8") as f:
         rows = list(csv.DictReader(f))
-    assert rows and all(len(r) == 7 and None not in r for r in rows)  # no extra columns
+    assert rows and all(len(r) == 10 and None not in r for r in rows)  # no extra columns (7 + the certificate)
     assert {r["vehicle"] for r in rows} <= {ODD, "v2"} and {r["demand"] for r in rows} == {LONG, "d2"}
     figure = root / "out/figures" / f"efficiency_{slug(LONG)}.png"
     assert figure.exists() and len(figure.name) < 80

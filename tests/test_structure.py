@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import ast
 import json
+import os
 from pathlib import Path
 
 from helpers import make_model, make_scene, write_job
@@ -93,12 +94,15 @@ def test_a_stage_module_imports_neither_the_driver_nor_another_stage():
         assert not graph[m] & (stages | {"workflow.pipeline", "workflow.cli"}), m
 
 
-def test_fingerprints_match_those_of_the_code_before_the_restructuring(tmp_path):
-    """tests/data/fingerprints_before_issue12.json was printed by the code of commit cd2bceb for this job with its
-    input-file hashes pinned: equal fingerprints are what lets a run folder made then rerun as "up to date, skipped".
-    Changed on purpose since: report (issue 16 added the job's `report` section, simplify_m, to its settings: an
-    old folder reruns only its report, which now also writes routes.gpkg, map.html and the Foxglove layout)."""
-    stored = json.loads((Path(__file__).parent / "data/fingerprints_before_issue12.json").read_text())
+def test_fingerprints_change_only_when_a_stage_changes_on_purpose(tmp_path):
+    """tests/data/fingerprints.json holds every stage's fingerprint for this job, input-file hashes pinned.
+
+    Equal fingerprints are what let an existing run folder rerun as "up to date, skipped" (first pinned by the code
+    of cd2bceb, before the stages were restructured). A setting that changes a stage's results must change its
+    fingerprint, and then old folders rerun that stage by design: regenerate the file deliberately with
+    RISKFLOW_UPDATE_FINGERPRINTS=1 and say so in the commit. Anything else that changes them is a bug.
+    """
+    fixture = Path(__file__).parent / "data/fingerprints.json"
     assert riskflow.__version__ == "0.1.0", "fingerprints hash the version: a new version reruns old folders by design"
     make_scene(tmp_path / "scene", size=64)
     make_model(tmp_path / "model.pt")
@@ -109,4 +113,6 @@ def test_fingerprints_match_those_of_the_code_before_the_restructuring(tmp_path)
     for p in (run.mosaic, run.labels, job.model.checkpoint):
         run.hashes[str(p)] = "pinned-" + Path(p).name
     stage_fingerprints(run, planned_stages(job, "run"))
-    assert run.fps == stored
+    if os.environ.get("RISKFLOW_UPDATE_FINGERPRINTS") == "1":
+        fixture.write_text(json.dumps(run.fps, indent=1) + "\n")
+    assert run.fps == json.loads(fixture.read_text())

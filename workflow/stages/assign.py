@@ -62,9 +62,6 @@ def run(run: Run) -> tuple[list[str], dict]:
             )
         )
     out = write_assignment(run.dir.path, Assignments(gamma, a.delta, a.rounds, results, a.time_limit_s))
-    for r in results:
-        if r.warning:
-            run.rec.log("assign", "warning", r.warning)
     rows = [["alpha", "vehicle", "demand", "path", "lambdas", "cvar_total", "mean_total", "optimal", "bound", "gap"]]
     for r in results:
         cert = [str(r.optimal), "" if r.bound is None else f"{r.bound:.6g}", "" if r.gap is None else f"{r.gap:.6g}"]
@@ -85,6 +82,8 @@ def record(run: Run) -> None:
     assignment = load_assignment(run.dir.path)
     for r in assignment.alphas:
         run.rec.json("/assign/assignment", asdict(r), "riskflow.Assignment")
+        if r.warning:  # from the file, so a skipped rerun republishes it too
+            run.rec.log("assign", "warning", r.warning)
     # the assigned routes, thick, in the palette the figures, GeoJSON and map.html use
     lines = route_lines(run.grid, load_candidates(run.dir.path))
     colours = route_colours(assignment.assigned_paths())
