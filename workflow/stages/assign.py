@@ -74,9 +74,8 @@ def run(run: Run) -> tuple[list[str], dict]:
         if cands:
             results[-1] = tie_broken(results[-1], E, dem, len(demands), res.selected, pool, cands, vehicles)
     out = write_assignment(run.dir.path, Assignments(gamma, a.delta, a.rounds, results, a.time_limit_s))
-    for r in results:
+    for r in results:  # run.log; the record gets them from the file (record), so a skipped rerun republishes them
         if r.warning:
-            run.rec.log("assign", "warning", r.warning)
             run.progress.event(event="warning", stage="assign", message=r.warning)
     rows = [["alpha", "vehicle", "demand", "path", "lambdas", "cvar_total", "mean_total", "optimal", "bound", "gap"]]
     for r in results:
@@ -119,6 +118,8 @@ def record(run: Run) -> None:
     assignment = load_assignment(run.dir.path)
     for r in assignment.alphas:
         run.rec.json("/assign/assignment", asdict(r), "riskflow.Assignment")
+        if r.warning:  # from the file, so a skipped rerun republishes it too
+            run.rec.log("assign", "warning", r.warning)
     # the assigned routes, thick, in the palette the figures, GeoJSON and map.html use
     lines = route_lines(run.grid, load_candidates(run.dir.path))
     colours = route_colours(assignment.assigned_paths())
