@@ -72,3 +72,13 @@ def test_first_T_passes_are_the_inference_and_only_crossed_tiles_are_rerun(runs)
             assert passes.shape[0] == S
             np.testing.assert_array_equal(passes[:T], ds.read(window=t.core))
             assert (passes[T:] != passes[:T].repeat(2, axis=0)).any()  # the extra passes are new draws
+
+
+def test_more_passes_than_a_deterministic_method_has_are_refused_before_work(tmp_path, capsys):
+    make_scene(tmp_path / "scene")
+    make_model(tmp_path / "model.pt")
+    job = write_job(tmp_path, inference={"tile": 32, "halo": 8, "samples": 4, "uncertainty": "tta"}, sampling={"passes": 12})
+    assert main(["run", str(job), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "sampling.passes: 12 passes need a stochastic method" in err and "tta has at most 4" in err
+    assert not (tmp_path / "out").exists()

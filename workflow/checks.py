@@ -234,6 +234,9 @@ def check_job(job: Job, path: str | Path, command: str) -> Checked:
         _check_points(job, path, out)
     if job.assignment is not None:
         _check_tau_grid(job, path)
+    if (job.sampling.passes or 0) > job.inference.samples and job.inference.uncertainty not in ("mc_dropout", "tta_mc_dropout"):
+        raise JobError(f"{path}: sampling.passes: {job.sampling.passes} passes need a stochastic method (inference.uncertainty "
+                       f"mc_dropout or tta_mc_dropout); {job.inference.uncertainty} has at most {job.inference.samples} distinct passes")
     if job.model is not None and command in ("infer", "run", "validate"):
         from .model_checks import check_checkpoint, check_device
 
