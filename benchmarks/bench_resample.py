@@ -26,6 +26,7 @@ def job_file(folder: Path, passes: int | None, radius_m: float) -> Path:
     for section, key in (("input", "mosaic"), ("input", "labels"), ("model", "checkpoint")):
         job[section][key] = str((JOB.parent / job[section][key]).resolve())
     job["planning"]["vehicle_radius_m"] = radius_m
+    job["inference"]["uncertainty"] = "tta_mc_dropout"  # passes beyond the 8 views need dropout
     job["sampling"] = {"blocking": "footprint", "passes": passes}
     job["output"] = str(folder / "out")
     path = folder / f"job_{passes}.yaml"
@@ -45,11 +46,11 @@ def main() -> None:
             path = job_file(folder, s, args.radius_m)
             assert cli(["run", str(path), "--quiet"] + ([] if i == 0 else ["--from", "sample"])) == 0
             m = json.loads((folder / "out/manifest.json").read_text())["stages"]
-            rows.append((s or m["infer"].get("samples") or "T", m["infer"]["seconds"], m["infer"]["tiles"], m["sample"]["seconds"],
+            rows.append((s, m["infer"]["seconds"], m["infer"]["tiles"], m["sample"]["seconds"],
                          m["sample"].get("resampled_tiles", 0), m["sample"]["samples"]))
     print("| S | infer (whole mosaic, T passes) s | inference tiles | sample stage s | tiles rerun | α·S at α = 0.1 / 0.01 |")
     print("|---|---|---|---|---|---|")
-    for s, ti, nt, ts, rt, n in rows:
+    for _, ti, nt, ts, rt, n in rows:
         print(f"| {n} | {ti:.1f} | {nt} | {ts:.1f} | {rt} | {0.1 * n:g} / {0.01 * n:g} |")
 
 

@@ -33,6 +33,9 @@ points:
   demands:  {d1: [626, 1000], d2: [222, 1000]}
   snap_radius_m: 5
 planning: {lambdas: [0, 100, 400], vehicle_radius_m: 0.25}
+# S = 60 passes for the path efficiencies, rerun only on the tiles the routes cross: with T = 20 alone every
+# assignment has CVaR 0 at α = 0.1 (2 samples in the tail) and the choice falls to the tie-break (the α = 1 one)
+sampling: {blocking: footprint, passes: 60}
 assignment: {alphas: [0.01, 0.1, 1.0], delta: 0.05, gamma: auto, rounds: vehicles, solver: default}
 scheduler: threads
 output: ../outputs/demo
