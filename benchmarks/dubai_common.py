@@ -34,6 +34,7 @@ class Setup:
     model: object
     meta: dict
     images: list[MaskImage]
+    tile: int
     method: str
     temperature: float
     impassable: list[int]
@@ -73,6 +74,7 @@ def setup(
         model=model,
         meta=meta,
         images=test.images,
+        tile=tile,
         method=method or job.inference.uncertainty,
         temperature=stored_temperature(meta, method or job.inference.uncertainty),
         impassable=[i for i, c in enumerate(job.class_specs) if not np.isfinite(c.cost)],

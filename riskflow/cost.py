@@ -1,4 +1,14 @@
-"""Cost maps: Ĉ(x) = C(label_x) + λ·Var(x), obstacle inflation and coarse planning grids.
+"""Cost maps, obstacle inflation and coarse planning grids.
+
+Modes (job key ``cost.mode``), each one cost map per λ:
+
+- ``variance`` (the paper): Ĉ(x) = C(l_x) + λ·Var(x);
+- ``p_impassable``: Ĉ(x) = C(l_x) + λ·p_imp(x), p_imp = the probability mass on impassable
+  classes (risk_cost with p_imp in place of Var): the errors that block routes are
+  confident, their variance tiny, but some of their probability is on water or building;
+- ``expected``: Ĉ(x) = Σ_c p̄_c(x)·C̃(c) + λ·Var(x), C̃(c) = C(c) for a passable class and a
+  finite penalty per unit probability for an impassable one (expected_cost): no wall but
+  nodata, so a route may cross ground the network is unsure is water, at a price.
 
 Impassable cells are +inf, never NaN (NaN walls crash skimage 0.26's MCP). Costs
 are per pixel; a step a→b costs |d|·(c_a + c_b)/2 (see riskflow.planning).
@@ -6,7 +16,6 @@ are per pixel; a step a→b costs |d|·(c_a + c_b)/2 (see riskflow.planning).
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 
 import cv2
@@ -17,13 +26,7 @@ from skimage.draw import line
 from riskflow.classes import NODATA_LABEL
 
 
-def risk_cost(label: np.ndarray, variance: np.ndarray, class_cost_lut: np.ndarray, lam: float) -> np.ndarray:
-    """C(label) + λ·Var as float32; nodata labels, NaN variance and impassable classes are +inf.
-
-    label is uint8 (255 = nodata), variance float (NaN = nodata), class_cost_lut the
-    256-entry table of riskflow.classes.class_costs. λ must be ≥ 0 and finite class costs
-    ≥ 0: a negative cell cost would silently become a wall in MCP.
-    """
+def _checked_lut(class_cost_lut: np.ndarray, lam: float) -> np.ndarray:
     lut = np.asarray(class_cost_lut, dtype=np.float64)
     if lut.shape != (256,):
         raise ValueError(f"class_cost_lut must have 256 entries, got shape {lut.shape}")
@@ -31,6 +34,18 @@ def risk_cost(label: np.ndarray, variance: np.ndarray, class_cost_lut: np.ndarra
         raise ValueError("class costs must be >= 0 or +inf")
     if not (np.isfinite(lam) and lam >= 0):
         raise ValueError(f"lambda must be finite and >= 0, got {lam}")
+    return lut
+
+
+def risk_cost(label: np.ndarray, variance: np.ndarray, class_cost_lut: np.ndarray, lam: float) -> np.ndarray:
+    """C(label) + λ·Var as float32; nodata labels, NaN variance and impassable classes are +inf.
+
+    label is uint8 (255 = nodata), variance float (NaN = nodata), class_cost_lut the
+    256-entry table of riskflow.classes.class_costs. λ must be ≥ 0 and finite class costs
+    ≥ 0: a negative cell cost would silently become a wall in MCP. Mode ``p_impassable``
+    passes p_imp (impassable_probability) as `variance`.
+    """
+    lut = _checked_lut(class_cost_lut, lam)
     label = np.asarray(label)
     if label.dtype != np.uint8:
         raise TypeError(f"label must be uint8, got {label.dtype}")
@@ -45,6 +60,45 @@ def risk_cost(label: np.ndarray, variance: np.ndarray, class_cost_lut: np.ndarra
     return out
 
 
+def expected_cost(
+    probabilities: np.ndarray, variance: np.ndarray, class_cost_lut: np.ndarray, penalty: float, lam: float
+) -> np.ndarray:
+    """Σ_c p̄_c·C̃(c) + λ·Var as float32: C̃(c) = C(c) where finite, `penalty` for impassable classes.
+
+    probabilities (C, H, W): mean class probabilities p̄_c of the MC samples (softmax means,
+    or sample_frequencies); NaN (nodata) anywhere in a pixel's column, or NaN variance,
+    makes it +inf. The penalty is per unit probability, finite and ≥ the dearest passable
+    class, so sure water costs more than any passable ground but is no wall.
+    """
+    lut = _checked_lut(class_cost_lut, lam)
+    p = np.asarray(probabilities, dtype=np.float32)
+    n = p.shape[0]
+    finite = lut[:n][np.isfinite(lut[:n])]
+    if not (np.isfinite(penalty) and penalty >= (finite.max() if finite.size else 0.0)):
+        raise ValueError(f"penalty must be finite and >= the dearest passable class cost, got {penalty}")
+    variance = np.asarray(variance, dtype=np.float32)
+    if p.ndim != 3 or p.shape[1:] != variance.shape:
+        raise ValueError(f"probabilities {p.shape} must be (C, H, W) over variance {variance.shape}")
+    priced = np.where(np.isfinite(lut[:n]), lut[:n], penalty).astype(np.float32)
+    out = np.tensordot(priced, p, axes=1).astype(np.float32)
+    out += np.float32(lam) * variance
+    out[~np.isfinite(out)] = np.inf
+    return out
+
+
+def sample_frequencies(samples: np.ndarray, num_classes: int) -> np.ndarray:
+    """(C, H, W) float32: the share of the MC samples (T, H, W) uint8 whose label is c; NaN where any is nodata."""
+    samples = np.asarray(samples)
+    out = np.stack([(samples == c).mean(axis=0, dtype=np.float32) for c in range(num_classes)])
+    out[:, (samples >= num_classes).any(axis=0)] = np.nan
+    return out
+
+
+def impassable_probability(probabilities: np.ndarray, class_cost_lut: np.ndarray) -> np.ndarray:
+    """(H, W) float32 p_imp = Σ over impassable classes c of p̄_c (probabilities (C, H, W))."""
+    p = np.asarray(probabilities, dtype=np.float32)
+    walls = ~np.isfinite(np.asarray(class_cost_lut, dtype=np.float64)[: p.shape[0]])
+    return p[walls].sum(axis=0, dtype=np.float32)
 def cost_floor(class_cost_lut: np.ndarray) -> float:
     """The smallest finite class cost: no cell of C(label) + λ·Var (λ, Var ≥ 0) costs less; 0 if none is finite.
 
@@ -61,21 +115,30 @@ def inflate_obstacles(cost: np.ndarray, radius_px: float) -> np.ndarray:
     The +0.5 measures to the obstacle cell's inscribed circle, so radius 0 changes nothing
     and any radius ≥ 0.5 makes the 4-neighbours of obstacles impassable, which closes the
     diagonal gap between two obstacles touching at a corner (8-connected search could
-    otherwise squeeze through it). Radii in (0, 0.5) change nothing. Exact Euclidean
-    distance (OpenCV's precise distance transform); the raster border is not an obstacle.
-    Returns a new array of cost's dtype.
+    otherwise squeeze through it). Radii in (0, 0.5) change nothing. Returns a new array
+    of cost's dtype; see inflate_mask for the rule.
+    """
+    out = np.array(cost, copy=True)
+    out[inflate_mask(~np.isfinite(out), radius_px)] = np.inf
+    return out
+
+
+def inflate_mask(blocked: np.ndarray, radius_px: float) -> np.ndarray:
+    """(H, W) bool: cells whose centre lies within radius_px + 0.5 of a blocked cell's centre.
+
+    Exact Euclidean distance (OpenCV's precise distance transform); the raster border is
+    not an obstacle. The one inflation rule of the cost maps and of the per-sample
+    footprint blocking (riskflow.blocking).
     """
     if radius_px < 0:
         raise ValueError(f"radius_px must be >= 0, got {radius_px}")
-    out = np.array(cost, copy=True)
-    blocked = ~np.isfinite(out)
+    blocked = np.asarray(blocked, dtype=bool)
     if radius_px == 0 or not blocked.any():
-        return out
+        return blocked.copy()
     dist = cv2.distanceTransform(np.ascontiguousarray(~blocked, dtype=np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
     # Squared centre distances are integers: round away float32 error, then compare exactly.
     np.multiply(dist, dist, out=dist)
-    out[np.rint(dist, out=dist) <= (radius_px + 0.5) ** 2] = np.inf
-    return out
+    return np.rint(dist, out=dist) <= (radius_px + 0.5) ** 2
 
 
 def coarsen(cost: np.ndarray, factor: int) -> np.ndarray:
@@ -148,25 +211,24 @@ def coarse_to_fine_path(
 
 
 def cost_block(
-    read: Callable[[Window], tuple[np.ndarray, np.ndarray]],
+    price: Callable[[Window], np.ndarray],
     window: Window,
     shape: tuple[int, int],
-    class_cost_lut: np.ndarray,
-    lam: float,
-    radius_px: float,
+    finish: Callable[[np.ndarray], np.ndarray],
+    halo: int,
 ) -> np.ndarray:
-    """The inflated risk cost of one window of a raster of `shape`, from read(window) → (label, variance).
+    """The finished cost of one window of a raster of `shape`: price(window grown by halo), then finish it.
 
-    The window is read with a halo of the inflation radius (boundless: label 255, variance NaN outside) so
-    that obstacles just outside it still inflate into it; the raster's border itself is not an obstacle.
+    price reads boundless (nodata outside the raster) and returns the cell costs (+inf impassable);
+    finish inflates obstacles (e.g. inflate_obstacles, or riskflow.blocking.footprint_cost), which is
+    why the halo: obstacles just outside the window still reach into it. The raster's border itself
+    is not an obstacle.
     """
-    halo = int(math.ceil(radius_px)) + 1
     big = Window(window.col_off - halo, window.row_off - halo, window.width + 2 * halo, window.height + 2 * halo)
-    label, var = read(big)
-    c = risk_cost(label, var, class_cost_lut, lam)
+    c = price(big)
     rows = np.arange(big.row_off, big.row_off + big.height)
     cols = np.arange(big.col_off, big.col_off + big.width)
     outside = ~((rows >= 0) & (rows < shape[0]))[:, None] | ~((cols >= 0) & (cols < shape[1]))[None, :]
     c[outside] = 1.0
-    c = inflate_obstacles(c, radius_px)
+    c = finish(c)
     return c[halo : halo + int(window.height), halo : halo + int(window.width)]

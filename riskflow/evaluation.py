@@ -1,4 +1,6 @@
-"""Evaluation against ground truth: segmentation scores, calibration, per-class cross-entropy, surprise.
+"""Evaluation against ground truth: segmentation scores, calibration, per-class cross-entropy, surprise,
+and whether the risk the MC samples predict shows up on the ground (AUROC of P(blocked), assignments'
+truth efficiency as a share of the best possible).
 
 Everything accumulates block by block (confusion matrix, calibration bins,
 per-class sums), so a mosaic of any size is scored in bounded memory.
@@ -12,6 +14,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .classes import NODATA_LABEL
+from .risk import cvar
 
 
 @dataclass
@@ -125,3 +128,18 @@ def auroc(score: np.ndarray, positive: np.ndarray) -> float:
         return float("nan")
     ranks = rankdata(score)
     return float((ranks[positive].sum() - n_pos * (n_pos + 1) / 2) / (n_pos * n_neg))
+
+
+def truth_shares(truth: np.ndarray, best: np.ndarray, alpha: float) -> dict:
+    """An assignment's truth efficiency as a share of the best possible, over scenarios.
+
+    truth, best (n,): per scenario the ground-truth total efficiency of the assignment and
+    the best any choice of candidates reaches (scenarios with best 0 are left out). Returns
+    n, mean, worst and the lower-tail CVaR_α of the shares over the scenarios.
+    """
+    truth, best = np.asarray(truth, float), np.asarray(best, float)
+    ok = best > 0
+    x = truth[ok] / best[ok]
+    if not x.size:
+        return {"n": 0, "mean": float("nan"), "worst": float("nan"), "cvar": float("nan")}
+    return {"n": int(x.size), "mean": float(x.mean()), "worst": float(x.min()), "cvar": float(cvar(x, alpha))}

@@ -181,6 +181,7 @@ class AlphaAssignment:
     certificate: str = ""  # "optimal" / "within x% of optimal (bound b)"
     tail_samples: float = 0.0  # α·S: how many samples CVaR_α averages
     warning: str | None = None  # set when α·S < 5
+    tie_break: dict | None = None  # {tied, by, solver_pick} when other assignments reached the same CVaR_α
 
 
 @dataclass(frozen=True)
@@ -223,11 +224,13 @@ def load_assignment(run_dir: Path) -> Assignments:
 
 @dataclass(frozen=True)
 class Evaluation:
-    """Scores against ground truth: segmentation, per path (surprise) and per α assignment."""
+    """Scores against ground truth: segmentation, per path (surprise), per α assignment (truth share of the best
+    possible), and whether P(blocked) predicts the ground."""
 
     segmentation: dict
     paths: list[dict]
     assignment: list[dict]
+    blocking: dict | None = None  # AUROC of P(blocked) for truth-blocked against truth-passable candidates
 
 
 def write_evaluation(run_dir: Path, e: Evaluation) -> str:

@@ -263,6 +263,18 @@ class Planning(Section):
     )
 
 
+class Sampling(Section):
+    """How the candidates' efficiency samples are drawn (riskflow.blocking): the blocking rule and S."""
+    blocking: Literal["any_pixel", "footprint", "probability"] = "footprint"
+    passes: int | None = Field(default=None, ge=2, le=10000, description="MC passes S ≥ inference.samples on the routes' tiles")
+
+
+class CostMap(Section):
+    """Which uncertainty the cost maps price (riskflow.cost): variance, p_impassable or expected."""
+    mode: Literal["variance", "p_impassable", "expected"] = "variance"
+    impassable_penalty: Positive = Field(default=10.0, description="expected mode: cost per unit impassable probability")
+
+
 class Assignment(Section):
     alphas: list[Alpha] = Field(min_length=1, max_length=MAX_LIST)
     delta: Positive = 0.05
@@ -398,6 +410,8 @@ class Job(Section):
     points: Points | None = None
     planning: Planning | None = None
     assignment: Assignment | None = None
+    sampling: Sampling = Sampling()
+    cost: CostMap = CostMap()
     scheduler: Annotated[
         Annotated[Annotated[str, AfterValidator(_address)], Tag("str")]
         | Annotated[ClusterScheduler, Tag("ClusterScheduler")]
@@ -422,6 +436,10 @@ class Job(Section):
                 unknown = sorted(set((table or {}).values()) - set(names))
                 if unknown:
                     raise ValueError(f"{key}: class {unknown[0]!r} is not in the class table")
+            if self.cost.mode == "expected" and self.cost.impassable_penalty < (top := max((c.cost for c in self.classes if math.isfinite(c.cost)), default=0)):
+                raise ValueError(f"cost.impassable_penalty: {self.cost.impassable_penalty:g} is below the dearest passable class ({top:g})")
+        if (self.sampling.passes or self.inference.samples) < self.inference.samples:
+            raise ValueError(f"sampling.passes: {self.sampling.passes} is fewer than inference.samples ({self.inference.samples})")
         if self.points is not None:
             p = self.points
             both = sorted(set(p.vehicles) & set(p.demands))

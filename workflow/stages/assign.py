@@ -1,15 +1,22 @@
-"""The assign stage: per α, the assignment of vehicles to demands that maximises CVaR_α of the total efficiency."""
+"""The assign stage: per α, the assignment of vehicles to demands that maximises CVaR_α of the total efficiency.
+
+Ties are broken after the solver (riskflow.tie_breaking): among the solver's answers for
+every α and α = 1, those within rounding of the best CVaR_α are ranked by the mean, then by
+P(blocked); so when every assignment has CVaR_α 0, the choice is no longer arbitrary.
+"""
 
 from __future__ import annotations
 
 import csv
 import io
-from dataclasses import asdict
+from dataclasses import asdict, replace
 
 import numpy as np
 
-from riskflow.assignment import gamma_auto, sweep, tail_warning
+from riskflow.assignment import gamma_auto, sweep, tail_warning, total_efficiency
 from riskflow.colours import route_colours
+from riskflow.risk import value_at_risk
+from riskflow.tie_breaking import break_ties
 
 from ..artefacts import (
     AlphaAssignment,
@@ -38,8 +45,11 @@ def run(run: Run) -> tuple[list[str], dict]:
     if cands:
         check_assignment_samples(run.job, run.job_path, E, veh, dem)
     gamma = gamma_auto(E, dem, len(demands)) if a.gamma == "auto" else a.gamma
-    solved = sweep(E, veh, dem, len(vehicles), len(demands), a.alphas, a.delta, gamma, rounds=a.rounds,
+    # α = 1 as well: the best mean, which wins any tie at CVaR 0 (where every assignment ties)
+    alphas = sorted({*map(float, a.alphas), 1.0})
+    solved = sweep(E, veh, dem, len(vehicles), len(demands), alphas, a.delta, gamma, rounds=a.rounds,
                    solver=a.solver, time_limit=a.time_limit_s)
+    pool = [solved[alpha].selected for alpha in alphas]
     results = []
     for alpha in a.alphas:
         res = solved[float(alpha)]
@@ -61,7 +71,12 @@ def run(run: Run) -> tuple[list[str], dict]:
                 warning=tail_warning(alpha, E.shape[1]),
             )
         )
+        if cands:
+            results[-1] = tie_broken(results[-1], E, dem, len(demands), res.selected, pool, cands, vehicles)
     out = write_assignment(run.dir.path, Assignments(gamma, a.delta, a.rounds, results, a.time_limit_s))
+    for r in results:  # run.log; the record gets them from the file (record), so a skipped rerun republishes them
+        if r.warning:
+            run.progress.event(event="warning", stage="assign", message=r.warning)
     rows = [["alpha", "vehicle", "demand", "path", "lambdas", "cvar_total", "mean_total", "optimal", "bound", "gap"]]
     for r in results:
         cert = [str(r.optimal), "" if r.bound is None else f"{r.bound:.6g}", "" if r.gap is None else f"{r.gap:.6g}"]
@@ -72,6 +87,27 @@ def run(run: Run) -> tuple[list[str], dict]:
     csv.writer(text, lineterminator="\n").writerows(rows)  # quotes names with commas, quotes or newlines
     write_text(run.dir.file(CSV), text.getvalue())
     return [out, CSV], {"alphas": a.alphas, "gamma": gamma}
+
+
+def tie_broken(r: AlphaAssignment, E, dem, n_demands: int, selected, pool, cands, vehicles: list[str]) -> AlphaAssignment:
+    """The solver's answer r, or the pool's assignment that beats it on the mean (then P(blocked)) at the same CVaR_α.
+
+    tie_break records the tie: how many distinct assignments of the pool tied, whether at CVaR 0 (then every
+    feasible assignment ties), the deciding criterion and the solver's own pick.
+    """
+    options = list({frozenset(x): tuple(x) for x in [selected, *pool]}.values())  # distinct, the solver's first
+    tb = break_ties(E, dem, n_demands, r.alpha, options)
+    if tb.tied == 1 and tb.cvar > 0:
+        return r
+    info = {"tied": tb.tied, "all_at_zero": tb.cvar == 0, "by": tb.by, "solver_pick": [cands[k].id for k in selected]}
+    if tb.index == 0:
+        return replace(r, tie_break=info)
+    chosen = sorted(options[tb.index], key=lambda k: vehicles.index(cands[k].vehicle))
+    f = total_efficiency(E, dem, chosen, n_demands)
+    paths = [{"vehicle": cands[k].vehicle, "demand": cands[k].demand, "path": cands[k].id, "lambdas": cands[k].lambdas} for k in chosen]
+    # the certificate (optimal, bound, gap) holds for the CVaR, which is the same
+    return replace(r, solver=f"{r.solver}+tie-break", tau=float(value_at_risk(f, r.alpha)), h_grid=float("nan"), mean=tb.mean,
+                   assignment=paths, f_samples=f.tolist(), tie_break=info)
 
 
 def settings(run: Run) -> tuple:

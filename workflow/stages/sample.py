@@ -1,28 +1,59 @@
-"""The sample stage: each candidate path's cost and efficiency under every MC sample (sample s = MC pass s everywhere)."""
+"""The sample stage: each candidate path's cost and efficiency under every MC sample (sample s = MC pass s everywhere).
+
+A route is blocked in a sample by the job's rule (sampling.blocking, riskflow.blocking). With
+sampling.passes S above the inference's T, the tiles the routes cross are rerun with S passes
+(workflow.resample), the first T of them samples.tif's; otherwise samples.tif is the sample.
+"""
 
 from __future__ import annotations
 
-import numpy as np
+import time
 
+import numpy as np
+import rasterio
+from rasterio.windows import Window
+
+from riskflow.blocking import blocked_at, sample_levels, window_margin
 from riskflow.classes import class_costs
-from riskflow.path_samples import (
-    efficiency,
-    independent_sample_costs,
-    p_blocked,
-    sample_costs,
-)
+from riskflow.cost import impassable_probability, sample_frequencies
+from riskflow.path_samples import efficiency, independent_sample_costs, p_blocked, sample_costs
 from riskflow.risk import cvar
 from riskflow.seeding import numpy_rng
 
-from ..artefacts import (
-    PathSamples,
-    labels_at,
-    load_candidates,
-    load_samples,
-    path_matrix,
-    write_samples,
-)
+from ..artefacts import PathSamples, labels_at, load_candidates, load_samples, path_matrix, write_samples
+from ..resample import PassWindows, resample
 from ..run import Run, Stage
+
+
+def samples_tif_reader(run: Run, fill: int):
+    """read(window) → (T, h, w) labels of samples.tif, `fill` outside the raster."""
+
+    def read(win: Window) -> np.ndarray:
+        with rasterio.open(run.dir.file("samples.tif")) as ds:
+            return ds.read(window=win, boundless=True, fill_value=fill)
+
+    return read
+
+
+def p_impassable_reader(run: Run):
+    """read(window) → (h, w) mean impassable probability: p_impassable.tif where the inference wrote one, else the
+    share of the T samples (samples.tif) whose label is impassable; 0 outside the raster."""
+    lut = class_costs(run.job.class_specs)
+    n = len(run.job.class_specs)
+    own = run.dir.file("p_impassable.tif")
+
+    def read(win: Window) -> np.ndarray:
+        if own.exists():
+            with rasterio.open(own) as ds:
+                return ds.read(1, window=win, boundless=True, fill_value=0.0)
+        with rasterio.open(run.dir.file("samples.tif")) as ds:
+            p = impassable_probability(sample_frequencies(ds.read(window=win, boundless=True, fill_value=255), n), lut)
+        rows = np.arange(win.row_off, win.row_off + win.height)
+        cols = np.arange(win.col_off, win.col_off + win.width)
+        p[~((rows >= 0) & (rows < ds.height))[:, None] | ~((cols >= 0) & (cols < ds.width))[None, :]] = 0.0
+        return p
+
+    return read
 
 
 def run(run: Run) -> tuple[list[str], dict]:
@@ -30,22 +61,47 @@ def run(run: Run) -> tuple[list[str], dict]:
     cands = load_candidates(run.dir.path).candidates
     lut = class_costs(job.class_specs)
     W, pixels = path_matrix(grid, cands)
-    if cands:
+    T, S = job.inference.samples, job.sampling.passes or job.inference.samples
+    info = {"paths": len(cands), "pixels": int(pixels.size), "blocking": job.sampling.blocking, "resampled_tiles": 0}
+    if not cands:
+        costs = np.zeros((0, S))
+    elif job.planning.path_sampling == "independent":
         at = labels_at(run.dir.file("samples.tif"), pixels, grid.width)
-        if job.planning.path_sampling == "joint":
-            costs = sample_costs(W, at, lut, grid.pixel_size)
-        else:
-            rng = numpy_rng(job.seed, "sample", "independent")
-            costs = independent_sample_costs(W, at, lut, grid.pixel_size, job.planning.independent_samples, rng)
+        rng = numpy_rng(job.seed, "sample", "independent")
+        costs = independent_sample_costs(W, at, lut, grid.pixel_size, job.planning.independent_samples, rng)
+        info["blocking"] = "any_pixel (independent pixels)"
     else:
-        costs = np.zeros((0, job.inference.samples))
+        radius_px = job.planning.vehicle_radius_m / grid.pixel_size
+        fill = int(np.argmin(lut))  # the cheapest class: outside the raster is no obstacle
+        read = samples_tif_reader(run, fill)
+        if S > T:
+            t0 = time.perf_counter()
+            margin = window_margin(radius_px) if job.sampling.blocking != "any_pixel" else 0
+            folder, tiles, computed = resample(run, pixels, S, margin)
+            read = PassWindows(folder, tiles, S, fill).read
+            info.update(resampled_tiles=len(tiles), resample_seconds=round(time.perf_counter() - t0, 2), tiles_computed=computed)
+        extra = {}
+        if job.sampling.blocking == "probability":
+            levels = sample_levels(S, numpy_rng(job.seed, "sample", "levels"))
+            extra = {"read_p_impassable": p_impassable_reader(run), "levels": levels}
+            info["p_impassable"] = "p_impassable.tif" if run.dir.file("p_impassable.tif").exists() else "samples.tif votes"
+        labels, blocked = blocked_at(read, pixels, grid.shape, lut, radius_px, job.sampling.blocking, block=job.inference.tile, **extra)
+        costs = sample_costs(W, labels, lut, grid.pixel_size, blocked)
     out = write_samples(run.dir.path, PathSamples(costs, efficiency(costs), p_blocked(costs) if len(cands) else np.zeros(0)))
-    return [out], {"paths": len(cands), "samples": int(costs.shape[1]), "pixels": int(pixels.size)}
+    return [out], {**info, "samples": int(costs.shape[1])}
 
 
 def settings(run: Run) -> tuple:
-    p = run.job.planning
-    return (p.path_sampling, p.independent_samples, run.job.seed)
+    """The sampling settings; blocking and passes enter only off their neutral value (any_pixel or a zero
+    radius; S = T), so run folders whose samples would not change keep their fingerprints."""
+    job = run.job
+    p = job.planning
+    out = (p.path_sampling, p.independent_samples, job.seed)
+    if p.path_sampling == "joint" and (job.sampling.blocking == "probability" or (job.sampling.blocking == "footprint" and p.vehicle_radius_m > 0)):
+        out += (job.sampling.blocking,)
+    if (job.sampling.passes or job.inference.samples) > job.inference.samples:
+        out += (job.sampling.passes,)
+    return out
 
 
 def record(run: Run) -> None:
