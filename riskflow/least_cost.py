@@ -139,7 +139,10 @@ def _pop(hk, hv, n):
         hv[i] = val
 
 
-@numba.njit(cache=True, nogil=True)
+# _nrt=False: the kernel allocates nothing, so numba's reference counting is not needed; with it,
+# every call of a helper taking arrays (the heap, the heuristic) did 2 atomic operations per array,
+# ≈ 30 % of the kernel's time (perf: NRT_incref / NRT_decref), even when the helper was inlined.
+@numba.njit(cache=True, nogil=True, _nrt=False)
 def _search(H, W, S, TW, slot_of, cost_pool, dist_pool, state, done, tile_cells, free, ctr,
             hk, hv, tr, tc, live, cand, ncand, found, c_lb, dr, dc, dlen):
     """Run the A* until every start is settled, the queue is empty, or a tile or heap space is missing.
