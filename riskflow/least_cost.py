@@ -81,7 +81,7 @@ def nearest_candidates(tr, tc, live, H, W, cand, ncand):
         ncand[q] = k
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, inline="always")
 def cost_to_go_bound(r, c, tr, tc, cand, ncand, QW, c_lb):
     """A*'s h at (r, c): c_lb × octile distance to the nearest live target; 0 if none is live.
 
@@ -99,7 +99,7 @@ def cost_to_go_bound(r, c, tr, tc, cand, ncand, QW, c_lb):
     return c_lb * best if best < np.inf else 0.0
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, inline="always")
 def _push(hk, hv, n, key, val):
     """Insert into a 4-ary min-heap of n entries (keys hk, values hv)."""
     i = n
@@ -114,7 +114,7 @@ def _push(hk, hv, n, key, val):
     hv[i] = val
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, inline="always")
 def _pop(hk, hv, n):
     """Remove the root of a 4-ary heap of n entries (n ≥ 1); the caller read it first."""
     n -= 1
