@@ -85,7 +85,7 @@ def run_locked(
         for s in stages:
             run_dir.forget(s.name)
             if s.scratch:
-                shutil.rmtree(run_dir.file(s.scratch), ignore_errors=True)
+                remove_scratch(run_dir.file(s.scratch))
         run_dir.save()
     progress = Progress(run_dir.file("run.log"), quiet=quiet)
     # `riskflow run` records to run.mcap; `infer` and `plan` alone to infer.mcap / plan.mcap.
@@ -137,7 +137,7 @@ def run_stage(run: Run, stage: Stage, rerun: bool) -> None:
         if rerun:
             run_dir.forget(name)
             if stage.scratch:  # --force / --from recompute every tile, not only the stitching
-                shutil.rmtree(run_dir.file(stage.scratch), ignore_errors=True)
+                remove_scratch(run_dir.file(stage.scratch))
         progress.event(event="start", stage=name)
         rec.stage_start(name)
         t0 = time.perf_counter()
@@ -147,13 +147,22 @@ def run_stage(run: Run, stage: Stage, rerun: bool) -> None:
         info["peak_rss_mb"] = peak_rss_mb()
         run_dir.mark_done(name, fp, outputs, seconds, **info)
         if stage.scratch:  # the stage's outputs are now the durable record
-            shutil.rmtree(run_dir.file(stage.scratch), ignore_errors=True)
+            remove_scratch(run_dir.file(stage.scratch))
         rec.stage_end(name, seconds, **{k: v for k, v in info.items() if np.isscalar(v)})
         progress.event(event="end", stage=name, seconds=round(seconds, 3), **info)
         progress.say(f"{name}: done in {seconds:.1f} s")
     if run.job.record.mcap:
         stage.record(run)
     rec.flush()
+
+
+def remove_scratch(folder: Path, tries: int = 5) -> None:
+    """Delete a stage's scratch folder, again if a late writer (a task of a worker that died, rerun) refilled it."""
+    for _ in range(tries):
+        shutil.rmtree(folder, ignore_errors=True)
+        if not folder.exists():
+            return
+        time.sleep(0.2)
 
 
 def provenance(run: Run) -> dict:
