@@ -497,6 +497,26 @@ def lambdas_too_many(c: Case):
 
 
 @bad
+def passes_below_samples(c: Case):
+    return c.job(sampling={"passes": 1})
+
+
+@bad
+def passes_fewer_than_samples(c: Case):
+    return c.job(inference={**JOB["inference"], "samples": 4}, sampling={"passes": 3})
+
+
+@bad
+def passes_without_stochastic_method(c: Case):
+    return c.job(inference={**JOB["inference"], "samples": 8, "uncertainty": "tta"}, sampling={"passes": 40})
+
+
+@bad
+def penalty_below_dearest_class(c: Case):
+    return c.job(cost={"mode": "expected", "impassable_penalty": 0.5})
+
+
+@bad
 def coordinate_huge(c: Case):
     return c.points(frame="crs", demands={"d1": [500060.0, 4649940.0], "d2": [1e300, 4649970.0]})
 

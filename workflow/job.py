@@ -8,23 +8,13 @@ does not need may be absent; :func:`require` says which command needs what.
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import yaml
-from pydantic import (
-    AfterValidator,
-    BaseModel,
-    BeforeValidator,
-    ConfigDict,
-    Discriminator,
-    Field,
-    PlainSerializer,
-    Tag,
-    ValidationError,
-    ValidationInfo,
-    model_validator,
-)
+from pydantic import AfterValidator, BaseModel, BeforeValidator, ConfigDict, Discriminator, Field, PlainSerializer
+from pydantic import Tag, ValidationError, ValidationInfo, model_validator
 
 from riskflow.classes import ClassSpec, parse_color
 from riskflow.gdal_paths import is_virtual
@@ -463,6 +453,8 @@ def _format(err: dict, path: Path) -> str:
         return f"{path}: {loc}: required key is missing"
     if msg.startswith("Value error, "):
         msg = msg[len("Value error, ") :]
+    if not loc and re.match(r"[a-z_]+\.[a-z_.]+: ", msg):  # a check across sections names its own key
+        return f"{path}: {msg}"
     shown = repr(got) if not isinstance(got, (dict, list)) or len(repr(got)) < 60 else type(got).__name__
     return f"{path}: {loc or 'job'}: {msg[0].lower() + msg[1:]} (got {shown})"
 
