@@ -26,7 +26,7 @@ from torch import nn
 from torch.nn.utils.fusion import fuse_conv_bn_eval
 
 from riskflow.efficientnet import LEVEL_ENDS, EfficientNetLite0, imagenet_encoder_state
-from riskflow.model import Span, dropout_mask
+from riskflow.model import Span, checked_arch, dropout_mask
 
 ARCH_NAME = "efficientnet_lite0_unet"
 IMAGENET_MEAN = (127.0, 127.0, 127.0)  # EfficientNet-Lite's input scaling: (x − 127) / 128
@@ -82,21 +82,15 @@ class EfficientUNet(nn.Module):
         super().__init__()
         if dropout_blocks is None:
             dropout_blocks = ("enc32", "dec16", "dec8")
-        unknown = sorted(set(dropout_blocks) - set(DROPOUT_POINTS))
-        if unknown:
-            raise ValueError(f"dropout_blocks {unknown} are not dropout points of {ARCH_NAME} {DROPOUT_POINTS}")
+        dropout_blocks = checked_arch(DROPOUT_POINTS, dropout_blocks, f"dropout points of {ARCH_NAME}", in_channels, mean, std, dropout)
         if len(decoder) != len(DECODER_STRIDES):
             raise ValueError(f"decoder needs {len(DECODER_STRIDES)} widths (strides {DECODER_STRIDES}), got {list(decoder)}")
-        if len(mean) != in_channels or len(std) != in_channels:
-            raise ValueError(f"mean and std need {in_channels} values, got {len(mean)} and {len(std)}")
-        if not 0.0 <= dropout < 1.0:
-            raise ValueError(f"dropout must be in [0, 1), got {dropout}")
         self.arch = {
             "num_classes": int(num_classes),
             "in_channels": int(in_channels),
             "decoder": [int(c) for c in decoder],
             "dropout": float(dropout),
-            "dropout_blocks": [n for n in DROPOUT_POINTS if n in set(dropout_blocks)],
+            "dropout_blocks": dropout_blocks,
             "mean": [float(m) for m in mean],
             "std": [float(s) for s in std],
         }

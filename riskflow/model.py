@@ -149,6 +149,23 @@ _POINTWISE = (
 )
 
 
+def checked_arch(
+    blocks: list[str], dropout_blocks, network: str, in_channels: int, mean, std, dropout: float
+) -> list[str]:
+    """The constructor arguments every network shares, checked; returns dropout_blocks in `blocks`' order.
+
+    blocks: where the network can put dropout; network: how an error names it.
+    """
+    unknown = sorted(set(dropout_blocks) - set(blocks))
+    if unknown:
+        raise ValueError(f"dropout_blocks {unknown} are not {network} ({list(blocks)})")
+    if len(mean) != in_channels or len(std) != in_channels:
+        raise ValueError(f"mean and std need {in_channels} values, got {len(mean)} and {len(std)}")
+    if not 0.0 <= dropout < 1.0:
+        raise ValueError(f"dropout must be in [0, 1), got {dropout}")
+    return [n for n in blocks if n in set(dropout_blocks)]
+
+
 class ConvReLU(nn.Module):
     """A conv followed by ReLU; on the CPU at inference one oneDNN call with ReLU as a post-op.
 
@@ -189,20 +206,14 @@ class BayesianSegNet(nn.Module):
         names = [f"enc{i}" for i in range(1, depth + 1)] + [f"dec{i}" for i in range(depth, 0, -1)]
         if dropout_blocks is None:  # the central blocks: enc3, enc4, dec4, dec3 at depth 4
             dropout_blocks = names[max(depth - 2, 0) : depth + 2]
-        unknown = sorted(set(dropout_blocks) - set(names))
-        if unknown:
-            raise ValueError(f"dropout_blocks {unknown} are not blocks of a depth-{depth} SegNet ({names})")
-        if len(mean) != in_channels or len(std) != in_channels:
-            raise ValueError(f"mean and std need {in_channels} values, got {len(mean)} and {len(std)}")
-        if not 0.0 <= dropout < 1.0:
-            raise ValueError(f"dropout must be in [0, 1), got {dropout}")
+        dropout_blocks = checked_arch(names, dropout_blocks, f"blocks of a depth-{depth} SegNet", in_channels, mean, std, dropout)
         self.arch = {
             "num_classes": int(num_classes),
             "in_channels": int(in_channels),
             "width": int(width),
             "depth": int(depth),
             "dropout": float(dropout),
-            "dropout_blocks": [n for n in names if n in set(dropout_blocks)],
+            "dropout_blocks": dropout_blocks,
             "mean": [float(m) for m in mean],
             "std": [float(s) for s in std],
         }
