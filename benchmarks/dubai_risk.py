@@ -37,7 +37,6 @@ from riskflow.mc_dropout import default_passes
 from riskflow.path_samples import efficiency, independent_sample_costs, path_weights, sample_costs
 from riskflow.planning import merge_candidates, search_demand, snap_to_passable
 from riskflow.figures import fig_surprise, fig_total_efficiency, save_figure
-from riskflow.risk import cvar
 from riskflow.seeding import derive_seed, numpy_rng
 from riskflow.tie_breaking import break_ties
 

@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 import rasterio
 from helpers import make_model, make_scene, write_job
-from rasterio.windows import Window
 
 from riskflow.tiling import tile_grid
 from workflow.cli import main
