@@ -12,11 +12,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 import rasterio
-from rasterio.windows import Window
 import shapely
 from matplotlib import colormaps
 from pydantic import ValidationError
+from rasterio.windows import Window
 
+from riskflow.caveats import no_route_causes
 from riskflow.classes import palette
 from riskflow.colours import hex_colour, lambda_colours, route_colours
 from riskflow.figures import (
@@ -30,7 +31,6 @@ from riskflow.figures import (
 )
 from riskflow.geo import Grid, read_grid
 from riskflow.geopackage import write_layers
-from riskflow.caveats import no_route_causes
 from riskflow.risk import cvar
 from riskflow.route_table import route_row
 from riskflow.summary import summary_markdown
