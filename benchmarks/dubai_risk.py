@@ -29,9 +29,10 @@ from dubai_common import DATA, FIGURES, setup
 from scipy import ndimage as ndi
 
 from riskflow.assignment import gamma_auto, sweep, total_efficiency
-from riskflow.blocking import footprint_cost, obstacles, probability_obstacles, sample_levels
+from riskflow.blocking import footprint_cost, footprint_obstacles, obstacles, probability_obstacles, sample_levels
 from riskflow.classes import NODATA_LABEL
 from riskflow.cost import expected_cost, impassable_probability, inflate_obstacles, risk_cost, sample_frequencies
+from riskflow.detour import detour, detour_costs, sample_field
 from riskflow.evaluation import auroc, path_label_costs, surprise, truth_shares
 from riskflow.mc_dropout import default_passes
 from riskflow.path_samples import efficiency, independent_sample_costs, path_weights, sample_costs
@@ -134,19 +135,39 @@ def cost_maps(s, stats: dict, T: int, lambdas: dict, penalty: float, radius_px: 
     return {m: {lam: finish(make[m](lam), radius_px) for lam in lambdas[m]} for m in lambdas}
 
 
-def sampled(config: tuple[str, int], W, rows, cols, samples, obst, s, T: int, rng_key) -> np.ndarray:
+def detour_px(rule: str, pixel_size: float) -> float | None:
+    """D in px of a rule named "detour D m", else None."""
+    return float(rule.split()[1]) / pixel_size if rule.startswith("detour") else None
+
+
+def sampled(config: tuple[str, int], W, rows, cols, samples, obst, s, T: int, rng_key, cands=None, timing=None) -> np.ndarray:
     """(P, n) efficiency samples of the candidates under one sampling configuration (rule, n)."""
     rule, n = config
+    if (d := detour_px(rule, s.pixel_size)) is not None:  # footprint blocking, then a detour within D where blocked
+        costs = sample_costs(W, samples[:n, rows, cols], s.lut, s.pixel_size, obst["footprint"][:n, rows, cols])
+        t0, searched = time.perf_counter(), int(np.isinf(costs).sum())
+
+        def field(win, idx):
+            at = (idx, slice(win.row_off, win.row_off + win.height), slice(win.col_off, win.col_off + win.width))
+            return sample_field(samples[at], obst["footprint"][at], s.lut)
+
+        out = efficiency(detour_costs(costs, cands, field, samples.shape[1:], d, s.pixel_size))
+        if timing is not None:
+            timing.append((rule, searched, time.perf_counter() - t0, int((out == 0).sum())))
+        return out
     if rule == "independent":  # the seed authors' code: every pixel draws its own pass among the T
         rng = numpy_rng(s.seed, "dubai_risk", "independent", *rng_key)
         return efficiency(independent_sample_costs(W, samples[:T, rows, cols], s.lut, s.pixel_size, n, rng))
     return efficiency(sample_costs(W, samples[:n, rows, cols], s.lut, s.pixel_size, obst[rule][:n, rows, cols]))
 
 
-def scenario(s, label, samples, obst, maps, truth_filled, points, configs, alphas, delta, radius_m, T, key):
+def scenario(s, label, samples, obst, maps, truth_filled, truth_field, points, configs, alphas, delta, radius_m, T, key, timing):
     """Candidates and assignments of one scenario for every cost mode and sampling configuration.
 
-    label: the predicted label (from the first T passes); samples (S, H, W): every pass's labels.
+    label: the predicted label (from the first T passes); samples (S, H, W): every pass's labels. truth_field:
+    the truth cost map by the footprint rule (+inf blocked), which prices the detour rules' truth (same rule as
+    the samples); every other rule's truth is "crosses a truth-impassable cell" (the old definition, reported
+    for the detour rules too as `truth_crosses`).
     Returns (candidate rows, assignment rows, pair rows without a route, route rows for Fig. 9, crossed tiles).
     """
     shape = truth_filled.shape
@@ -165,7 +186,7 @@ def scenario(s, label, samples, obst, maps, truth_filled, points, configs, alpha
         rows, cols = np.unravel_index(pixels, shape)
         tiles |= set(zip(rows // TILE_PX, cols // TILE_PX))
         true = path_label_costs(W, truth_filled[rows, cols], s.lut, s.pixel_size)
-        true_e = efficiency(true)[:, None]
+        crosses = ~np.isfinite(true)
         if mode == "variance":
             pred = path_label_costs(W, label[rows, cols], s.lut, s.pixel_size)
             sur = surprise(true, pred)
@@ -174,12 +195,18 @@ def scenario(s, label, samples, obst, maps, truth_filled, points, configs, alpha
         veh = np.array([VEHICLES.index(c.vehicle) for c in cands])
         dem = np.array([DEMANDS.index(c.demand) for c in cands])
         nv, nd = len(VEHICLES), len(DEMANDS)
-        oracle = sweep(true_e, veh, dem, nv, nd, [1.0], solver="exact")[1.0].mean
+        truths = {}
         for config in configs:
-            E = sampled(config, W, rows, cols, samples, obst, s, T, (*key, mode))
+            d = detour_px(config[0], s.pixel_size)
+            if d not in truths:
+                t = true if d is None else np.array([detour(c.rows, c.cols, truth_field, d) * s.pixel_size for c in cands])
+                truths[d] = (efficiency(t)[:, None], sweep(efficiency(t)[:, None], veh, dem, nv, nd, [1.0], solver="exact")[1.0].mean)
+            true_e, oracle = truths[d]
+            E = sampled(config, W, rows, cols, samples, obst, s, T, (*key, mode), cands, timing)
             pb = (E == 0).mean(axis=1)
             cands_out += [{"mode": mode, "config": config, "key": key, "p_blocked": float(pb[k]),
-                           "truth_blocked": bool(true_e[k, 0] == 0), "length_m": c.length_m(s.pixel_size)}
+                           "truth_blocked": bool(true_e[k, 0] == 0), "truth_crosses": bool(crosses[k]),
+                           "length_m": c.length_m(s.pixel_size)}
                           for k, c in enumerate(cands)]
             solved = sweep(E, veh, dem, nv, nd, alphas, delta, gamma_auto(E, dem, nd))
             pool = [solved[float(a)].selected for a in alphas]
@@ -206,7 +233,8 @@ def config_name(config: tuple[str, int]) -> str:
 def blocking_table(cands: list[dict], modes, configs) -> None:
     """Per cost mode and sampling configuration: how P(blocked) separates truth-blocked from truth-passable routes."""
     print("| cost mode | sampling | candidates | blocked in truth | AUROC of P(blocked) | mean P(blocked): truth-blocked / "
-          "truth-passable | P(blocked) > 0: truth-blocked / truth-passable |\n|---|---|---|---|---|---|---|")
+          "truth-passable | P(blocked) > 0: truth-blocked / truth-passable | crosses truth-impassable | AUROC for that |"
+          "\n|---|---|---|---|---|---|---|---|---|")
     for m in modes:
         for c in configs:
             rs = [r for r in cands if r["mode"] == m and r["config"] == c]
@@ -214,9 +242,10 @@ def blocking_table(cands: list[dict], modes, configs) -> None:
                 continue
             pb = np.array([r["p_blocked"] for r in rs])
             bad = np.array([r["truth_blocked"] for r in rs])
+            cross = np.array([r["truth_crosses"] for r in rs])
             print(f"| {m} | {config_name(c)} | {len(rs)} | {bad.sum()} | {auroc(pb, bad):.3f} | "
                   f"{pb[bad].mean() if bad.any() else float('nan'):.3f} / {pb[~bad].mean():.3f} | "
-                  f"{(pb[bad] > 0).sum()}/{bad.sum()} / {(pb[~bad] > 0).sum()}/{(~bad).sum()} |")
+                  f"{(pb[bad] > 0).sum()}/{bad.sum()} / {(pb[~bad] > 0).sum()}/{(~bad).sum()} | {cross.sum()} | {auroc(pb, cross):.3f} |")
 
 
 def assignment_table(rows: list[dict], modes, configs, alphas, shown, tol: float = 0.01) -> dict:
@@ -259,8 +288,9 @@ def main() -> None:
     ap.add_argument("--tile", type=int, default=6, help="5 validates (choose here), 6 tests (report)")
     ap.add_argument("--scenarios", type=int, default=3, help="scenarios (3 vehicles, 2 demands) per image")
     ap.add_argument("--modes", nargs="+", default=list(MODES), choices=MODES)
-    ap.add_argument("--rules", nargs="+", default=["any_pixel", "footprint", "independent", "probability"],
-                    choices=["any_pixel", "footprint", "independent", "probability"], help="per-sample blocking rules compared")
+    ap.add_argument("--rules", nargs="+", default=["any_pixel", "footprint", "independent", "probability", "detour"],
+                    choices=["any_pixel", "footprint", "independent", "probability", "detour"], help="per-sample blocking rules compared")
+    ap.add_argument("--detour-m", type=float, nargs="+", default=[10.0], help="rule detour: the corridor bounds D compared")
     ap.add_argument("--lambdas", type=float, nargs="+", default=[0, 50, 200, 1000], help="λ of cost mode variance")
     ap.add_argument("--p-lambdas", type=float, nargs="+", default=[0, 2, 5, 20], help="λ of the p_impassable modes")
     ap.add_argument("--e-lambdas", type=float, nargs="+", default=[0, 200, 1000], help="λ of cost mode expected")
@@ -288,17 +318,19 @@ def main() -> None:
                "expected": args.e_lambdas}
     lambdas = {m: sorted({0.0, *map(float, lambdas[m])}) for m in args.modes}
     all_configs = {"any_pixel": [("any_pixel", T), ("any_pixel", S)], "footprint": [("footprint", T), ("footprint", S)],
-                   "independent": [("independent", S)], "probability": [("probability", S)]}
+                   "independent": [("independent", S)], "probability": [("probability", S)],
+                   "detour": [(f"detour {d:g} m", n) for d in args.detour_m for n in (T, S)]}
     configs = list(dict.fromkeys(c for rule in args.rules for c in all_configs[rule]))  # S = T: one of each
     radius_px = args.radius_m / s.pixel_size
     images = s.images[: args.images]
-    cands, assigned, missing, fig9, times, tiles = [], [], [], [], [], [0, 0]
+    cands, assigned, missing, fig9, times, tiles, timing = [], [], [], [], [], [0, 0], []
     t_all = time.perf_counter()
     for im in images:
         _, truth = im.read(0, 0, *im.shape)
         stats = perceive(s, im, T, S, args.cache)
         t2 = time.perf_counter()
-        obst = {rule: obstacles(stats["samples"], s.lut, radius_px, rule) for rule in ("any_pixel", "footprint") if rule in args.rules}
+        obst = {rule: obstacles(stats["samples"], s.lut, radius_px, rule) for rule in ("any_pixel", "footprint")
+                if rule in args.rules or (rule == "footprint" and "detour" in args.rules)}
         if "probability" in args.rules:
             levels = sample_levels(S, numpy_rng(s.seed, "dubai_risk", "levels", im.name))
             obst["probability"] = probability_obstacles(stats["p_imp"], levels, radius_px)
@@ -306,13 +338,14 @@ def main() -> None:
         times.append((*stats["seconds"], t3 - t2))
         maps = cost_maps(s, stats, T, lambdas, args.penalty, radius_px, args.plan)
         truth_filled = np.where(truth == NODATA_LABEL, stats["label"], truth)
+        truth_field = sample_field(truth_filled[None], footprint_obstacles(truth_filled[None], s.lut, radius_px), s.lut)[0]
         passable = np.isfinite(s.lut[truth])
         crossed = set()
         for j in range(args.scenarios):
             rng = numpy_rng(s.seed, "dubai_risk", im.name, j)
             points = pick_points(passable, len(VEHICLES) + len(DEMANDS), rng, args.min_sep, args.margin)
-            c, a, m, f9, t = scenario(s, stats["label"], stats["samples"], obst, maps, truth_filled, points, configs, args.alphas, args.delta,
-                                      args.radius_m, T, (im.name, j))
+            c, a, m, f9, t = scenario(s, stats["label"], stats["samples"], obst, maps, truth_filled, truth_field, points, configs,
+                                      args.alphas, args.delta, args.radius_m, T, (im.name, j), timing)
             cands += c
             assigned += a
             missing += m
@@ -338,6 +371,10 @@ def main() -> None:
         print(f"cost mode {mode} (λ = {', '.join(f'{v:g}' for v in lams)}"
               f"{f', penalty {args.penalty:g}' if mode == 'expected' else ''}): "
               f"{sum(r['mode'] == mode for r in missing)} of {pairs} pairs without any route")
+    for rule in dict.fromkeys(t[0] for t in timing):
+        n, sec, left = (sum(t[k] for t in timing if t[0] == rule) for k in (1, 2, 3))
+        print(f"rule {rule}: {n} blocked route-samples searched in {sec:.1f} s ({1e3 * sec / max(n, 1):.1f} ms each), "
+              f"{left} still blocked (no detour within D)")
     print()
     blocking_table(cands, args.modes, configs)
     print()
