@@ -64,7 +64,7 @@ def summary_markdown(summary: Mapping) -> str:
         mosaic: str (optional)                      input mosaic path
         grid: {nominal: bool, crs: str, width: int, height: int, pixel_size_m: float}
         samples: int                                MC passes T
-        sampling: {blocking: str, samples: int, vehicle_radius_m: float, cost_mode: str, resampled_tiles: int} (optional)
+        sampling: {blocking: str, samples: int, vehicle_radius_m: float, cost_mode: str, resampled_tiles: int, detour_m} (optional)
         no_route: [{vehicle, demand, lambdas, cause}] (optional)   pairs without a route at any λ, with the cause
         blocking_score: {auroc_p_blocked, truth_blocked, truth_passable, ...} | None   (evaluation)
         truth_share: {alpha: share of the best possible on ground truth} | None
@@ -102,7 +102,12 @@ def summary_markdown(summary: Mapping) -> str:
     if sampling:
         rule = {"footprint": f"footprint (a sample blocks a route only where the vehicle of radius {_num(sampling['vehicle_radius_m'])} m "
                 "cannot pass: impassable regions smaller than its footprint are dropped, the rest inflated by its radius)",
-                "any_pixel": "any_pixel (a sample blocks a route at any impassable cell)"}.get(sampling["blocking"], sampling["blocking"])
+                "any_pixel": "any_pixel (a sample blocks a route at any impassable cell)",
+                "probability": "probability (sample s blocks where the mean impassable probability exceeds its level u_s, by the footprint rule)",
+                "detour": f"detour (where the vehicle of radius {_num(sampling['vehicle_radius_m'])} m cannot pass a sample's obstacles — "
+                f"regions smaller than its footprint dropped, the rest inflated by its radius — it re-routes within "
+                f"{_num(sampling.get('detour_m', 0))} m of the route at the detour's cost; blocked only if no such detour exists)",
+                }.get(sampling["blocking"], sampling["blocking"])
         extra = f", {sampling['resampled_tiles']} tiles rerun for them" if sampling.get("resampled_tiles") else ""
         out.append(f"- Efficiency samples S = {sampling['samples']}{extra}; blocking rule {rule}; cost mode {sampling['cost_mode']}")
     stages = summary.get("stages") or []

@@ -512,6 +512,11 @@ def passes_without_stochastic_method(c: Case):
 
 
 @bad
+def detour_m_not_positive(c: Case):
+    return c.job(sampling={"blocking": "detour", "detour_m": 0})
+
+
+@bad
 def penalty_below_dearest_class(c: Case):
     return c.job(cost={"mode": "expected", "impassable_penalty": 0.5})
 

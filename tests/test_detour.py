@@ -82,3 +82,49 @@ def test_detour_costs_replaces_only_blocked_samples_and_is_deterministic():
     assert out[0, 1] == pytest.approx(detour(*ROUTE, field(puddle), 8) * 0.5)
     assert np.array_equal(out, detour_costs(costs, [path], window, free.shape, 8, 0.5))
     assert np.array_equal(detour_costs(costs, [path], window, free.shape, 0, 0.5), costs)  # D = 0: the footprint rule
+
+
+def test_the_sample_stage_detours_only_what_the_footprint_rule_blocks(tmp_path):
+    """The pipeline under blocking detour: samples the footprint rule leaves passable are priced alike, none is
+    blocked that the footprint rule lets pass, and the summary states the rule with D. (This synthetic scene's
+    routes are blocked in no sample; the detours themselves are tested above and through the stage's reader below.)"""
+    from helpers import make_model, make_scene, write_job
+
+    from workflow.cli import main
+
+    make_scene(tmp_path / "scene")
+    make_model(tmp_path / "model.pt")
+    runs = {}
+    for rule in ("footprint", "detour"):
+        job = write_job(tmp_path, f"{rule}.yaml", output=f"out_{rule}", planning={"lambdas": [0], "vehicle_radius_m": 1.0},
+                        sampling={"blocking": rule, "detour_m": 6.0})
+        assert main(["run", str(job), "--quiet"]) == 0
+        runs[rule] = np.load(tmp_path / f"out_{rule}/plan/samples.npz")["cost_m"]
+    fp, dt = runs["footprint"], runs["detour"]
+    free = np.isfinite(fp)
+    np.testing.assert_array_equal(dt[free], fp[free])
+    assert (np.isinf(dt) <= np.isinf(fp)).all()
+    summary = (tmp_path / "out_detour/summary.md").read_text()
+    assert "blocking rule detour" in summary and "within 6 m of the route" in summary
+
+
+def test_the_stage_reader_sees_the_footprint_rule_with_its_margin():
+    """workflow.stages.sample.detour_window over a boundless reader: a window's costs equal the whole raster's, cropped."""
+    from workflow.stages.sample import detour_window
+
+    labels = np.stack([road(), road()])
+    labels[1, ROW - 2 : ROW + 3, 38:43] = WATER
+    labels[1, 5, 5] = WATER  # a speck: dropped, priced as the slowest passable class
+    whole = sample_field(labels, footprint_obstacles(labels, LUT, 1.0), LUT)
+
+    def read(win: Window) -> np.ndarray:  # boundless, road outside the raster
+        out = np.full((2, win.height, win.width), ROAD, np.uint8)
+        r0, c0 = max(win.row_off, 0), max(win.col_off, 0)
+        r1, c1 = min(win.row_off + win.height, 41), min(win.col_off + win.width, 80)
+        out[:, r0 - win.row_off : r1 - win.row_off, c0 - win.col_off : c1 - win.col_off] = labels[:, r0:r1, c0:c1]
+        return out
+
+    win = Window(30, 10, 20, 15)
+    got = detour_window(read, LUT, 1.0)(win, np.array([1]))
+    np.testing.assert_array_equal(got[0], whole[1, 10:25, 30:50])
+    assert math.isinf(got[0][ROW - 10, 40 - 30]) and got[0][0, 0] == 1.0

@@ -13,12 +13,14 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import yaml
-from pydantic import AfterValidator, BaseModel, BeforeValidator, ConfigDict, Discriminator, Field, PlainSerializer
+from pydantic import AfterValidator, BeforeValidator, Discriminator, Field, PlainSerializer
 from pydantic import Tag, ValidationError, ValidationInfo, model_validator
 
 from riskflow.classes import ClassSpec, parse_color
 from riskflow.gdal_paths import is_virtual
 from riskflow.gdal_paths import resolve as resolve_virtual
+
+from .job_sections import ClusterScheduler, RemoteScheduler, Section, _address, _scheduler_kind
 
 
 class JobError(ValueError):
@@ -145,10 +147,6 @@ Coordinate = Annotated[float, AfterValidator(_finite), Field(ge=-MAX_COORD, le=M
 Point = Annotated[list[Coordinate], Field(min_length=2, max_length=2)]
 
 
-class Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
-
-
 class SynthInput(Section):
     """A synthetic scene made by the job itself (riskflow synth)."""
 
@@ -255,7 +253,10 @@ class Planning(Section):
 
 class Sampling(Section):
     """How the candidates' efficiency samples are drawn (riskflow.blocking): the blocking rule and S."""
-    blocking: Literal["any_pixel", "footprint", "probability"] = "footprint"
+    blocking: Literal["any_pixel", "footprint", "probability", "detour"] = "footprint"
+    detour_m: Annotated[float, Field(gt=0, le=1000), AfterValidator(_finite)] = Field(
+        default=10.0, description="blocking detour: how far from the route a blocked sample may re-route (riskflow.detour)"
+    )
     passes: int | None = Field(default=None, ge=2, le=10000, description="MC passes S ≥ inference.samples on the routes' tiles")
 
 
@@ -274,51 +275,6 @@ class Assignment(Section):
     time_limit_s: Annotated[float, Field(ge=0, le=86400), AfterValidator(_finite)] = Field(
         default=10.0, description="seconds of MILP per α when enumeration is unaffordable; 0 = heuristic + bound only"
     )
-
-
-class LocalCluster(Section):
-    workers: int = Field(default=2, ge=1, le=1024)
-    threads_per_worker: int = Field(default=1, ge=1, le=1024)
-    memory_limit: str = "auto"
-    gpus: int = Field(default=0, ge=0, le=1024, description="one worker per GPU, each with dask resource GPU=1")
-
-
-class ClusterScheduler(Section):
-    local_cluster: LocalCluster
-
-
-SchedulerName = Literal["synchronous", "threads", "processes"]
-
-
-def _remote(value: str) -> str:
-    if not value.startswith(("tcp://", "tls://")):
-        raise ValueError("must be a tcp://host:port or tls://host:port address")
-    return value
-
-
-def _scheduler_kind(value: Any) -> str:
-    """Which form a scheduler entry takes, so that an error names the fields of that form only."""
-    if isinstance(value, dict):
-        return "ClusterScheduler" if "local_cluster" in value else "RemoteScheduler"
-    if isinstance(value, (ClusterScheduler, RemoteScheduler)):
-        return type(value).__name__
-    return "str"
-
-
-class RemoteScheduler(Section):
-    """A running dask.distributed scheduler, and how long to wait for it before giving up."""
-
-    address: Annotated[str, AfterValidator(_remote)]
-    connect_timeout_s: Annotated[float, Field(gt=0, le=600)] = 5.0
-
-
-def _address(value: str) -> str:
-    if value not in ("synchronous", "threads", "processes") and not value.startswith(("tcp://", "tls://")):
-        raise ValueError(
-            "must be synchronous, threads, processes, a tcp://host:port address, {address: ..., connect_timeout_s: ...} "
-            "or {local_cluster: {...}}"
-        )
-    return value
 
 
 class Record(Section):

@@ -264,7 +264,7 @@ def write_report(run: Run) -> list[str]:
         "sampling": {
             "blocking": sample_info.get("blocking", job.sampling.blocking), "samples": n_samples,
             "vehicle_radius_m": job.planning.vehicle_radius_m, "cost_mode": job.cost.mode,
-            "resampled_tiles": sample_info.get("resampled_tiles", 0),
+            "resampled_tiles": sample_info.get("resampled_tiles", 0), "detour_m": sample_info.get("detour_m"),
         },
         "lambdas": job.planning.lambdas,
         "stages": [{"name": k, "seconds": v["seconds"]} for k, v in run.dir.manifest["stages"].items()],

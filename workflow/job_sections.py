@@ -1,0 +1,56 @@
+"""Job-file building blocks: the strict section base and the scheduler entry (a name, an address or a local cluster)."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field
+
+
+class Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
+
+
+class LocalCluster(Section):
+    workers: int = Field(default=2, ge=1, le=1024)
+    threads_per_worker: int = Field(default=1, ge=1, le=1024)
+    memory_limit: str = "auto"
+    gpus: int = Field(default=0, ge=0, le=1024, description="one worker per GPU, each with dask resource GPU=1")
+
+
+class ClusterScheduler(Section):
+    local_cluster: LocalCluster
+
+
+SchedulerName = Literal["synchronous", "threads", "processes"]
+
+
+def _remote(value: str) -> str:
+    if not value.startswith(("tcp://", "tls://")):
+        raise ValueError("must be a tcp://host:port or tls://host:port address")
+    return value
+
+
+def _scheduler_kind(value: Any) -> str:
+    """Which form a scheduler entry takes, so that an error names the fields of that form only."""
+    if isinstance(value, dict):
+        return "ClusterScheduler" if "local_cluster" in value else "RemoteScheduler"
+    if isinstance(value, (ClusterScheduler, RemoteScheduler)):
+        return type(value).__name__
+    return "str"
+
+
+class RemoteScheduler(Section):
+    """A running dask.distributed scheduler, and how long to wait for it before giving up."""
+
+    address: Annotated[str, AfterValidator(_remote)]
+    connect_timeout_s: Annotated[float, Field(gt=0, le=600)] = 5.0
+
+
+def _address(value: str) -> str:
+    if value not in ("synchronous", "threads", "processes") and not value.startswith(("tcp://", "tls://")):
+        raise ValueError(
+            "must be synchronous, threads, processes, a tcp://host:port address, {address: ..., connect_timeout_s: ...} "
+            "or {local_cluster: {...}}"
+        )
+    return value
