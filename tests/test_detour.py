@@ -104,6 +104,13 @@ def test_the_sample_stage_detours_only_what_the_footprint_rule_blocks(tmp_path):
     free = np.isfinite(fp)
     np.testing.assert_array_equal(dt[free], fp[free])
     assert (np.isinf(dt) <= np.isinf(fp)).all()
+    from workflow.artefacts import load_evaluation
+
+    ev = {rule: load_evaluation(tmp_path / f"out_{rule}") for rule in runs}
+    for a, b in zip(ev["footprint"].paths, ev["detour"].paths):  # other rules: the truth is "crosses truth-impassable"
+        assert a["blocked_in_truth"] == a["crosses_impassable"] and a["truth_driven_cost_m"] == a["truth_cost_m"]
+        assert b["blocked_in_truth"] == np.isinf(b["truth_driven_cost_m"]) and not np.isnan(b["truth_driven_cost_m"])
+    assert "auroc_p_blocked_crosses_impassable" in ev["detour"].blocking
     summary = (tmp_path / "out_detour/summary.md").read_text()
     assert "blocking rule detour" in summary and "within 6 m of the route" in summary
 

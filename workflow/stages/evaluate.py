@@ -1,4 +1,10 @@
-"""The evaluate stage: perception, paths and assignments scored against ground-truth labels."""
+"""The evaluate stage: perception, paths and assignments scored against ground-truth labels.
+
+Under sampling.blocking detour the ground truth is priced by the same rule as the samples
+(riskflow.detour): a candidate is blocked in truth when no detour within sampling.detour_m exists
+on the truth labels, and its truth cost is the detour's; "crosses_impassable" keeps the plain
+definition (a cell of the route is truth-impassable) and the blocking score reports both.
+"""
 
 from __future__ import annotations
 
@@ -6,10 +12,13 @@ from dataclasses import asdict
 
 import numpy as np
 import rasterio
+from rasterio.windows import Window
 
 from riskflow.checkpoint import load_checkpoint
 from riskflow.classes import class_costs
 from riskflow.assignment import sweep
+from riskflow.blocking import footprint_obstacles, window_margin
+from riskflow.detour import detour, route_window, sample_field
 from riskflow.evaluation import Scores, auroc, path_label_costs, surprise
 
 from ..artefacts import (
@@ -60,15 +69,17 @@ def evaluate(run: Run) -> Evaluation:
         truth_labels = np.where(truth_labels == 255, predicted, truth_labels)
         truth = path_label_costs(W, truth_labels, lut, grid.pixel_size)
         pred = path_label_costs(W, predicted, lut, grid.pixel_size)
+        driven = truth_detours(run, cands, lut) if job.sampling.blocking == "detour" else truth
         with np.errstate(divide="ignore"):
-            truth_eff = np.where(np.isfinite(truth), 1000.0 / truth, 0.0)
+            truth_eff = np.where(np.isfinite(driven), 1000.0 / driven, 0.0)
         s = surprise(truth, pred)
-        for c, t, p, su, e in zip(cands, truth, pred, s, truth_eff):
+        for c, t, d, p, su, e in zip(cands, truth, driven, pred, s, truth_eff):
             paths.append(
                 {
                     "path": c.id, "vehicle": c.vehicle, "demand": c.demand, "lambdas": c.lambdas,
                     "length_m": c.length_m, "predicted_cost_m": float(p), "truth_cost_m": float(t),
                     "surprise": float(su), "crosses_impassable": bool(not np.isfinite(t)), "truth_efficiency": float(e),
+                    "blocked_in_truth": bool(not np.isfinite(d)), "truth_driven_cost_m": float(d),
                 }
             )
     demands = list(job.points.demands)
@@ -89,6 +100,25 @@ def evaluate(run: Run) -> Evaluation:
     return Evaluation(seg, paths, per_alpha, blocking_score(run, paths))
 
 
+def truth_detours(run: Run, cands, lut: np.ndarray) -> np.ndarray:
+    """(P,) truth cost in metres of each candidate by the detour rule: the footprint rule on the truth labels
+    (unlabelled cells as predicted), a blocked route re-routed within sampling.detour_m; +inf if none exists."""
+    job, grid = run.job, run.grid
+    r_px, d_px = job.planning.vehicle_radius_m / grid.pixel_size, job.sampling.detour_m / grid.pixel_size
+    m, fill = window_margin(r_px), int(np.argmin(lut))
+    out = np.empty(len(cands))
+    with rasterio.open(run.labels) as truth_ds, rasterio.open(run.dir.file("label.tif")) as pred_ds:
+        for i, c in enumerate(cands):
+            rows, cols = np.asarray(c.rows, np.int64), np.asarray(c.cols, np.int64)
+            w = route_window(rows, cols, int(np.ceil(d_px)) + 2, grid.shape)
+            win = Window(w.col_off - m, w.row_off - m, w.width + 2 * m, w.height + 2 * m)
+            truth = truth_ds.read(1, window=win, boundless=True, fill_value=fill)
+            truth = np.where(truth == 255, pred_ds.read(1, window=win, boundless=True, fill_value=fill), truth)[None]
+            field = sample_field(truth, footprint_obstacles(truth, lut, r_px), lut)[0]
+            out[i] = detour(rows - win.row_off, cols - win.col_off, field, d_px) * grid.pixel_size
+    return out
+
+
 def best_possible(run: Run, cands, truth_eff: np.ndarray) -> float:
     """The best ground-truth total efficiency any feasible choice of the candidates reaches (exact solver)."""
     if not cands:
@@ -104,10 +134,12 @@ def blocking_score(run: Run, paths: list[dict]) -> dict:
     """Does P(blocked) predict the ground? Its AUROC for truth-blocked against truth-passable candidates."""
     samples = load_samples(run.dir.path)
     pb = samples.p_blocked
-    bad = np.array([p["crosses_impassable"] for p in paths], dtype=bool)
+    bad = np.array([p["blocked_in_truth"] for p in paths], dtype=bool)
+    crosses = np.array([p["crosses_impassable"] for p in paths], dtype=bool)
     return {
         "rule": run.job.sampling.blocking, "samples": int(samples.efficiency.shape[1]),
         "auroc_p_blocked": auroc(pb, bad) if len(paths) else float("nan"),
+        "auroc_p_blocked_crosses_impassable": auroc(pb, crosses) if len(paths) else float("nan"),
         "truth_blocked": int(bad.sum()), "truth_passable": int((~bad).sum()),
         "mean_p_blocked_truth_blocked": float(pb[bad].mean()) if bad.any() else None,
         "mean_p_blocked_truth_passable": float(pb[~bad].mean()) if (~bad).any() else None,
