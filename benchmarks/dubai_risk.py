@@ -383,14 +383,14 @@ def main() -> None:
     if args.json:
         args.json.write_text(json.dumps({"candidates": cands, "assigned": [{k: v for k, v in r.items() if k != "f"} for r in assigned],
                                          "missing": missing, "args": {k: str(v) for k, v in vars(args).items()}}))
-    if args.tile == 6 and fig9:
+    main_cfg = ("variance", next((c for c in configs if c[0].startswith("detour") and c[1] == S), ("footprint", S)))
+    if args.tile == 6 and fig9 and (*main_cfg, args.alphas[0]) in summary:
         save_figure(fig_surprise(fig9), args.figures / "surprise.png")
-        main_cfg = ("variance", ("footprint", S))
         shares = {a: np.array([r["true"] / r["oracle"] for r in assigned if (r["mode"], r["config"]) == main_cfg
                                and r["alpha"] == a and r["oracle"] > 0]) for a in args.alphas}
         fig = fig_total_efficiency(shares, {a: summary[(*main_cfg, a)]["cvar"] for a in args.alphas if (*main_cfg, a) in summary})
         fig.axes[0].set_ylabel("truth total efficiency / best possible among the candidates")
-        fig.axes[0].set_title(f"Dubai tile 6 priced on ground truth, {main_cfg[0]} costs, footprint blocking, S = {S}")
+        fig.axes[0].set_title(f"Dubai tile 6 priced on ground truth, {main_cfg[0]} costs, {main_cfg[1][0]} blocking, S = {S}")
         save_figure(fig, args.figures / "total_efficiency_truth.png")
         print(f"\nwrote {args.figures}/surprise.png, total_efficiency_truth.png")
 
