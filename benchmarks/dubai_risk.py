@@ -136,20 +136,21 @@ def cost_maps(s, stats: dict, T: int, lambdas: dict, penalty: float, radius_px: 
 
 
 def detour_px(rule: str, pixel_size: float) -> float | None:
-    """D in px of a rule named "detour D m", else None."""
-    return float(rule.split()[1]) / pixel_size if rule.startswith("detour") else None
+    """D in px of a rule named "detour D m" or "probability_detour D m", else None."""
+    return float(rule.split()[1]) / pixel_size if "detour" in rule else None
 
 
 def sampled(config: tuple[str, int], W, rows, cols, samples, obst, s, T: int, rng_key, cands=None, timing=None) -> np.ndarray:
     """(P, n) efficiency samples of the candidates under one sampling configuration (rule, n)."""
     rule, n = config
-    if (d := detour_px(rule, s.pixel_size)) is not None:  # footprint blocking, then a detour within D where blocked
-        costs = sample_costs(W, samples[:n, rows, cols], s.lut, s.pixel_size, obst["footprint"][:n, rows, cols])
+    if (d := detour_px(rule, s.pixel_size)) is not None:  # footprint (or probability) blocking, then a detour within D
+        base = "probability" if rule.startswith("probability") else "footprint"
+        costs = sample_costs(W, samples[:n, rows, cols], s.lut, s.pixel_size, obst[base][:n, rows, cols])
         t0, searched = time.perf_counter(), int(np.isinf(costs).sum())
 
         def field(win, idx):
             at = (idx, slice(win.row_off, win.row_off + win.height), slice(win.col_off, win.col_off + win.width))
-            return sample_field(samples[at], obst["footprint"][at], s.lut)
+            return sample_field(samples[at], obst[base][at], s.lut)
 
         out = efficiency(detour_costs(costs, cands, field, samples.shape[1:], d, s.pixel_size))
         if timing is not None:
@@ -288,9 +289,9 @@ def main() -> None:
     ap.add_argument("--tile", type=int, default=6, help="5 validates (choose here), 6 tests (report)")
     ap.add_argument("--scenarios", type=int, default=3, help="scenarios (3 vehicles, 2 demands) per image")
     ap.add_argument("--modes", nargs="+", default=list(MODES), choices=MODES)
-    ap.add_argument("--rules", nargs="+", default=["any_pixel", "footprint", "independent", "probability", "detour"],
-                    choices=["any_pixel", "footprint", "independent", "probability", "detour"], help="per-sample blocking rules compared")
-    ap.add_argument("--detour-m", type=float, nargs="+", default=[10.0], help="rule detour: the corridor bounds D compared")
+    rules = ["any_pixel", "footprint", "independent", "probability", "detour", "probability_detour"]
+    ap.add_argument("--rules", nargs="+", default=rules[:5], choices=rules, help="per-sample blocking rules compared")
+    ap.add_argument("--detour-m", type=float, nargs="+", default=[5.0], help="rule detour: the corridor bounds D compared")
     ap.add_argument("--lambdas", type=float, nargs="+", default=[0, 50, 200, 1000], help="λ of cost mode variance")
     ap.add_argument("--p-lambdas", type=float, nargs="+", default=[0, 2, 5, 20], help="λ of the p_impassable modes")
     ap.add_argument("--e-lambdas", type=float, nargs="+", default=[0, 200, 1000], help="λ of cost mode expected")
@@ -320,7 +321,8 @@ def main() -> None:
     lambdas = {m: sorted({0.0, *map(float, lambdas[m])}) for m in args.modes}
     all_configs = {"any_pixel": [("any_pixel", T), ("any_pixel", S)], "footprint": [("footprint", T), ("footprint", S)],
                    "independent": [("independent", S)], "probability": [("probability", S)],
-                   "detour": [(f"detour {d:g} m", n) for d in args.detour_m for n in (T, S)]}
+                   "detour": [(f"detour {d:g} m", n) for d in args.detour_m for n in (T, S)],
+                   "probability_detour": [(f"probability_detour {d:g} m", S) for d in args.detour_m]}
     configs = list(dict.fromkeys(c for rule in args.rules for c in all_configs[rule]))  # S = T: one of each
     radius_px = args.radius_m / s.pixel_size
     images = s.images[: args.images]
@@ -332,7 +334,7 @@ def main() -> None:
         t2 = time.perf_counter()
         obst = {rule: obstacles(stats["samples"], s.lut, radius_px, rule) for rule in ("any_pixel", "footprint")
                 if rule in args.rules or (rule == "footprint" and "detour" in args.rules)}
-        if "probability" in args.rules:
+        if "probability" in args.rules or "probability_detour" in args.rules:
             levels = sample_levels(S, numpy_rng(s.seed, "dubai_risk", "levels", im.name))
             obst["probability"] = probability_obstacles(stats["p_imp"], levels, radius_px)
         t3 = time.perf_counter()

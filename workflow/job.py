@@ -255,7 +255,7 @@ class Sampling(Section):
     """How the candidates' efficiency samples are drawn (riskflow.blocking): the blocking rule and S."""
     blocking: Literal["any_pixel", "footprint", "probability", "detour"] = "footprint"
     detour_m: Annotated[float, Field(gt=0, le=1000), AfterValidator(_finite)] = Field(
-        default=10.0, description="blocking detour: how far from the route a blocked sample may re-route (riskflow.detour)"
+        default=5.0, description="blocking detour: how far from the route a blocked sample may re-route (riskflow.detour)"
     )
     passes: int | None = Field(default=None, ge=2, le=10000, description="MC passes S ≥ inference.samples on the routes' tiles")
 
