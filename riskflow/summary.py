@@ -107,6 +107,9 @@ def summary_markdown(summary: Mapping) -> str:
                 "detour": f"detour (where the vehicle of radius {_num(sampling['vehicle_radius_m'])} m cannot pass a sample's obstacles — "
                 f"regions smaller than its footprint dropped, the rest inflated by its radius — it re-routes within "
                 f"{_num(sampling.get('detour_m', 0))} m of the route at the detour's cost; blocked only if no such detour exists)",
+                "probability_detour": f"probability_detour (sample s's obstacles by the probability rule — the mean impassable "
+                f"probability above its level u_s — re-routed around within {_num(sampling.get('detour_m', 0))} m of the route "
+                "at the detour's cost; blocked only if no such detour exists)",
                 }.get(sampling["blocking"], sampling["blocking"])
         extra = f", {sampling['resampled_tiles']} tiles rerun for them" if sampling.get("resampled_tiles") else ""
         out.append(f"- Efficiency samples S = {sampling['samples']}{extra}; blocking rule {rule}; cost mode {sampling['cost_mode']}")

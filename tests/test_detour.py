@@ -95,7 +95,7 @@ def test_the_sample_stage_detours_only_what_the_footprint_rule_blocks(tmp_path):
     make_scene(tmp_path / "scene")
     make_model(tmp_path / "model.pt")
     runs = {}
-    for rule in ("footprint", "detour"):
+    for rule in ("footprint", "detour", "probability_detour"):
         job = write_job(tmp_path, f"{rule}.yaml", output=f"out_{rule}", planning={"lambdas": [0], "vehicle_radius_m": 1.0},
                         sampling={"blocking": rule, "detour_m": 6.0})
         assert main(["run", str(job), "--quiet"]) == 0
@@ -113,6 +113,7 @@ def test_the_sample_stage_detours_only_what_the_footprint_rule_blocks(tmp_path):
     assert "auroc_p_blocked_crosses_impassable" in ev["detour"].blocking
     summary = (tmp_path / "out_detour/summary.md").read_text()
     assert "blocking rule detour" in summary and "within 6 m of the route" in summary
+    assert "blocking rule probability_detour" in (tmp_path / "out_probability_detour/summary.md").read_text()
 
 
 def test_the_stage_reader_sees_the_footprint_rule_with_its_margin():
@@ -135,3 +136,23 @@ def test_the_stage_reader_sees_the_footprint_rule_with_its_margin():
     got = detour_window(read, LUT, 1.0)(win, np.array([1]))
     np.testing.assert_array_equal(got[0], whole[1, 10:25, 30:50])
     assert math.isinf(got[0][ROW - 10, 40 - 30]) and got[0][0, 0] == 1.0
+
+
+def test_the_stage_reader_detours_the_probability_rule_s_obstacles():
+    """With p_impassable and the levels, the window's obstacles are the probability rule's on the whole raster, cropped."""
+    from riskflow.blocking import probability_obstacles
+    from workflow.stages.sample import detour_window
+
+    labels = np.stack([road(), road(), road()])
+    p = np.zeros((41, 80), np.float32)
+    p[ROW - 2 : ROW + 3, 38:43] = 0.5  # water in half the samples' levels
+    levels = np.array([0.25, 0.75, 0.45])
+    whole = sample_field(labels, probability_obstacles(p, levels, 1.0), LUT)
+
+    def crop(a: np.ndarray, win: Window) -> np.ndarray:  # windows inside the raster here
+        return a[..., win.row_off : win.row_off + win.height, win.col_off : win.col_off + win.width]
+
+    win = Window(30, 10, 20, 15)
+    got = detour_window(lambda w: crop(labels, w), LUT, 1.0, lambda w: crop(p, w), levels)(win, np.array([0, 1]))
+    np.testing.assert_array_equal(got, crop(whole[:2], win))
+    assert math.isinf(got[0][ROW - 10, 10]) and math.isfinite(got[1][ROW - 10, 10])

@@ -87,7 +87,7 @@ BAD = [
     ("name: t", "name: t\nextra: &a [1, 2]\nmore: *a", "aliases (*name) are not allowed"),
     ("name: t", "name: t\n\tseed: 1", "job.yaml: line"),
     ("scheduler: threads", "sampling: {blocking: corridor}\nscheduler: threads",
-     "sampling.blocking: input should be 'any_pixel', 'footprint', 'probability' or 'detour'"),
+     "sampling.blocking: input should be 'any_pixel', 'footprint', 'probability', 'detour' or 'probability_detour'"),
     ("scheduler: threads", "sampling: {blocking: detour, detour_m: 0}\nscheduler: threads", "sampling.detour_m: input should be greater than 0"),
     ("scheduler: threads", "sampling: {detour_m: .inf}\nscheduler: threads", "sampling.detour_m: input should be less than or equal to 1000"),
     ("scheduler: threads", "sampling: {detour_m: ten}\nscheduler: threads", "sampling.detour_m: input should be a valid number"),

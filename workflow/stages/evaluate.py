@@ -1,6 +1,6 @@
 """The evaluate stage: perception, paths and assignments scored against ground-truth labels.
 
-Under sampling.blocking detour the ground truth is priced by the same rule as the samples
+Under sampling.blocking detour (or probability_detour) the ground truth is priced by the same rule as the samples
 (riskflow.detour): a candidate is blocked in truth when no detour within sampling.detour_m exists
 on the truth labels, and its truth cost is the detour's; "crosses_impassable" keeps the plain
 definition (a cell of the route is truth-impassable) and the blocking score reports both.
@@ -69,7 +69,7 @@ def evaluate(run: Run) -> Evaluation:
         truth_labels = np.where(truth_labels == 255, predicted, truth_labels)
         truth = path_label_costs(W, truth_labels, lut, grid.pixel_size)
         pred = path_label_costs(W, predicted, lut, grid.pixel_size)
-        driven = truth_detours(run, cands, lut) if job.sampling.blocking == "detour" else truth
+        driven = truth_detours(run, cands, lut) if job.sampling.blocking in ("detour", "probability_detour") else truth
         with np.errstate(divide="ignore"):
             truth_eff = np.where(np.isfinite(driven), 1000.0 / driven, 0.0)
         s = surprise(truth, pred)

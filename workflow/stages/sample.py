@@ -1,7 +1,7 @@
 """The sample stage: each candidate path's cost and efficiency under every MC sample (sample s = MC pass s everywhere).
 
-A route is blocked in a sample by the job's rule (sampling.blocking, riskflow.blocking; rule detour
-re-routes a blocked sample within sampling.detour_m of the route, riskflow.detour). With
+A route is blocked in a sample by the job's rule (sampling.blocking, riskflow.blocking; rules detour
+and probability_detour re-route a blocked sample within sampling.detour_m of the route, riskflow.detour). With
 sampling.passes S above the inference's T, the tiles the routes cross are rerun with S passes
 (workflow.resample), the first T of them samples.tif's; otherwise samples.tif is the sample.
 """
@@ -14,7 +14,7 @@ import numpy as np
 import rasterio
 from rasterio.windows import Window
 
-from riskflow.blocking import blocked_at, footprint_obstacles, sample_levels, window_margin
+from riskflow.blocking import blocked_at, footprint_obstacles, probability_obstacles, sample_levels, window_margin
 from riskflow.classes import class_costs
 from riskflow.cost import impassable_probability, sample_frequencies
 from riskflow.detour import detour_costs, sample_field
@@ -25,6 +25,9 @@ from riskflow.seeding import numpy_rng
 from ..artefacts import PathSamples, labels_at, load_candidates, load_samples, path_matrix, write_samples
 from ..resample import PassWindows, resample
 from ..run import Run, Stage
+
+
+DETOURS = {"detour": "footprint", "probability_detour": "probability"}  # rule → the rule whose obstacles it detours
 
 
 def samples_tif_reader(run: Run, fill: int):
@@ -58,14 +61,19 @@ def p_impassable_reader(run: Run):
     return read
 
 
-def detour_window(read, lut: np.ndarray, radius_px: float):
-    """cost_window(window, samples) → (k, h, w) costs of those samples by the footprint rule (+inf blocked),
-    the rule seen with its margin around the window (riskflow.detour.detour_costs)."""
+def detour_window(read, lut: np.ndarray, radius_px: float, read_p_impassable=None, levels=None):
+    """cost_window(window, samples) → (k, h, w) costs of those samples, +inf where blocked by the footprint rule
+    (or, given read_p_impassable and levels, the probability rule), the rule seen with its margin around the
+    window (riskflow.detour.detour_costs)."""
     m = window_margin(radius_px)
 
     def cost_window(win: Window, idx: np.ndarray) -> np.ndarray:
-        labels = read(Window(win.col_off - m, win.row_off - m, win.width + 2 * m, win.height + 2 * m))[idx]
-        blocked = footprint_obstacles(labels, lut, radius_px)
+        grown = Window(win.col_off - m, win.row_off - m, win.width + 2 * m, win.height + 2 * m)
+        labels = read(grown)[idx]
+        if read_p_impassable is None:
+            blocked = footprint_obstacles(labels, lut, radius_px)
+        else:
+            blocked = probability_obstacles(read_p_impassable(grown), np.asarray(levels)[idx], radius_px)
         inner = (slice(None), slice(m, m + win.height), slice(m, m + win.width))
         return sample_field(labels[inner], blocked[inner], lut)
 
@@ -93,22 +101,22 @@ def run(run: Run) -> tuple[list[str], dict]:
         if S > T:
             t0 = time.perf_counter()
             margin = window_margin(radius_px) if job.sampling.blocking != "any_pixel" else 0
-            if job.sampling.blocking == "detour":  # the detours' corridors reach D beyond the routes
+            if job.sampling.blocking in DETOURS:  # the detours' corridors reach D beyond the routes
                 margin += int(np.ceil(job.sampling.detour_m / grid.pixel_size)) + 2
             folder, tiles, computed = resample(run, pixels, S, margin)
             read = PassWindows(folder, tiles, S, fill).read
             info.update(resampled_tiles=len(tiles), resample_seconds=round(time.perf_counter() - t0, 2), tiles_computed=computed)
         extra = {}
-        if job.sampling.blocking == "probability":
+        if job.sampling.blocking in ("probability", "probability_detour"):
             levels = sample_levels(S, numpy_rng(job.seed, "sample", "levels"))
             extra = {"read_p_impassable": p_impassable_reader(run), "levels": levels}
             info["p_impassable"] = "p_impassable.tif" if run.dir.file("p_impassable.tif").exists() else "samples.tif votes"
-        rule = "footprint" if job.sampling.blocking == "detour" else job.sampling.blocking
+        rule = DETOURS.get(job.sampling.blocking, job.sampling.blocking)
         labels, blocked = blocked_at(read, pixels, grid.shape, lut, radius_px, rule, block=job.inference.tile, **extra)
         costs = sample_costs(W, labels, lut, grid.pixel_size, blocked)
-        if job.sampling.blocking == "detour":
+        if job.sampling.blocking in DETOURS:
             t0, searched = time.perf_counter(), int(np.isinf(costs).sum())
-            costs = detour_costs(costs, cands, detour_window(read, lut, radius_px), grid.shape,
+            costs = detour_costs(costs, cands, detour_window(read, lut, radius_px, **extra), grid.shape,
                                  job.sampling.detour_m / grid.pixel_size, grid.pixel_size)
             info.update(detour_m=job.sampling.detour_m, detour_searches=searched, detour_seconds=round(time.perf_counter() - t0, 2))
     out = write_samples(run.dir.path, PathSamples(costs, efficiency(costs), p_blocked(costs) if len(cands) else np.zeros(0)))
@@ -123,8 +131,8 @@ def settings(run: Run) -> tuple:
     out = (p.path_sampling, p.independent_samples, job.seed)
     if p.path_sampling == "joint" and (job.sampling.blocking == "probability" or (job.sampling.blocking == "footprint" and p.vehicle_radius_m > 0)):
         out += (job.sampling.blocking,)
-    if p.path_sampling == "joint" and job.sampling.blocking == "detour":
-        out += ("detour", job.sampling.detour_m)
+    if p.path_sampling == "joint" and job.sampling.blocking in DETOURS:
+        out += (job.sampling.blocking, job.sampling.detour_m)
     if (job.sampling.passes or job.inference.samples) > job.inference.samples:
         out += (job.sampling.passes,)
     return out
