@@ -253,7 +253,7 @@ class Planning(Section):
 
 class Sampling(Section):
     """How the candidates' efficiency samples are drawn (riskflow.blocking): the blocking rule and S."""
-    blocking: Literal["any_pixel", "footprint", "probability", "detour", "probability_detour"] = "probability_detour"
+    blocking: Literal["any_pixel", "footprint", "probability", "detour", "probability_detour"] = "footprint"
     detour_m: Annotated[float, Field(gt=0, le=1000), AfterValidator(_finite)] = Field(
         default=5.0, description="blocking detour: how far from the route a blocked sample may re-route (riskflow.detour)"
     )
