@@ -16,6 +16,19 @@ The rules (job key ``sampling.blocking``):
   sample's level u_s (stratified, one per sample, shared by every cell), by the footprint rule:
   a region the network gives probability p of water blocks the share p of the samples, where
   an MC pass's argmax almost never flips on the confident errors that block routes.
+- ``detour`` / ``probability_detour`` (riskflow.detour): the footprint / probability rule's
+  obstacles, but where they cut the route the vehicle re-routes by exact least-cost search within
+  ``sampling.detour_m`` of it and pays the detour; blocked only where no such detour exists. The
+  ground truth must then be priced by the same rule (no detour on the truth labels = blocked),
+  or P(blocked) is scored against a different event than the one it estimates.
+
+Design notes (data/dubai/README.md, issue 13): which rule predicts the ground is decided by the
+perception's errors, not by the rule. Flicker (specks, one-pass puddles) is what footprint and
+detour remove; what keeps AUROC of P(blocked) near 0.73 on the test tile is confident misses (a
+truly cut route that no pass blocks) and predicted obstacles fatter than the true ones (a detour
+the ground has and the samples lack), which no per-sample rule can undo. The probability rule's
+levels reach those misses on the validation tile but block every route at low levels on the test
+tile (CVaR ties), so the default stays ``footprint``.
 
 Both see a window of the raster; :func:`window_margin` is the halo around a route's
 cells that makes the answer there the same as on the whole raster.
