@@ -15,6 +15,14 @@ P(blocked), whose AUROC against "blocked in ground truth" says whether the sampl
 ground, and the assignment (SGA + local search) per α, priced on the ground truth as a share of the
 best ground-truth total efficiency any choice of candidates reaches. Ground-truth pixels without a
 class (unlabeled, black) are priced at the predicted label.
+
+What "blocked in truth" means depends on the rule, so that P(blocked) is scored against the event it
+estimates. For the detour rules (`--rules detour probability_detour`, "detour D m", riskflow.detour)
+the truth is priced by the same rule: a route is blocked in truth when no detour within D exists on
+the truth labels seen through the footprint rule, and its truth cost (hence the assignment shares)
+is the detour's. For every other rule it is the old definition: the route crosses a truth-impassable
+cell. The candidate table reports the AUROC against both ("crosses truth-impassable", "AUROC for
+that"), so a detour AUROC is never compared unawares with a footprint AUROC on other positives.
 """
 
 from __future__ import annotations
