@@ -160,7 +160,10 @@ def summary_markdown(summary: Mapping) -> str:
             out.append("")
             out.append(f"- P(blocked) against the truth: AUROC {_num(score['auroc_p_blocked'], 3)} over "
                        f"{score['truth_blocked']} truth-blocked and {score['truth_passable']} truth-passable candidates "
-                       "(0.5 = says nothing, 1 = separates them)")
+                       "(0.5 = says nothing, 1 = separates them)"
+                       + (f"; blocked in truth = no detour within the rule's bound on the truth labels (against 'crosses a "
+                          f"truth-impassable cell': AUROC {_num(score['auroc_p_blocked_crosses_impassable'], 3)})"
+                          if "detour" in str(score.get("rule")) and "auroc_p_blocked_crosses_impassable" in score else ""))
         with_truth = [a for a in summary["alphas"] if a.get("truth") is not None]
         if with_truth:
             share = summary.get("truth_share") or {}

@@ -114,6 +114,7 @@ def test_the_sample_stage_detours_only_what_the_footprint_rule_blocks(tmp_path):
     summary = (tmp_path / "out_detour/summary.md").read_text()
     assert "blocking rule detour" in summary and "within 6 m of the route" in summary
     assert "blocking rule probability_detour" in (tmp_path / "out_probability_detour/summary.md").read_text()
+    assert "blocked in truth = no detour within the rule's bound" in summary and "against 'crosses a truth-impassable cell'" in summary
 
 
 def test_the_stage_reader_sees_the_footprint_rule_with_its_margin():
