@@ -78,7 +78,7 @@ def detour_costs(
 
     costs: (P, S) from riskflow.path_samples.sample_costs under the same blocking; paths have rows/cols.
     cost_window(window, samples) → (k, h, w) float cost of those samples in the window, +inf where
-    blocked (the footprint rule seen with its margin). One window read per blocked route.
+    blocked (the rule's obstacles, seen with their margin). One window read per blocked route.
     """
     out = np.array(costs, dtype=np.float64, copy=True)
     if detour_px <= 0:
