@@ -64,7 +64,7 @@ def summary_markdown(summary: Mapping) -> str:
         mosaic: str (optional)                      input mosaic path
         grid: {nominal: bool, crs: str, width: int, height: int, pixel_size_m: float}
         samples: int                                MC passes T
-        sampling: {blocking: str, samples: int, vehicle_radius_m: float, cost_mode: str, resampled_tiles: int} (optional)
+        sampling: {blocking: str, samples: int, vehicle_radius_m: float, cost_mode: str, resampled_tiles: int, detour_m} (optional)
         no_route: [{vehicle, demand, lambdas, cause}] (optional)   pairs without a route at any λ, with the cause
         blocking_score: {auroc_p_blocked, truth_blocked, truth_passable, ...} | None   (evaluation)
         truth_share: {alpha: share of the best possible on ground truth} | None
@@ -102,7 +102,15 @@ def summary_markdown(summary: Mapping) -> str:
     if sampling:
         rule = {"footprint": f"footprint (a sample blocks a route only where the vehicle of radius {_num(sampling['vehicle_radius_m'])} m "
                 "cannot pass: impassable regions smaller than its footprint are dropped, the rest inflated by its radius)",
-                "any_pixel": "any_pixel (a sample blocks a route at any impassable cell)"}.get(sampling["blocking"], sampling["blocking"])
+                "any_pixel": "any_pixel (a sample blocks a route at any impassable cell)",
+                "probability": "probability (sample s blocks where the mean impassable probability exceeds its level u_s, by the footprint rule)",
+                "detour": f"detour (where the vehicle of radius {_num(sampling['vehicle_radius_m'])} m cannot pass a sample's obstacles — "
+                f"regions smaller than its footprint dropped, the rest inflated by its radius — it re-routes within "
+                f"{_num(sampling.get('detour_m', 0))} m of the route at the detour's cost; blocked only if no such detour exists)",
+                "probability_detour": f"probability_detour (sample s's obstacles by the probability rule — the mean impassable "
+                f"probability above its level u_s — re-routed around within {_num(sampling.get('detour_m', 0))} m of the route "
+                "at the detour's cost; blocked only if no such detour exists)",
+                }.get(sampling["blocking"], sampling["blocking"])
         extra = f", {sampling['resampled_tiles']} tiles rerun for them" if sampling.get("resampled_tiles") else ""
         out.append(f"- Efficiency samples S = {sampling['samples']}{extra}; blocking rule {rule}; cost mode {sampling['cost_mode']}")
     stages = summary.get("stages") or []
@@ -152,7 +160,10 @@ def summary_markdown(summary: Mapping) -> str:
             out.append("")
             out.append(f"- P(blocked) against the truth: AUROC {_num(score['auroc_p_blocked'], 3)} over "
                        f"{score['truth_blocked']} truth-blocked and {score['truth_passable']} truth-passable candidates "
-                       "(0.5 = says nothing, 1 = separates them)")
+                       "(0.5 = says nothing, 1 = separates them)"
+                       + (f"; blocked in truth = no detour within the rule's bound on the truth labels (against 'crosses a "
+                          f"truth-impassable cell': AUROC {_num(score['auroc_p_blocked_crosses_impassable'], 3)})"
+                          if "detour" in str(score.get("rule")) and "auroc_p_blocked_crosses_impassable" in score else ""))
         with_truth = [a for a in summary["alphas"] if a.get("truth") is not None]
         if with_truth:
             share = summary.get("truth_share") or {}
