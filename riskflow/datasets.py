@@ -236,6 +236,30 @@ def jitter_colours(pixels: np.ndarray, amount: float, rng: np.random.Generator) 
     return np.clip(x * b, 0, 255)
 
 
+def shift_appearance(pixels: np.ndarray, strength: float, rng: np.random.Generator) -> np.ndarray:
+    """A random change of sensor and light on (3, h, w) pixels 0..255, all effects scaled by `strength` in [0, 1).
+
+    Hue rotation about the grey axis by U(±90°·s), per-channel gain × U(1 ± s),
+    gamma exp(U(±s)), with probability s a Gaussian blur (σ ≤ 2 px) and
+    Gaussian noise of σ U(0, 12·s) grey levels: the appearance shifts between
+    aerial surveys (camera, season, haze, compression) that labels do not see.
+    """
+    x = pixels.astype(np.float32) / 255.0
+    angle = rng.uniform(-1, 1) * strength * math.pi / 2
+    axis = np.full(3, 1 / math.sqrt(3))
+    cross = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    rotation = math.cos(angle) * np.eye(3) + math.sin(angle) * cross + (1 - math.cos(angle)) * np.outer(axis, axis)
+    x = np.tensordot(rotation.astype(np.float32), x, axes=1)
+    x = np.clip(x * rng.uniform(1 - strength, 1 + strength, (3, 1, 1)).astype(np.float32), 0, 1)
+    x = x ** np.float32(math.exp(rng.uniform(-strength, strength)))
+    if rng.random() < strength:
+        sigma = rng.uniform(0.5, 2.0)
+        x = cv2.GaussianBlur(x.transpose(1, 2, 0), (0, 0), sigma).transpose(2, 0, 1)
+    noise = rng.uniform(0, 12 * strength) / 255.0
+    x = x + noise * rng.standard_normal(x.shape, dtype=np.float32)
+    return np.clip(x * 255.0, 0, 255)
+
+
 class RandomWindows(Dataset):
     """`windows_per_epoch` random square windows, each with a random flip and right-angle rotation.
 
@@ -243,7 +267,8 @@ class RandomWindows(Dataset):
     whatever the loader order; images are picked in proportion to their area.
     `scale` (lo, hi) resamples each window by a log-uniform factor (the ground
     resolution differs between and within aerial surveys); `jitter` varies its
-    colours (`jitter_colours`). Yields (pixels float32 (3, w, w) 0..255,
+    colours (`jitter_colours`), `appearance` its hue, channel gains, gamma,
+    sharpness and noise (`shift_appearance`). Yields (pixels float32 (3, w, w) 0..255,
     labels int64 (w, w), 255 = ignore).
     """
 
@@ -256,9 +281,12 @@ class RandomWindows(Dataset):
         augment: bool = True,
         jitter: float = 0.0,
         scale: tuple[float, float] = (1.0, 1.0),
+        appearance: float = 0.0,
     ):
-        if not 0 < scale[0] <= scale[1] or not 0 <= jitter < 1:
-            raise ValueError(f"scale must be 0 < lo ≤ hi and jitter in [0, 1), got {scale} and {jitter}")
+        if not 0 < scale[0] <= scale[1] or not 0 <= jitter < 1 or not 0 <= appearance < 1:
+            raise ValueError(
+                f"scale must be 0 < lo ≤ hi and jitter, appearance in [0, 1), got {scale}, {jitter} and {appearance}"
+            )
         if not images:
             raise ValueError("no training images")
         self.images = list(images)
@@ -267,6 +295,7 @@ class RandomWindows(Dataset):
         self.seed = int(seed)
         self.augment = augment
         self.jitter = float(jitter)
+        self.appearance = float(appearance)
         self.scale = (float(scale[0]), float(scale[1]))
         self.epoch = 0
         area = np.array([math.prod(im.shape) for im in self.images], float)
@@ -301,6 +330,8 @@ class RandomWindows(Dataset):
             pixels, labels = np.rot90(pixels, k, axes=(1, 2)), np.rot90(labels, k)
         if self.augment and self.jitter:
             pixels = jitter_colours(pixels, self.jitter, rng)
+        if self.augment and self.appearance:
+            pixels = shift_appearance(pixels, self.appearance, rng)
         return (
             torch.from_numpy(np.ascontiguousarray(pixels, dtype=np.float32)),
             torch.from_numpy(np.ascontiguousarray(labels, dtype=np.int64)),

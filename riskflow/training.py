@@ -15,9 +15,11 @@ epochs without a better one.
 
 from __future__ import annotations
 
+import hashlib
 import math
 import time
 from collections.abc import Callable, Sequence
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -26,7 +28,7 @@ from torch.utils.data import DataLoader
 from tqdm.auto import tqdm
 
 from riskflow.architectures import DEFAULT_ARCH, build_model
-from riskflow.checkpoint import save_checkpoint
+from riskflow.checkpoint import load_checkpoint, save_checkpoint
 from riskflow.classes import NODATA_LABEL
 from riskflow.datasets import (
     RandomWindows,
@@ -79,6 +81,19 @@ def frozen_modules(model: torch.nn.Module, freeze_blocks: int) -> list[torch.nn.
     if encoder is None or freeze_blocks <= 0:
         return []
     return [encoder.stem, *encoder.blocks[:freeze_blocks]]
+
+
+def start_from(model: torch.nn.Module, path) -> None:
+    """Load the weights of checkpoint `path` into `model`; its architecture must be the model's."""
+    source, _ = load_checkpoint(path)
+    if source.arch != model.arch:
+        raise ValueError(f"{path}: architecture {source.arch} is not the job's {model.arch}")
+    model.load_state_dict(source.state_dict(), strict=True)
+
+
+def file_sha256(path) -> str:
+    """Hex SHA-256 of a file's bytes."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 def scores_summary(scores: Scores) -> dict:
@@ -147,6 +162,8 @@ def train(
     patience: int | None = None,
     jitter: float = 0.0,
     scale: tuple[float, float] = (1.0, 1.0),
+    appearance: float = 0.0,
+    init=None,
     half: bool = False,
 ) -> dict:
     """Train network `arch_name` with keywords `arch`; keep the checkpoint of best validation mIoU at `out_path`.
@@ -156,8 +173,9 @@ def train(
     std, set from the training pixels). `pretrained` starts the encoder from
     ImageNet. `log`, if given, receives each epoch's record.
     `max_class_weight` caps the median-frequency weights (None: uncapped, as
-    in SegNet). `jitter` and `scale` are RandomWindows' colour and scale
-    augmentation; `half` stores the checkpoint in fp16. Returns {"best_epoch",
+    in SegNet). `jitter`, `scale` and `appearance` are RandomWindows' colour,
+    scale and sensor/light augmentation; `init`, a checkpoint of the same architecture, starts the
+    network from its weights (a longer schedule in stages; `pretrained` then does nothing); `half` stores the checkpoint in fp16. Returns {"best_epoch",
     "best", "history", "class_weights", "normalisation", "seconds", "stopped_early"}.
     """
     if len(class_names) != len(colors):
@@ -176,9 +194,10 @@ def train(
         "epochs": epochs, "batch_size": batch_size, "window": window, "lr": lr, "seed": seed,
         "windows_per_epoch": windows_per_epoch, "precision": precision, "optimiser": "AdamW",
         "weight_decay": weight_decay, "schedule": "one-cycle cosine", "patience": patience,
-        "augmentation": {"dihedral": True, "jitter": jitter, "scale": list(scale)},
+        "augmentation": {"dihedral": True, "jitter": jitter, "scale": list(scale), "appearance": appearance},
         "loss": f"cross-entropy, {class_weighting} class weights, ignore 255",
         "class_weights": weights.tolist(), "max_class_weight": max_class_weight,
+        "init": None if init is None else {"file": Path(init).name, "sha256": file_sha256(init)},
         "train_images": [im.name for im in train_images], "val_images": [im.name for im in val_images],
     }  # fmt: skip
     meta = {
@@ -189,8 +208,9 @@ def train(
         "train_class_pixels": [int(v) for v in np.asarray(stats["class_counts"]).reshape(-1, num_classes).sum(0)],
     }
     windows = RandomWindows(
-        train_images, window, windows_per_epoch, derive_seed(seed, "train", "windows"), jitter=jitter, scale=scale
-    )
+        train_images, window, windows_per_epoch, derive_seed(seed, "train", "windows"), jitter=jitter, scale=scale,
+        appearance=appearance,
+    )  # fmt: skip
     tiles = ValidationTiles(val_images)
     class_weight = torch.tensor(weights, dtype=torch.float32, device=device)
     history: list[dict] = []
@@ -202,7 +222,9 @@ def train(
         torch.manual_seed(derive_seed(seed, "train", "torch"))
         norm = {"mean": stats["mean"], "std": stats["std"]} if learns_normalisation else {}
         model = build_model(arch_name, num_classes, **{**arch, **norm})
-        if pretrained:
+        if init is not None:
+            start_from(model, init)
+        elif pretrained:
             model.load_imagenet_encoder()
         model = model.to(device)
         frozen = frozen_modules(model, freeze_blocks)

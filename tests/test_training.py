@@ -19,9 +19,10 @@ from riskflow.datasets import (
     decode_color_mask,
     labelled_images,
     pixel_statistics,
+    shift_appearance,
     split_by_image,
 )
-from riskflow.training import median_frequency_weights, segmentation_metrics, train
+from riskflow.training import file_sha256, median_frequency_weights, segmentation_metrics, train
 
 torch.set_num_threads(1)
 COLOURS = [(90, 140, 60), (150, 120, 100), (80, 80, 160)]
@@ -163,6 +164,26 @@ def test_short_training_run_learns(tmp_path):
     assert meta["training"]["val_images"] == [r.name for r in val_set]
 
 
+def test_a_second_stage_starts_from_the_first_stage_checkpoint(tmp_path):
+    write_scene(tmp_path, size=96)
+    regions = GeoTiffPair(tmp_path / "image.tif", tmp_path / "labels.tif").regions(1, 2)
+    names, arch = ["grass", "soil", "water"], {"width": 8, "depth": 2}
+    common = dict(batch_size=4, window=32, seed=0, windows_per_epoch=16, precision="fp32", progress=False)
+    first = train(regions[:1], regions[1:], names, COLOURS, arch=arch, epochs=3, lr=1e-2, out_path=tmp_path / "a.pt", **common)
+    second = train(
+        regions[:1], regions[1:], names, COLOURS, arch=arch, epochs=1, lr=1e-7, out_path=tmp_path / "b.pt",
+        init=tmp_path / "a.pt", **common,
+    )  # fmt: skip
+    assert second["best"]["miou"] == pytest.approx(first["best"]["miou"], abs=0.02)  # tiny lr: stage 1's network
+    _, meta = load_checkpoint(tmp_path / "b.pt")
+    assert meta["training"]["init"] == {"file": "a.pt", "sha256": file_sha256(tmp_path / "a.pt")}
+    with pytest.raises(ValueError, match="is not the job's"):
+        train(
+            regions[:1], regions[1:], names, COLOURS, arch={"width": 4, "depth": 2}, epochs=1, lr=1e-3,
+            out_path=tmp_path / "c.pt", init=tmp_path / "a.pt", **common,
+        )  # fmt: skip
+
+
 def test_training_rejects_labels_outside_the_class_table(tmp_path):
     write_scene(tmp_path, size=48)
     pair = GeoTiffPair(tmp_path / "image.tif", tmp_path / "labels.tif")
@@ -191,6 +212,25 @@ def test_scale_and_colour_augmentation(tmp_path):
     assert torch.equal(zoomed[0][0], pz)  # seeded per (epoch, index)
     with pytest.raises(ValueError, match="scale must be"):
         RandomWindows([pair], 32, 4, seed=1, scale=(2.0, 1.0))
+
+
+def test_appearance_shift_changes_hue_and_sharpness_not_labels(tmp_path):
+    write_scene(tmp_path, size=96)
+    pair = GeoTiffPair(tmp_path / "image.tif", tmp_path / "labels.tif")
+    p0, l0 = RandomWindows([pair], 32, 8, seed=1)[3]
+    shifted = RandomWindows([pair], 32, 8, seed=1, appearance=0.6)
+    p1, l1 = shifted[3]
+    assert torch.equal(l1, l0) and not torch.equal(p1, p0) and 0 <= p1.min() and p1.max() <= 255
+    assert torch.equal(shifted[3][0], p1)  # seeded per (epoch, index)
+    grey = np.full((3, 8, 8), 128, np.uint8)
+    rng = np.random.default_rng(0)
+    assert np.abs(shift_appearance(grey, 0.0, rng) - 128).max() < 1e-3  # strength 0: unchanged
+    red = np.zeros((3, 16, 16), np.uint8)
+    red[0] = 200
+    hues = [shift_appearance(red, 0.9, np.random.default_rng(s)).mean((1, 2)) for s in range(20)]
+    assert np.ptp([h[1] - h[2] for h in hues]) > 20  # the hue turns both ways, green against blue
+    with pytest.raises(ValueError, match="appearance in"):
+        RandomWindows([pair], 32, 4, seed=1, appearance=1.0)
 
 
 def test_pretrained_unet_fine_tunes_above_a_frozen_stem_and_stops_early(tmp_path):

@@ -383,6 +383,8 @@ class Train(Section):
     patience: int | None = Field(default=None, ge=1, description="stop after this many epochs without a better val mIoU")
     jitter: float = Field(default=0.0, ge=0, lt=1, description="colour jitter amount")
     scale: list[Positive] = Field(default=[1.0, 1.0], min_length=2, max_length=2, description="window zoom range [lo, hi]")
+    appearance: float = Field(default=0.0, ge=0, lt=1, description="hue, channel gain, gamma, blur and noise augmentation strength")
+    init: FilePath | None = Field(default=None, description="checkpoint whose weights start the network (same architecture)")
     half: bool = Field(default=False, description="store the checkpoint in fp16")
     members: int = Field(default=1, ge=1, le=8, description="a deep ensemble of this many networks (seeds seed, seed+1, …)")
     calibrate: list[Literal["mc_dropout", "tta", "tta_mc_dropout", "none"]] = Field(

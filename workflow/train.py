@@ -83,6 +83,8 @@ def train_job(job: Job, job_path: Path, out_dir: Path, *, quiet: bool = False) -
             patience=t.patience,
             jitter=t.jitter,
             scale=tuple(t.scale),
+            appearance=t.appearance,
+            init=t.init,
             half=t.half,
         ))  # fmt: skip
     metrics = runs[0] if t.members == 1 else combine_members(
