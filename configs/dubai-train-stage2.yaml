@@ -1,0 +1,45 @@
+# Stage 2 of the Dubai U-Net (issue 17, an experiment; NOT the shipped model — see data/dubai/README.md):
+#   git show b497381:data/dubai/model.pt > outputs/dubai-train/init.pt   (stage 1, the shipped model.pt)
+#   OMP_NUM_THREADS=2 riskflow train configs/dubai-train-stage2.yaml --out DIR   (≈ 18 min + calibration, loaded 2 vCPUs)
+# Run C of the README: the same with appearance: 0 and lr: 0.0002.
+# Whole images only: tiles 1–4 train, tile 5 validates (best checkpoint by its mIoU),
+# tile 6 is the held-out test set (benchmarks/dubai_eval.py) and appears nowhere here.
+# Paths assume the shared data beside the checkout (/work/shared next to /work/main).
+name: dubai-train-stage2
+seed: 0
+classes:                                # order = label value; colours = the masks' own
+  - {name: land,       color: "#8429f6", cost: 1.5}   # unpaved open ground: drivable, slower than road
+  - {name: water,      color: "#e2a929", cost: inf}
+  - {name: building,   color: "#3c1098", cost: inf}
+  - {name: vegetation, color: "#fedd3a", cost: 3}     # parks, palms, mangrove: slow
+  - {name: road,       color: "#6ec1e4", cost: 1}
+train:
+  data:
+    - {images: ../../shared/data/dubai-aerial/tile1/images, masks: ../../shared/data/dubai-aerial/tile1/masks}
+    - {images: ../../shared/data/dubai-aerial/tile2/images, masks: ../../shared/data/dubai-aerial/tile2/masks}
+    - {images: ../../shared/data/dubai-aerial/tile3/images, masks: ../../shared/data/dubai-aerial/tile3/masks}
+    - {images: ../../shared/data/dubai-aerial/tile4/images, masks: ../../shared/data/dubai-aerial/tile4/masks}
+  validation:
+    - {images: ../../shared/data/dubai-aerial/tile5/images, masks: ../../shared/data/dubai-aerial/tile5/masks}
+  mask_colors:                          # unlabeled #9B9B9B and the stray black #000000 are not listed: ignored
+    "#8429F6": land
+    "#E2A929": water
+    "#3C1098": building
+    "#FEDD3A": vegetation
+    "#6EC1E4": road
+  arch: {name: efficientnet_lite0_unet, pretrained: true, dropout: 0.3}   # ImageNet encoder, U-Net decoder
+  freeze_blocks: 3                      # stem + blocks 0-2 (strides 2-4) keep their ImageNet weights
+  init: ../outputs/dubai-train/init.pt  # stage 2 continues stage 1's network (see the top)
+  epochs: 3
+  patience: 3                           # early stopping on tile-5 mIoU
+  batch_size: 8
+  window: 256
+  windows_per_epoch: 384
+  lr: 0.0005                            # AdamW, one-cycle cosine schedule
+  weight_decay: 0.0001
+  class_weighting: sqrt_median_frequency
+  jitter: 0.2                           # brightness / contrast / saturation
+  scale: [0.67, 1.5]                    # ground resolution differs between tiles
+  appearance: 0.1                       # hue ±9°, channel gains ±10%, gamma, blur, noise: other cameras and light
+  half: true                            # fp16 checkpoint
+  calibrate: [none, mc_dropout, tta, tta_mc_dropout]   # a temperature per method, fitted on tile 5
