@@ -179,8 +179,7 @@ def scenario(s, label, samples, obst, maps, truth_filled, points, configs, alpha
             E = sampled(config, W, rows, cols, samples, obst, s, T, (*key, mode))
             pb = (E == 0).mean(axis=1)
             cands_out += [{"mode": mode, "config": config, "key": key, "p_blocked": float(pb[k]),
-                           "truth_blocked": bool(true_e[k, 0] == 0), "length_m": c.length_m(s.pixel_size),
-                           "lambdas": [float(v) for v in c.lambdas]}
+                           "truth_blocked": bool(true_e[k, 0] == 0), "length_m": c.length_m(s.pixel_size)}
                           for k, c in enumerate(cands)]
             solved = sweep(E, veh, dem, nv, nd, alphas, delta, gamma_auto(E, dem, nd))
             pool = [solved[float(a)].selected for a in alphas]
