@@ -5,7 +5,8 @@ Compares, on one n×n field (smoothed random label costs in [1, 3], blob obstacl
   pairwise   N·M·K MCP searches, one per (start, demand, λ) (the baseline; --pairwise)
   per-task   M·K search_demand calls, one MCP per (demand, λ): today's reference
   exact      M·K least_cost.search_demand_exact calls (the default: tiled A*, min_cost = 1,
-             the label-cost floor), serial and in 2 threads; costs asserted equal (rel 1e-9)
+             the label-cost floor, pruning bounds made once per λ), serial and in 2 threads, and
+             serially without the bounds (unpruned); costs asserted equal (rel 1e-9)
   per-λ      K search_demands calls, one MCP per λ shared by its M demands
   2-proc     the per-task searches in a pool of 2 forked processes
   coarse f   searches on coarsen(cost, f), paths mapped back and priced on the fine grid
@@ -18,6 +19,7 @@ Usage: python benchmarks/bench_planning.py --size 1000 --pairwise
 from __future__ import annotations
 
 import argparse
+import functools
 import multiprocessing as mp
 import time
 from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
@@ -26,7 +28,7 @@ import numpy as np
 from scipy.ndimage import gaussian_filter
 
 from riskflow.cost import coarse_to_fine_path, coarsen
-from riskflow.least_cost import search_demand_exact
+from riskflow.least_cost import TILE, array_reader, search_demand_exact
 from riskflow.path_samples import path_weights
 from riskflow.planning import (
     search_demand,
@@ -34,6 +36,7 @@ from riskflow.planning import (
     search_demands,
     snap_to_passable,
 )
+from riskflow.search_bounds import cells_of, start_bounds
 
 LAMBDAS = (0.0, 10.0, 50.0)
 COSTS: dict[float, np.ndarray] = {}  # filled before forking workers
@@ -106,15 +109,26 @@ def main() -> None:
     jobs = [(lam, d) for lam in LAMBDAS for d in demands]
     ref: dict = {lam: {} for lam in LAMBDAS}
     ex: dict = {}
-    wall = {"mcp": 0.0, "exact": 0.0}
+    bounds: dict = {}
+    stats: dict = {}
+    settled: list = []
+    wall = {"mcp": 0.0, "exact": 0.0, "unpruned": 0.0}
     cpu = dict(wall)
+    unpruned: dict = {}
     for lam, d in jobs:
-        for name in ("mcp", "exact"):
+        for name in wall:
             t0, c0 = time.perf_counter(), time.process_time()
             if name == "mcp":
                 ref[lam][d] = search_demand(costs[lam], demands[d], starts)
-            else:
-                ex[lam, d] = search_demand_exact(costs[lam], demands[d], starts, 1.0)
+            elif name == "unpruned":  # the exact search without pruning bounds (the previous default)
+                unpruned[lam, d] = search_demand_exact(costs[lam], demands[d], starts, 1.0, bounds=False)
+            else:  # the pruning bounds toward the starts: made once per λ, timed with its first search
+                if lam not in bounds:
+                    bounds[lam] = start_bounds(functools.partial(array_reader, costs[lam]), (n, n),
+                                               cells_of(starts), 1.0, TILE)
+                ex[lam, d] = search_demand_exact(costs[lam], demands[d], starts, 1.0, bounds=bounds[lam],
+                                                 stats=stats)
+                settled.append(stats["settled"] / n**2)
             wall[name] += time.perf_counter() - t0
             cpu[name] += time.process_time() - c0
     t_task = wall["mcp"]
@@ -128,16 +142,21 @@ def main() -> None:
                 assert r is None or abs(e.cost - r.cost) <= 1e-9 * r.cost, (lam, d, v, e.cost, r.cost)
 
     check([ex[j] for j in jobs])
+    check([unpruned[j] for j in jobs])
     print(f"per-task  M·K={len(jobs)} MCP searches: {wall['mcp']:.1f} s wall, {cpu['mcp']:.1f} s CPU  "
           f"({n_found}/{nm * len(LAMBDAS)} paths)")
     print(f"exact     M·K={len(jobs)} searches, serial: {wall['exact']:.1f} s wall, {cpu['exact']:.1f} s CPU  "
           f"({wall['mcp'] / wall['exact']:.2f}× wall, {cpu['mcp'] / cpu['exact']:.2f}× CPU; "
-          f"all {n_found} costs equal within 1e-9)")
+          f"all {n_found} costs equal within 1e-9; settled {min(settled):.0%}–{max(settled):.0%} of the map per search)")
+    print(f"unpruned  M·K={len(jobs)} searches, serial: {wall['unpruned']:.1f} s wall, {cpu['unpruned']:.1f} s CPU  "
+          f"({cpu['unpruned'] / cpu['exact']:.2f}× the pruned search's CPU)")
     with ThreadPoolExecutor(2) as pool:
         two, t_two = timed(lambda: list(pool.map(
-            lambda job: search_demand_exact(costs[job[0]], demands[job[1]], starts, 1.0), jobs)))
+            lambda job: search_demand_exact(costs[job[0]], demands[job[1]], starts, 1.0, bounds=bounds[job[0]]),
+            jobs)))
     check(two)
-    print(f"exact     M·K searches, 2 threads: {t_two:.1f} s wall  ({wall['exact'] / t_two:.2f}× serial exact)")
+    print(f"exact     M·K searches, 2 threads (bounds reused): {t_two:.1f} s wall  ({wall['exact'] / t_two:.2f}× serial exact)")
+
 
     if not a.quick:
         per_lam, t_lam = timed(lambda: {lam: search_demands(costs[lam], demands, starts) for lam in LAMBDAS})

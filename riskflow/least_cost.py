@@ -19,6 +19,8 @@ GIL, so searches run in threads.
 from __future__ import annotations
 
 import functools
+import os
+import threading
 from collections.abc import Callable, Mapping
 
 import numba
@@ -27,6 +29,7 @@ import rasterio
 from rasterio.windows import Window
 
 from riskflow.planning import RC, PathResult, check_point
+from riskflow.search_bounds import StartBounds, cells_of, start_bounds, upper_bounds
 
 TILE = 512  # the cost COGs' block size: a tile is one block read
 MEMORY_MB = 1024
@@ -144,11 +147,13 @@ def _pop(hk, hv, n):
 # ≈ 30 % of the kernel's time (perf: NRT_incref / NRT_decref), even when the helper was inlined.
 @numba.njit(cache=True, nogil=True, _nrt=False)
 def _search(H, W, S, TW, slot_of, cost_pool, dist_pool, state, done, tile_cells, free, ctr,
-            hk, hv, tr, tc, live, cand, ncand, found, c_lb, dr, dc, dlen):
+            hk, hv, tr, tc, live, cand, ncand, found, c_lb, lbf, ub, FS, dr, dc, dlen):
     """Run the A* until every start is settled, the queue is empty, or a tile or heap space is missing.
 
     Tiles are 2**S cells a side. ctr: [heap size, free-slot count, live starts, missing
-    tile id, settled cells, pushes, targets settled]. Queue values pack (the number of
+    tile id, settled cells, pushes, targets settled, cells settled but not expanded, the start that kept the last one].
+    lbf (starts, blocks, blocks; blocks of 2**FS cells) and ub are search_bounds' lower and
+    upper bounds per start (lbf with no starts: expand every cell). Queue values pack (the number of
     targets settled when pushed, row, col) in 16 + 24 + 24 bits, so an entry's key is
     known current without recomputing h. Returns FINISHED, NEED_TILE (ctr[3] names the
     tile; nothing was popped) or HEAP_FULL.
@@ -176,8 +181,17 @@ def _search(H, W, S, TW, slot_of, cost_pool, dist_pool, state, done, tile_cells,
                 _pop(hk, hv, n)
                 _push(hk, hv, n - 1, f, (gen << 48) | (r << 24) | c)
                 continue
+        expand = lbf.shape[0] == 0  # no bounds: expand every cell
+        for j in range(tr.size):  # else only a cell that can be on an optimal path to a live start
+            if expand:
+                break
+            i = (j + ctr[8]) % tr.size  # the start that kept the last cell first: neighbours share it
+            if live[i] and g + lbf[i, r >> FS, c >> FS] <= ub[i]:
+                if g + c_lb * _octile(r, c, tr[i], tc[i]) <= ub[i]:
+                    expand = True
+                    ctr[8] = i
         inner = 0 < lr < M and 0 < lc < M  # all neighbours in this tile
-        if not inner:  # every neighbour's tile must be in memory before this cell is settled
+        if expand and not inner:  # every neighbour's tile must be in memory before this cell is settled
             for k in range(8):
                 nr, nc = r + dr[k], c + dc[k]
                 if 0 <= nr < H and 0 <= nc < W:
@@ -202,7 +216,9 @@ def _search(H, W, S, TW, slot_of, cost_pool, dist_pool, state, done, tile_cells,
                 ctr[6] = gen
                 nearest_candidates(tr, tc, live, H, W, cand, ncand)
         cu = np.float64(cost_pool[s, lr, lc])
-        for k in range(8):
+        if not expand:
+            ctr[7] += 1
+        for k in range(8 if expand else 0):
             nr, nc = r + dr[k], c + dc[k]
             if inner:
                 nt, ns, nlr, nlc = t, s, lr + dr[k], lc + dc[k]
@@ -311,6 +327,7 @@ def least_cost_paths(
     tile: int = TILE,
     memory_mb: float = MEMORY_MB,
     stats: dict | None = None,
+    bounds: StartBounds | None = None,
 ) -> dict[str, PathResult | None]:
     """Least-cost path from every start to the demand, exact, reading tile × tile cost blocks on demand.
 
@@ -321,8 +338,10 @@ def least_cost_paths(
     outside the raster raises ValueError naming it; an impassable start, one on an
     impassable demand, or one not connected to it maps to None. memory_mb bounds the
     resident cost and distance tiles (MemoryError naming the setting if the front needs
-    more). stats, if given, receives settled cells, pushes, tiles read and the most
-    tiles resident at once (nothing when no search was needed).
+    more). bounds (search_bounds.start_bounds of this map, min_cost and tile over these
+    starts' cells) lets the search skip cells on no optimal path; the costs are the same.
+    stats, if given, receives settled cells, those not expanded, pushes, tiles read and the
+    most tiles resident at once (nothing when no search was needed).
     """
     if not (np.isfinite(min_cost) and min_cost >= 0):
         raise ValueError(f"min_cost must be finite and >= 0, got {min_cost}")
@@ -365,11 +384,17 @@ def least_cost_paths(
     tiles.dist[s, lr, lc] = 0.0
     tiles.state[dt, lr, lc] = (SOURCE_DIR << 4) | OPEN
     hk[0], hv[0] = cost_to_go_bound(d[0], d[1], tr, tc, cand, ncand, QW, c_lb), (d[0] << 24) | d[1]
-    ctr = np.array([1, tiles.nfree, len(cells), -1, 0, 1, 0], np.int64)
+    if bounds is None:
+        lbf, ub, FS = np.empty((0, 1, 1), np.float32), np.empty(0), 0
+    else:
+        idx = [bounds.cells.index(p) for p in cells]
+        lbf, FS = np.ascontiguousarray(bounds.lb[idx]), bounds.shift
+        ub = upper_bounds(bounds, read_block, shape, T, d)[idx]
+    ctr = np.array([1, tiles.nfree, len(cells), -1, 0, 1, 0, 0, 0], np.int64)
     while True:
         code = _search(shape[0], shape[1], T.bit_length() - 1, tiles.TW, tiles.slot_of, tiles.cost, tiles.dist, tiles.state,
                        tiles.done, tiles.tile_cells, tiles.free, ctr, hk, hv, tr, tc, live, cand, ncand, found,
-                       c_lb, DR, DC, DLEN)
+                       c_lb, lbf, ub, FS, DR, DC, DLEN)
         if code == NEED_TILE:
             tiles.nfree = int(ctr[1])
             tiles.load(int(ctr[3]))
@@ -380,7 +405,7 @@ def least_cost_paths(
         else:
             break
     if stats is not None:
-        stats.update(settled=int(ctr[4]), pushes=int(ctr[5]), tiles_read=tiles.loaded,
+        stats.update(settled=int(ctr[4]), not_expanded=int(ctr[7]), pushes=int(ctr[5]), tiles_read=tiles.loaded,
                      tiles_resident_max=tiles.resident_max)
     for name, p in pts.items():
         i = cells.index(p) if p in cells else None
@@ -396,19 +421,45 @@ def array_reader(cost: np.ndarray, window: Window) -> np.ndarray:
 
 
 def search_demand_exact(
-    cost: np.ndarray, demand_rc: RC, starts: Mapping[str, RC], min_cost: float | None = None, tile: int = TILE
+    cost: np.ndarray, demand_rc: RC, starts: Mapping[str, RC], min_cost: float | None = None, tile: int = TILE,
+    bounds: StartBounds | bool = True, stats: dict | None = None,
 ) -> dict[str, PathResult | None]:
-    """least_cost_paths over an in-memory cost array; min_cost defaults to the array's smallest finite cost."""
+    """least_cost_paths over an in-memory cost array; min_cost defaults to the array's smallest finite cost.
+
+    bounds: a StartBounds made for these starts (shared by the searches of several demands),
+    True to make one here, False for none.
+    """
     cost = np.asarray(cost)
     if min_cost is None:
         finite = cost[np.isfinite(cost)]
         min_cost = float(finite.min()) if finite.size else 0.0
-    return least_cost_paths(functools.partial(array_reader, cost), cost.shape, demand_rc, starts, min_cost, tile)
+    read = functools.partial(array_reader, cost)
+    if bounds is True:
+        bounds = start_bounds(read, cost.shape, cells_of(starts), min_cost, tile)
+    return least_cost_paths(read, cost.shape, demand_rc, starts, min_cost, tile, stats=stats, bounds=bounds or None)
 
 
 def read_cog_block(ds: rasterio.DatasetReader, window: Window) -> np.ndarray:
     """Band 1 of an open raster in a window (a cost COG's tile-aligned block)."""
     return ds.read(1, window=window)
+
+
+_BOUNDS: dict = {}  # (cost path, mtime, starts, min_cost, tile) → StartBounds, shared by a process's threads
+_BOUNDS_LOCK = threading.Lock()
+
+
+def cog_bounds(path: str, mtime: int, read, shape, cells: tuple, min_cost: float, tile: int) -> StartBounds:
+    """start_bounds of one cost raster, made once per process for the searches of all its demands."""
+    key = (path, mtime, tuple(shape), cells, min_cost, tile)
+    with _BOUNDS_LOCK:
+        entry = _BOUNDS.setdefault(key, [threading.Lock(), None])
+    with entry[0]:  # the other threads wait for this map's bounds rather than make them again
+        if entry[1] is None:
+            entry[1] = start_bounds(read, shape, list(cells), min_cost, tile)
+            with _BOUNDS_LOCK:
+                while len(_BOUNDS) > 8:
+                    del _BOUNDS[next(iter(_BOUNDS))]
+    return entry[1]
 
 
 def search_demand_cog(
@@ -421,8 +472,10 @@ def search_demand_cog(
             raise ValueError(f"{cost_path}: raster is {(ds.height, ds.width)}, the job's grid is {tuple(shape)}")
         bh, bw = ds.block_shapes[0]
         tile = bh if bh == bw and bh >= 64 and not bh & (bh - 1) else TILE
+        read = functools.partial(read_cog_block, ds)
         try:
-            return least_cost_paths(functools.partial(read_cog_block, ds), shape, demand_rc, starts, min_cost,
-                                    tile, memory_mb, stats)
+            bounds = cog_bounds(cost_path, os.stat(cost_path).st_mtime_ns, read, shape, tuple(cells_of(starts)),
+                                float(min_cost), tile)
+            return least_cost_paths(read, shape, demand_rc, starts, min_cost, tile, memory_mb, stats, bounds)
         except ValueError as e:  # a bad block: say which raster it is in
             raise ValueError(f"{cost_path}: {e}") from None

@@ -1,0 +1,218 @@
+"""Bounds that let the exact search (riskflow.least_cost) skip cells without changing any cost.
+
+A cell x popped with distance g from the demand can lie on an optimal path to a start t only
+if g + LB_t(x) ≤ UB_t, where LB_t(x) ≤ d(x, t) and UB_t ≥ d(demand, t): every cell of an
+optimal path to t satisfies it with equality-or-less. The search does not expand a cell that
+fails it for every live start. Both bounds come from one pass over the cost tiles:
+
+- LB (ring bound, per start and block): the raster in f × f blocks, μ(A) the smallest cost
+  within Chebyshev block distance R of block A. A path from a cell of A to t, unless block(t)
+  is within R of A, first leaves those blocks into a block B at distance exactly R + 1; until
+  then it crosses at least the minimal row and column offset Δ between A's and B's cells, so
+  it costs at least w(A, B) = μ(A)·octile(Δ) − (μ(A) − c_lb)/√2 (every step but the last has
+  both cells within R, a step's length is ≥ its octile offset, the last step costs ≥
+  |d|·(μ + c_lb)/2). A Dijkstra over those edges from the blocks within R of block(t) gives
+  a lower bound per block; the search maxes it with c_lb·octile(x, t).
+- UB (per start): the least-cost path on the grid coarsened by f_ub (riskflow.cost.coarsen,
+  an MCP_Geometric search), mapped to the fine grid and priced there; +inf where the coarse
+  grid has no path (then nothing is pruned for that start).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+from rasterio.windows import Window
+from scipy.ndimage import minimum_filter
+from skimage.graph import MCP_Geometric
+
+from riskflow.cost import coarse_to_fine_path, coarsen
+from riskflow.planning import search_demand
+
+RING_R = 3  # μ's neighbourhood radius in blocks
+BLOCK = 16  # the ring bound's block side (cells)
+MARGIN = 1e-9  # relative slack on UB, far above the float rounding of the bounds' sums
+
+
+@dataclass(frozen=True)
+class StartBounds:
+    """One cost map's lower bounds toward a fixed set of starts, and the coarse grid for upper bounds.
+
+    lb: (starts, blocks down, blocks across) float32, the ring bound in blocks of 2**shift
+    cells; coarse: the map coarsened by f_ub (for upper_bounds).
+    """
+
+    cells: tuple
+    lb: np.ndarray
+    shift: int
+    coarse: np.ndarray
+    f_ub: int
+
+
+def block_pass(read_block: Callable[[Window], np.ndarray], shape: tuple[int, int], tile: int, f: int, f_ub: int,
+               min_cost: float):
+    """(block minima at f, the map coarsened by f_ub) in one read of every tile; tile % f == tile % f_ub == 0.
+
+    Refuses, naming the window, a block with NaN or a cost below min_cost (the bounds would not hold).
+    """
+    H, W = shape
+    bmin = np.empty((-(-H // f), -(-W // f)))
+    coarse = np.empty((-(-H // f_ub), -(-W // f_ub)))
+    for r0 in range(0, H, tile):
+        for c0 in range(0, W, tile):
+            win = Window(c0, r0, min(tile, W - c0), min(tile, H - r0))
+            a = np.asarray(read_block(win), np.float64)
+            if np.isnan(a).any():
+                raise ValueError(f"cost map contains NaN in window {win}; impassable cells must be +inf")
+            if (a < min_cost).any():
+                raise ValueError(f"cost map has costs below min_cost = {min_cost} in window {win}")
+            h, w = -(-a.shape[0] // f), -(-a.shape[1] // f)
+            pad = np.full((h * f, w * f), np.inf)
+            pad[: a.shape[0], : a.shape[1]] = a
+            bmin[r0 // f : r0 // f + h, c0 // f : c0 // f + w] = pad.reshape(h, f, w, f).min(axis=(1, 3))
+            cc = coarsen(a, f_ub)
+            coarse[r0 // f_ub : r0 // f_ub + cc.shape[0], c0 // f_ub : c0 // f_ub + cc.shape[1]] = cc
+    return bmin, coarse
+
+
+def ring_offsets(f: int, R: int):
+    """The ring's block offsets (dr, dc) at Chebyshev distance R and each one's octile length bound (cells)."""
+    d = np.array([(dr, dc) for dr in range(-R, R + 1) for dc in range(-R, R + 1) if max(abs(dr), abs(dc)) == R])
+    j = np.abs(d).min(axis=1)  # the other offset: at least (j - 1)·f + 1 cells if j > 0
+    other = np.where(j > 0, (j - 1) * f + 1, 0)
+    return d[:, 0].astype(np.int64), d[:, 1].astype(np.int64), R * f + (np.sqrt(2) - 1) * other
+
+
+@numba.njit(cache=True, nogil=True)
+def ring_bound(mu, R, odr, odc, olen, br, bc):
+    """The ring lower bound on the cost from each block to a cell in block (br, bc) (module docstring).
+
+    mu: the blocks' neighbourhood minima; (odr, odc, olen) = ring_offsets(f, R).
+    """
+    CH, CW = mu.shape
+    dist = np.full((CH, CW), np.inf)
+    hk = np.empty(2 * CH * CW + (2 * R + 1) ** 2)
+    hv = np.empty(hk.size, np.int64)
+    n = 0
+    for r in range(max(0, br - R), min(CH, br + R + 1)):
+        for c in range(max(0, bc - R), min(CW, bc + R + 1)):
+            dist[r, c] = 0.0
+            hk[n], hv[n] = 0.0, r * CW + c  # equal keys: already a heap
+            n += 1
+    while n > 0:  # Dijkstra with a binary heap of (key, block), stale entries skipped
+        key, v = hk[0], hv[0]
+        n -= 1
+        hk[0], hv[0] = hk[n], hv[n]
+        _sift_down(hk, hv, n, 0)
+        rb, cb = v // CW, v % CW
+        if key > dist[rb, cb]:
+            continue
+        for k in range(odr.size):
+            ra, ca = rb + odr[k], cb + odc[k]
+            if not (0 <= ra < CH and 0 <= ca < CW):
+                continue
+            nd = key + mu[ra, ca] * olen[k]
+            if nd < dist[ra, ca]:
+                dist[ra, ca] = nd
+                if n == hk.size:
+                    hk = np.concatenate((hk, np.empty_like(hk)))
+                    hv = np.concatenate((hv, np.empty_like(hv)))
+                i = n
+                n += 1
+                while i > 0:
+                    p = (i - 1) >> 1
+                    if hk[p] <= nd:
+                        break
+                    hk[i], hv[i] = hk[p], hv[p]
+                    i = p
+                hk[i], hv[i] = nd, ra * CW + ca
+    return dist
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _sift_down(hk, hv, n, i):
+    while True:
+        lo = 2 * i + 1
+        if lo >= n:
+            return
+        if lo + 1 < n and hk[lo + 1] < hk[lo]:
+            lo += 1
+        if hk[i] <= hk[lo]:
+            return
+        hk[i], hk[lo] = hk[lo], hk[i]
+        hv[i], hv[lo] = hv[lo], hv[i]
+        i = lo
+
+
+def start_bounds(read_block: Callable[[Window], np.ndarray], shape: tuple[int, int], cells, c_lb: float,
+                 tile: int, R: int = RING_R, f: int | None = None) -> StartBounds:
+    """The ring lower bounds toward each cell of cells (row, col) and the coarse grid, in one pass over the tiles."""
+    f = min(f or BLOCK, tile)
+    f_ub = min(8, tile)
+    bmin, coarse = block_pass(read_block, shape, tile, f, f_ub, c_lb)
+    mu = minimum_filter(bmin, size=2 * R + 1, mode="constant", cval=np.inf)
+    offsets = ring_offsets(f, R)
+    lb = np.empty((len(cells),) + mu.shape, np.float32)
+    for i, (r, c) in enumerate(cells):
+        d = ring_bound(mu, R, *offsets, r // f, c // f)
+        lb[i] = d
+        lb[i][lb[i] > d] = np.nextafter(lb[i][lb[i] > d], np.float32(0))  # float32 rounded down, still a bound
+    return StartBounds(tuple(cells), lb, f.bit_length() - 1, coarse, f_ub)
+
+
+def path_cost(read_block: Callable[[Window], np.ndarray], shape: tuple[int, int], tile: int, rows, cols) -> float:
+    """MCP_Geometric's cost of an 8-connected fine path, its cells read tile by tile."""
+    rows, cols = np.asarray(rows, np.int64), np.asarray(cols, np.int64)
+    vals = np.empty(rows.size)
+    tid = (rows // tile) * (-(-shape[1] // tile)) + cols // tile
+    for t in np.unique(tid):
+        r0, c0 = int(rows[tid == t][0] // tile * tile), int(cols[tid == t][0] // tile * tile)
+        a = np.asarray(read_block(Window(c0, r0, min(tile, shape[1] - c0), min(tile, shape[0] - r0))), np.float64)
+        vals[tid == t] = a[rows[tid == t] - r0, cols[tid == t] - c0]
+    step = np.hypot(np.diff(rows), np.diff(cols))
+    return float(np.sum(step * (vals[1:] + vals[:-1]) / 2))
+
+
+def _exit(read_block, shape, coarse, f, rc):
+    """(fine cell in a passable coarse cell, MCP cost from rc to it) within 2·f of rc; rc itself if its cell is passable."""
+    if np.isfinite(coarse[rc[0] // f, rc[1] // f]):
+        return rc, 0.0
+    r0, c0 = max(0, rc[0] - 2 * f), max(0, rc[1] - 2 * f)
+    win = Window(c0, r0, min(shape[1], rc[1] + 2 * f + 1) - c0, min(shape[0], rc[0] + 2 * f + 1) - r0)
+    a = np.asarray(read_block(win), np.float64)
+    cum, _ = MCP_Geometric(a, fully_connected=True).find_costs([(rc[0] - r0, rc[1] - c0)])
+    rr, cc = np.mgrid[r0 : r0 + a.shape[0], c0 : c0 + a.shape[1]]
+    cum[~np.isfinite(coarse[rr // f, cc // f])] = np.inf
+    k = np.unravel_index(np.argmin(cum), cum.shape)
+    return ((int(rr[k]), int(cc[k])), float(cum[k])) if np.isfinite(cum[k]) else (None, np.inf)
+
+
+def upper_bounds(bounds: StartBounds, read_block: Callable[[Window], np.ndarray], shape: tuple[int, int],
+                 tile: int, demand_rc) -> np.ndarray:
+    """UB per cell of bounds.cells: a real path's cost to the demand (+inf if none found).
+
+    The path: from a point in a coarse cell with an obstacle, the cheapest way (MCP in a window
+    of ±2·f_ub) to a fine cell of a passable coarse cell; between those, the least-cost path on
+    the coarse grid mapped to the fine grid and priced there.
+    """
+    f = bounds.f_ub
+    ub = np.full(len(bounds.cells), np.inf)
+    ed, cost_d = _exit(read_block, shape, bounds.coarse, f, tuple(demand_rc))
+    if ed is None:
+        return ub
+    exits = {i: _exit(read_block, shape, bounds.coarse, f, p) for i, p in enumerate(bounds.cells)}
+    res = search_demand(bounds.coarse, (ed[0] // f, ed[1] // f),
+                        {i: (e[0] // f, e[1] // f) for i, (e, _) in exits.items() if e is not None})
+    for i, p in res.items():
+        if p is not None:
+            rows, cols = coarse_to_fine_path(p.rows, p.cols, f, shape, start_rc=exits[i][0], end_rc=ed)
+            ub[i] = (path_cost(read_block, shape, tile, rows, cols) + exits[i][1] + cost_d) * (1 + MARGIN)
+    return ub
+
+
+def cells_of(starts: Mapping) -> list:
+    """The distinct start cells in the order the search keeps them."""
+    return sorted(set(starts.values()))

@@ -1,0 +1,106 @@
+"""The exact search's pruning bounds: lower bounds never above the cost-to-go, upper bounds never below the optimum."""
+
+import functools
+
+import numpy as np
+import pytest
+from skimage.graph import MCP_Geometric
+
+from riskflow.least_cost import array_reader, least_cost_paths, search_demand_exact
+from riskflow.search_bounds import cells_of, start_bounds, upper_bounds
+from test_least_cost import assert_same_as_mcp, risk_field
+from test_planning import gaussian_cost
+
+
+def smooth_risk_field(rng, shape, lam):
+    """A smooth 1–3 cost with blob obstacles + λ·Var (Var a smooth field in [0, 0.1]); floor 1."""
+    cost = gaussian_cost(rng, shape) + lam * 0.05 * (gaussian_cost(rng, shape) - 1)
+    cost[gaussian_cost(rng, shape) > 2.5] = np.inf
+    return cost.astype(np.float32), 1.0
+
+
+def mcp_to_go(cost, target):
+    cum, _ = MCP_Geometric(np.asarray(cost, np.float64), fully_connected=True).find_costs([target])
+    return cum
+
+
+def octile(shape, t):
+    r, c = np.mgrid[: shape[0], : shape[1]]
+    a, b = np.abs(r - t[0]), np.abs(c - t[1])
+    return np.maximum(a, b) + (np.sqrt(2) - 1) * np.minimum(a, b)
+
+
+@pytest.mark.parametrize("lam, R, f", [(0.0, 2, 8), (50.0, 2, 4), (10.0, 3, 4), (50.0, 1, 8)])
+def test_ring_bound_never_exceeds_the_cost_to_go(lam, R, f):
+    rng = np.random.default_rng(int(lam) + R)
+    cost, c_min = smooth_risk_field(rng, (150, 170), lam)
+    rc = np.argwhere(np.isfinite(cost))
+    targets = [tuple(int(v) for v in rc[i]) for i in rng.choice(len(rc), 3, replace=False)] + [(0, 5), (149, 169)]
+    targets = [t for t in targets if np.isfinite(cost[t])]
+    b = start_bounds(functools.partial(array_reader, cost), cost.shape, targets, c_min, 16, R, f)
+    assert b.lb.dtype == np.float32
+    tight, ratio = False, []
+    for i, t in enumerate(b.cells):
+        exact = mcp_to_go(cost, t)
+        lb = np.repeat(np.repeat(b.lb[i], f, 0), f, 1)[: cost.shape[0], : cost.shape[1]].astype(np.float64)
+        reach = np.isfinite(exact)
+        assert (lb[reach] <= exact[reach]).all(), t
+        far = reach & (octile(cost.shape, t) > 40)
+        tight |= (lb[far] > 1.25 * c_min * octile(cost.shape, t)[far]).any()  # above the straight-line bound
+        ratio.append((lb[far] / exact[far]).max())
+    assert tight
+    assert min(ratio) > 0.6, ratio  # the check would catch a bound 1.7× too high
+
+
+def test_upper_bounds_are_real_paths_or_inf():
+    rng = np.random.default_rng(4)
+    cost, c_min = risk_field(rng, (120, 140), 10.0)
+    cost[:, 70] = np.inf  # a wall: the right half is unreachable from the left
+    rc = np.argwhere(np.isfinite(cost))
+    starts = [tuple(int(v) for v in rc[i]) for i in rng.choice(len(rc), 8, replace=False)]
+    demand = next(tuple(int(v) for v in p) for p in rc if p[1] < 70)
+    read = functools.partial(array_reader, cost)
+    b = start_bounds(read, cost.shape, cells_of({i: p for i, p in enumerate(starts)}), c_min, 16)
+    ub = upper_bounds(b, read, cost.shape, 16, demand)
+    exact = mcp_to_go(cost, demand)
+    for t, u in zip(b.cells, ub):
+        assert u >= exact[t] * (1 - 1e-12)
+        if t[1] > 70:
+            assert not np.isfinite(u)
+    assert np.isfinite(ub).any()
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_pruned_search_equals_mcp_and_skips_cells(seed):
+    rng = np.random.default_rng(100 + seed)
+    cost, c_min = smooth_risk_field(rng, (200, 230), [0.0, 10.0, 50.0][seed % 3])
+    if seed % 2:  # scattered one-cell obstacles too: they break the coarse grid's paths, so UB is often +inf
+        cost[rng.random(cost.shape) < 0.02] = np.inf
+    rc = np.argwhere(np.isfinite(cost))
+    pts = [tuple(int(v) for v in rc[i]) for i in rng.choice(len(rc), 6, replace=False)]
+    edge = [p for p in map(tuple, rc) if p[0] == 0][::50][:2]  # starts on the map edge
+    demand, starts = pts[0], {f"v{i}": p for i, p in enumerate(pts[1:] + edge)}
+    read = functools.partial(array_reader, cost)
+    b = start_bounds(read, cost.shape, cells_of(starts), c_min, 32, R=2, f=4)
+    s0, s1 = {}, {}
+    plain = least_cost_paths(read, cost.shape, demand, starts, c_min, 32, stats=s0)
+    got = least_cost_paths(read, cost.shape, demand, starts, c_min, 32, stats=s1, bounds=b)
+    assert_same_as_mcp(cost, demand, starts, got)
+    assert_same_as_mcp(cost, demand, starts, plain)
+    assert s1["settled"] <= s0["settled"]
+    if not seed % 2:
+        assert s1["settled"] < 0.95 * s0["settled"]
+
+
+def test_pruning_with_unreachable_starts_and_demands():
+    rng = np.random.default_rng(11)
+    cost = gaussian_cost(rng, (120, 120))
+    cost[30:50, 30] = cost[30:50, 50] = cost[30, 30:51] = cost[50, 30:51] = np.inf  # a walled pocket
+    starts = {"pocket": (40, 40), "edge": (0, 60), "corner": (119, 119), "far": (5, 110)}
+    got = search_demand_exact(cost, (100, 10), starts)
+    assert got["pocket"] is None
+    assert_same_as_mcp(cost, (100, 10), starts, got)
+    # a demand in the pocket reaches only the pocket's start
+    got = search_demand_exact(cost, (35, 35), starts)
+    assert got["pocket"] is not None and all(got[k] is None for k in ("edge", "corner", "far"))
+    assert_same_as_mcp(cost, (35, 35), starts, got)
