@@ -8,6 +8,15 @@ is admissible and consistent (octile distance is the step-length metric of the 8
 grid, and each step of length |d| costs ≥ |d|·c_lb), and settling a start only raises h,
 which re-keys stale queue entries lazily; c_lb = 0 is plain Dijkstra.
 
+Pruning (riskflow.search_bounds, optional): with LB_t(x) ≤ d(x, t) and UB_t ≥ d(demand, t)
+for each start t, a popped cell x whose g(x) + LB_t(x) > UB_t for every live start is
+settled but not expanded. Why the costs stay exact: every cell y on an optimal path to t
+has g*(y) + d(y, t) = d(demand, t) ≤ UB_t, so it is never skipped while t is live; by
+induction along that path each of its cells is popped with g = g*, and t is popped with
+its optimal cost as in plain A* (the queue order, set by the consistent h, is unchanged).
+A skipped cell's g may be too high for cells behind it, but those lie on no optimal path to
+a live start, and any g is a real path's cost, so no start's cost can come out low.
+
 Memory: the raster is cut into tile × tile blocks; a block's costs and tentative distances
 are read when the search first reaches it and dropped once all its cells are settled or
 impassable, so at most `memory_mb` of them are held (the settled front sweeps outward;
@@ -20,7 +29,6 @@ from __future__ import annotations
 
 import functools
 import os
-import threading
 from collections.abc import Callable, Mapping
 
 import numba
@@ -29,7 +37,7 @@ import rasterio
 from rasterio.windows import Window
 
 from riskflow.planning import RC, PathResult, check_point
-from riskflow.search_bounds import StartBounds, cells_of, start_bounds, upper_bounds
+from riskflow.search_bounds import StartBounds, cells_of, cog_bounds, start_bounds, upper_bounds
 
 TILE = 512  # the cost COGs' block size: a tile is one block read
 MEMORY_MB = 1024
@@ -146,12 +154,14 @@ def _pop(hk, hv, n):
 # every call of a helper taking arrays (the heap, the heuristic) did 2 atomic operations per array,
 # ≈ 30 % of the kernel's time (perf: NRT_incref / NRT_decref), even when the helper was inlined.
 @numba.njit(cache=True, nogil=True, _nrt=False)
-def _search(H, W, S, TW, slot_of, cost_pool, dist_pool, state, done, tile_cells, free, ctr,
+def _search(H, W, S, TW, slot_of, cost_pool, dist_pool, state, done, nopen, tile_cells, free, ctr,
             hk, hv, tr, tc, live, cand, ncand, found, c_lb, lbf, ub, FS, dr, dc, dlen):
     """Run the A* until every start is settled, the queue is empty, or a tile or heap space is missing.
 
     Tiles are 2**S cells a side. ctr: [heap size, free-slot count, live starts, missing
-    tile id, settled cells, pushes, targets settled, cells settled but not expanded, the start that kept the last one].
+    tile id, settled cells, pushes, targets settled, cells settled but not expanded, the start
+    that kept the last one, the tile of the cell that needs the missing one]; nopen counts
+    each tile's OPEN cells.
     lbf (starts, blocks, blocks; blocks of 2**FS cells) and ub are search_bounds' lower and
     upper bounds per start (lbf with no starts: expand every cell). Queue values pack (the number of
     targets settled when pushed, row, col) in 16 + 24 + 24 bits, so an entry's key is
@@ -199,6 +209,7 @@ def _search(H, W, S, TW, slot_of, cost_pool, dist_pool, state, done, tile_cells,
                     if slot_of[nt] == -1:
                         ctr[0] = n
                         ctr[3] = nt
+                        ctr[9] = t
                         return NEED_TILE
         if n + 8 > hk.size:
             ctr[0] = n
@@ -206,6 +217,7 @@ def _search(H, W, S, TW, slot_of, cost_pool, dist_pool, state, done, tile_cells,
         _pop(hk, hv, n)
         n -= 1
         state[t, lr, lc] = (st & 0xF0) | SETTLED
+        nopen[t] -= 1
         ctr[4] += 1
         for i in range(tr.size):
             if live[i] and tr[i] == r and tc[i] == c:
@@ -232,6 +244,7 @@ def _search(H, W, S, TW, slot_of, cost_pool, dist_pool, state, done, tile_cells,
                 continue
             nd = g + dlen[k] * 0.5 * (cu + np.float64(cost_pool[ns, nlr, nlc]))
             if nst == UNSEEN or nd < dist_pool[ns, nlr, nlc]:
+                nopen[nt] += nst == UNSEEN
                 dist_pool[ns, nlr, nlc] = nd
                 state[nt, nlr, nlc] = (k << 4) | OPEN
                 _push(hk, hv, n, nd + cost_to_go_bound(nr, nc, tr, tc, cand, ncand, QW, c_lb),
@@ -281,12 +294,28 @@ class _Tiles:
         self.state = np.empty((n, tile, tile), np.uint8)
         self.slot_of = np.full(n, -1, np.int64)
         self.done = np.zeros(n, np.int64)
+        self.nopen = np.zeros(n, np.int64)
+        self.seen = np.zeros(n, bool)
         self.tile_cells = np.full(n, tile * tile, np.int64)
         self.free = np.arange(slots - 1, -1, -1, dtype=np.int64)
         self.nfree = slots
-        self.loaded = 0
+        self.loaded = self.evicted = 0
 
-    def load(self, t: int, block: np.ndarray | None = None) -> None:
+    def evict(self, near: int) -> None:
+        """Free the slot of a tile with no OPEN cell (its distances are no longer needed), not next to tile near."""
+        r, c = np.divmod(np.arange(self.slot_of.size), self.TW)
+        nr, nc = divmod(near, self.TW)
+        ok = (self.slot_of >= 0) & (self.nopen == 0) & ((np.abs(r - nr) > 1) | (np.abs(c - nc) > 1))
+        if ok.any():
+            v = int(np.flatnonzero(ok)[0])
+            self.free[self.nfree] = self.slot_of[v]
+            self.nfree += 1
+            self.slot_of[v] = -1  # read again if the front comes back to it; its cell states stay
+            self.evicted += 1
+
+    def load(self, t: int, block: np.ndarray | None = None, near: int = -1) -> None:
+        if self.nfree == 0 and near >= 0:
+            self.evict(near)
         if self.nfree == 0:
             raise MemoryError(
                 f"the search front needs more than {self.cost.shape[0]} resident {self.T}² tiles "
@@ -308,10 +337,13 @@ class _Tiles:
         if a.shape != (T, T):  # an edge tile: the part outside the raster is impassable
             self.cost[s] = np.inf
         self.cost[s, : a.shape[0], : a.shape[1]] = a  # distances are read only once a cell is OPEN
-        self.state[t] = np.where(np.isfinite(self.cost[s]), UNSEEN, BLOCKED).astype(np.uint8)
-        self.done[t] = int(T * T - np.isfinite(a).sum())
         self.loaded += 1
         self.resident_max = max(self.resident_max, self.cost.shape[0] - self.nfree)
+        if self.seen[t]:  # read again after an eviction: its states and count stand
+            return
+        self.seen[t] = True
+        self.state[t] = np.where(np.isfinite(self.cost[s]), UNSEEN, BLOCKED).astype(np.uint8)
+        self.done[t] = int(T * T - np.isfinite(a).sum())
         if self.done[t] == T * T:
             self.free[self.nfree] = s
             self.nfree += 1
@@ -383,6 +415,7 @@ def least_cost_paths(
     lr, lc = d[0] % T, d[1] % T
     tiles.dist[s, lr, lc] = 0.0
     tiles.state[dt, lr, lc] = (SOURCE_DIR << 4) | OPEN
+    tiles.nopen[dt] = 1
     hk[0], hv[0] = cost_to_go_bound(d[0], d[1], tr, tc, cand, ncand, QW, c_lb), (d[0] << 24) | d[1]
     if bounds is None:
         lbf, ub, FS = np.empty((0, 1, 1), np.float32), np.empty(0), 0
@@ -390,14 +423,14 @@ def least_cost_paths(
         idx = [bounds.cells.index(p) for p in cells]
         lbf, FS = np.ascontiguousarray(bounds.lb[idx]), bounds.shift
         ub = upper_bounds(bounds, read_block, shape, T, d)[idx]
-    ctr = np.array([1, tiles.nfree, len(cells), -1, 0, 1, 0, 0, 0], np.int64)
+    ctr = np.array([1, tiles.nfree, len(cells), -1, 0, 1, 0, 0, 0, -1], np.int64)
     while True:
         code = _search(shape[0], shape[1], T.bit_length() - 1, tiles.TW, tiles.slot_of, tiles.cost, tiles.dist, tiles.state,
-                       tiles.done, tiles.tile_cells, tiles.free, ctr, hk, hv, tr, tc, live, cand, ncand, found,
+                       tiles.done, tiles.nopen, tiles.tile_cells, tiles.free, ctr, hk, hv, tr, tc, live, cand, ncand, found,
                        c_lb, lbf, ub, FS, DR, DC, DLEN)
         if code == NEED_TILE:
             tiles.nfree = int(ctr[1])
-            tiles.load(int(ctr[3]))
+            tiles.load(int(ctr[3]), near=int(ctr[9]))
             ctr[1] = tiles.nfree
         elif code == HEAP_FULL:
             hk = np.concatenate([hk, np.empty_like(hk)])
@@ -406,7 +439,7 @@ def least_cost_paths(
             break
     if stats is not None:
         stats.update(settled=int(ctr[4]), not_expanded=int(ctr[7]), pushes=int(ctr[5]), tiles_read=tiles.loaded,
-                     tiles_resident_max=tiles.resident_max)
+                     tiles_resident_max=tiles.resident_max, tiles_evicted=tiles.evicted)
     for name, p in pts.items():
         i = cells.index(p) if p in cells else None
         if i is not None and np.isfinite(found[i]):
@@ -442,24 +475,6 @@ def search_demand_exact(
 def read_cog_block(ds: rasterio.DatasetReader, window: Window) -> np.ndarray:
     """Band 1 of an open raster in a window (a cost COG's tile-aligned block)."""
     return ds.read(1, window=window)
-
-
-_BOUNDS: dict = {}  # (cost path, mtime, starts, min_cost, tile) → StartBounds, shared by a process's threads
-_BOUNDS_LOCK = threading.Lock()
-
-
-def cog_bounds(path: str, mtime: int, read, shape, cells: tuple, min_cost: float, tile: int) -> StartBounds:
-    """start_bounds of one cost raster, made once per process for the searches of all its demands."""
-    key = (path, mtime, tuple(shape), cells, min_cost, tile)
-    with _BOUNDS_LOCK:
-        entry = _BOUNDS.setdefault(key, [threading.Lock(), None])
-    with entry[0]:  # the other threads wait for this map's bounds rather than make them again
-        if entry[1] is None:
-            entry[1] = start_bounds(read, shape, list(cells), min_cost, tile)
-            with _BOUNDS_LOCK:
-                while len(_BOUNDS) > 8:
-                    del _BOUNDS[next(iter(_BOUNDS))]
-    return entry[1]
 
 
 def search_demand_cog(

@@ -20,6 +20,7 @@ fails it for every live start. Both bounds come from one pass over the cost tile
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
@@ -163,8 +164,8 @@ def start_bounds(read_block: Callable[[Window], np.ndarray], shape: tuple[int, i
     return StartBounds(tuple(cells), lb, f.bit_length() - 1, coarse, f_ub)
 
 
-def path_cost(read_block: Callable[[Window], np.ndarray], shape: tuple[int, int], tile: int, rows, cols) -> float:
-    """MCP_Geometric's cost of an 8-connected fine path, its cells read tile by tile."""
+def cell_costs(read_block: Callable[[Window], np.ndarray], shape: tuple[int, int], tile: int, rows, cols) -> np.ndarray:
+    """The costs of fine cells (rows, cols), each tile that holds some read once."""
     rows, cols = np.asarray(rows, np.int64), np.asarray(cols, np.int64)
     vals = np.empty(rows.size)
     tid = (rows // tile) * (-(-shape[1] // tile)) + cols // tile
@@ -172,6 +173,11 @@ def path_cost(read_block: Callable[[Window], np.ndarray], shape: tuple[int, int]
         r0, c0 = int(rows[tid == t][0] // tile * tile), int(cols[tid == t][0] // tile * tile)
         a = np.asarray(read_block(Window(c0, r0, min(tile, shape[1] - c0), min(tile, shape[0] - r0))), np.float64)
         vals[tid == t] = a[rows[tid == t] - r0, cols[tid == t] - c0]
+    return vals
+
+
+def path_cost(rows, cols, vals) -> float:
+    """MCP_Geometric's cost of an 8-connected fine path whose cells cost vals."""
     step = np.hypot(np.diff(rows), np.diff(cols))
     return float(np.sum(step * (vals[1:] + vals[:-1]) / 2))
 
@@ -206,13 +212,35 @@ def upper_bounds(bounds: StartBounds, read_block: Callable[[Window], np.ndarray]
     exits = {i: _exit(read_block, shape, bounds.coarse, f, p) for i, p in enumerate(bounds.cells)}
     res = search_demand(bounds.coarse, (ed[0] // f, ed[1] // f),
                         {i: (e[0] // f, e[1] // f) for i, (e, _) in exits.items() if e is not None})
-    for i, p in res.items():
-        if p is not None:
-            rows, cols = coarse_to_fine_path(p.rows, p.cols, f, shape, start_rc=exits[i][0], end_rc=ed)
-            ub[i] = (path_cost(read_block, shape, tile, rows, cols) + exits[i][1] + cost_d) * (1 + MARGIN)
+    fine = {i: coarse_to_fine_path(p.rows, p.cols, f, shape, start_rc=exits[i][0], end_rc=ed)
+            for i, p in res.items() if p is not None}
+    if fine:
+        vals = np.split(cell_costs(read_block, shape, tile, np.concatenate([rc[0] for rc in fine.values()]),
+                                   np.concatenate([rc[1] for rc in fine.values()])),
+                        np.cumsum([rc[0].size for rc in fine.values()])[:-1])
+        for (i, (rows, cols)), v in zip(fine.items(), vals):
+            ub[i] = (path_cost(rows, cols, v) + exits[i][1] + cost_d) * (1 + MARGIN)
     return ub
 
 
 def cells_of(starts: Mapping) -> list:
     """The distinct start cells in the order the search keeps them."""
     return sorted(set(starts.values()))
+
+
+_BOUNDS: dict = {}  # (cost path, mtime, shape, starts, min_cost, tile) → [lock, StartBounds], for a process's threads
+_BOUNDS_LOCK = threading.Lock()
+
+
+def cog_bounds(path: str, mtime: int, read, shape, cells: tuple, min_cost: float, tile: int) -> StartBounds:
+    """start_bounds of one cost raster, made once per process for the searches of all its demands."""
+    key = (path, mtime, tuple(shape), cells, min_cost, tile)
+    with _BOUNDS_LOCK:
+        entry = _BOUNDS.setdefault(key, [threading.Lock(), None])
+    with entry[0]:  # the other threads wait for this map's bounds rather than make them again
+        if entry[1] is None:
+            entry[1] = start_bounds(read, shape, list(cells), min_cost, tile)
+            with _BOUNDS_LOCK:
+                while len(_BOUNDS) > 4:
+                    del _BOUNDS[next(iter(_BOUNDS))]
+    return entry[1]

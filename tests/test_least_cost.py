@@ -237,3 +237,19 @@ def test_nearest_candidates_give_the_minimum_over_all_live_targets():
                     for a, b in zip(tr[live], tc[live])], axis=0)
     got = [cost_to_go_bound(int(i), int(j), tr, tc, cand, ncand, qw, 1.0) for i, j in zip(r, c)]
     np.testing.assert_allclose(got, brute, rtol=1e-12)
+
+
+def test_tiles_with_no_open_cell_are_evicted_and_read_again():
+    """Walled pockets in every tile keep each tile from completing: without eviction all 256 would stay resident."""
+    rng = np.random.default_rng(12)
+    cost = gaussian_cost(rng, (256, 256))
+    for r in range(4, 256, 16):
+        for c in range(4, 256, 16):
+            cost[r : r + 5, c] = cost[r : r + 5, c + 4] = cost[r, c : c + 5] = cost[r + 4, c : c + 5] = np.inf
+    demand, starts = (128, 120), {"a": (1, 1), "b": (254, 250), "c": (2, 250), "pocket": (6, 6)}
+    stats = {}
+    got = least_cost_paths(functools.partial(array_reader, cost), cost.shape, demand, starts, 1.0, 16,
+                           memory_mb=0.3, stats=stats)  # 102 slots of 16² tiles
+    assert got["pocket"] is None
+    assert_same_as_mcp(cost, demand, starts, got)
+    assert stats["tiles_evicted"] > 0 and stats["tiles_read"] > 256 and stats["tiles_resident_max"] <= 102
