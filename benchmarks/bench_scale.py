@@ -9,6 +9,7 @@ waited-for child, the same number /usr/bin/time -v prints).
     python benchmarks/bench_scale.py sizes 2048 8192 16384   # peak RSS and MP/s per size
     python benchmarks/bench_scale.py workers 2048            # LocalCluster of 1 vs 2 workers
     python benchmarks/bench_scale.py resume 2048             # killed at 50% of inference, resumed, vs full
+    python benchmarks/bench_scale.py spread 16384            # 10 vehicles, 5 demands over the whole mosaic
 """
 
 from __future__ import annotations
@@ -84,6 +85,36 @@ def sizes(values: list[int]) -> None:
               f"{stages['report']['seconds']:>8.1f} {r['peak_rss_mb']:>12.0f}  {peaks}", flush=True)
 
 
+def spread_points(n: int, k: int, rng) -> list[list[int]]:
+    """k pixels uniformly over the scene's labels, redrawn where the class is impassable (cost inf)."""
+    import rasterio
+    from rasterio.windows import Window
+
+    bad = {i for i, c in enumerate(DEMO["classes"]) if c["cost"] == float("inf")}
+    pts = []
+    with rasterio.open(scene(n) / "labels.tif") as ds:
+        while len(pts) < k:
+            r, c = (int(v) for v in rng.integers(0, n, 2))
+            if int(ds.read(1, window=Window(c, r, 1, 1))[0, 0]) not in bad:
+                pts.append([r, c])
+    return pts
+
+
+def spread(values: list[int]) -> None:
+    """The whole `riskflow run` with N = 10 vehicles and M = 5 demands spread over the whole mosaic (issue 18b)."""
+    import numpy as np
+
+    for n in values:
+        rng = np.random.default_rng(1)
+        pts = {"frame": "pixel", "snap_radius_m": 10,
+               "vehicles": {f"v{i}": p for i, p in enumerate(spread_points(n, 10, rng))},
+               "demands": {f"d{j}": p for j, p in enumerate(spread_points(n, 5, rng))}}
+        r = measure(["run", str(job(n, f"spread_{n}", points=pts)), "--quiet", "--force"])
+        stages = json.loads((BENCH / f"spread_{n}" / "manifest.json").read_text())["stages"]
+        print(f"{n}², N=10 M=5 spread, K={len(DEMO['planning']['lambdas'])}: wall {r['seconds']:.1f} s, peak RSS "
+              f"{r['peak_rss_mb']:.0f} MB; " + ", ".join(f"{k} {v['seconds']:.1f} s" for k, v in stages.items()), flush=True)
+
+
 def workers(values: list[int]) -> None:
     n = values[0]
     print(f"{n}², T = {SAMPLES}: LocalCluster workers (1 thread each), inference stage only")
@@ -112,4 +143,4 @@ def resume(values: list[int]) -> None:
 
 if __name__ == "__main__":
     mode, *rest = sys.argv[1:]
-    {"sizes": sizes, "workers": workers, "resume": resume}[mode]([int(v) for v in rest])
+    {"sizes": sizes, "workers": workers, "resume": resume, "spread": spread}[mode]([int(v) for v in rest])

@@ -38,12 +38,11 @@ from rasterio.windows import Window
 
 from riskflow.planning import RC, PathResult, check_point
 from riskflow.search_bounds import StartBounds, cells_of, cog_bounds, start_bounds, upper_bounds
+from riskflow.search_tiles import BLOCKED, OPEN, SETTLED, TARGET, UNSEEN, Tiles
 
 TILE = 512  # the cost COGs' block size: a tile is one block read
 MEMORY_MB = 1024
 
-# cell state: low 2 bits status, high 4 bits the direction index of the step that reached it
-UNSEEN, OPEN, SETTLED, BLOCKED = 0, 1, 2, 3
 SOURCE_DIR = 8
 DR = np.array([-1, -1, -1, 0, 0, 1, 1, 1], dtype=np.int64)
 DC = np.array([-1, 0, 1, -1, 1, -1, 0, 1], dtype=np.int64)
@@ -219,7 +218,7 @@ def _search(H, W, S, TW, slot_of, cost_pool, dist_pool, state, done, nopen, tile
         state[t, lr, lc] = (st & 0xF0) | SETTLED
         nopen[t] -= 1
         ctr[4] += 1
-        for i in range(tr.size):
+        for i in range(tr.size if st & TARGET else 0):
             if live[i] and tr[i] == r and tc[i] == c:
                 live[i] = False
                 found[i] = g
@@ -246,7 +245,7 @@ def _search(H, W, S, TW, slot_of, cost_pool, dist_pool, state, done, nopen, tile
             if nst == UNSEEN or nd < dist_pool[ns, nlr, nlc]:
                 nopen[nt] += nst == UNSEEN
                 dist_pool[ns, nlr, nlc] = nd
-                state[nt, nlr, nlc] = (k << 4) | OPEN
+                state[nt, nlr, nlc] = (k << 4) | (state[nt, nlr, nlc] & TARGET) | OPEN
                 _push(hk, hv, n, nd + cost_to_go_bound(nr, nc, tr, tc, cand, ncand, QW, c_lb),
                       (gen << 48) | (nr << 24) | nc)
                 n += 1
@@ -273,81 +272,6 @@ def _traceback(state, S, TW, r, c, dr, dc):
         rows.append(r)
         cols.append(c)
     return np.array(rows, dtype=np.int32), np.array(cols, dtype=np.int32)
-
-
-class _Tiles:
-    """The search's tile bookkeeping and the pools of resident cost and distance tiles."""
-
-    def __init__(self, read_block, shape, tile, memory_mb, first, min_cost):
-        H, W = shape
-        self.read, self.shape, self.T = read_block, shape, tile
-        self.TH, self.TW = -(-H // tile), -(-W // tile)
-        n = self.TH * self.TW
-        self.dtype = np.float64 if first.dtype == np.float64 else np.float32
-        per_tile = tile * tile * (8 + np.dtype(self.dtype).itemsize)
-        slots = int(min(n, max(9, memory_mb * 2**20 // per_tile)))
-        self.memory_mb, self.min_cost = memory_mb, min_cost
-        self.resident_max = 0
-        # np.empty does not touch its pages: only slots and state tiles in use become resident.
-        self.cost = np.empty((slots, tile, tile), self.dtype)
-        self.dist = np.empty((slots, tile, tile), np.float64)
-        self.state = np.empty((n, tile, tile), np.uint8)
-        self.slot_of = np.full(n, -1, np.int64)
-        self.done = np.zeros(n, np.int64)
-        self.nopen = np.zeros(n, np.int64)
-        self.seen = np.zeros(n, bool)
-        self.tile_cells = np.full(n, tile * tile, np.int64)
-        self.free = np.arange(slots - 1, -1, -1, dtype=np.int64)
-        self.nfree = slots
-        self.loaded = self.evicted = 0
-
-    def evict(self, near: int) -> None:
-        """Free the slot of a tile with no OPEN cell (its distances are no longer needed), not next to tile near."""
-        r, c = np.divmod(np.arange(self.slot_of.size), self.TW)
-        nr, nc = divmod(near, self.TW)
-        ok = (self.slot_of >= 0) & (self.nopen == 0) & ((np.abs(r - nr) > 1) | (np.abs(c - nc) > 1))
-        if ok.any():
-            v = int(np.flatnonzero(ok)[0])
-            self.free[self.nfree] = self.slot_of[v]
-            self.nfree += 1
-            self.slot_of[v] = -1  # read again if the front comes back to it; its cell states stay
-            self.evicted += 1
-
-    def load(self, t: int, block: np.ndarray | None = None, near: int = -1) -> None:
-        if self.nfree == 0 and near >= 0:
-            self.evict(near)
-        if self.nfree == 0:
-            raise MemoryError(
-                f"the search front needs more than {self.cost.shape[0]} resident {self.T}² tiles "
-                f"(planning.search_memory_mb = {self.memory_mb}); raise it"
-            )
-        tr, tc = divmod(t, self.TW)
-        T = self.T
-        win = Window(tc * T, tr * T, min(T, self.shape[1] - tc * T), min(T, self.shape[0] - tr * T))
-        a = np.asarray(self.read(win) if block is None else block)
-        if a.shape != (win.height, win.width):
-            raise ValueError(f"read_block returned shape {a.shape} for a window of {(win.height, win.width)}")
-        if np.isnan(a).any():
-            raise ValueError(f"cost map contains NaN in window {win}; impassable cells must be +inf")
-        if (a < self.min_cost).any():  # the heuristic's bound must hold, or the search would not be exact
-            raise ValueError(f"cost map has costs below min_cost = {self.min_cost} in window {win}")
-        self.nfree -= 1
-        s = self.free[self.nfree]
-        self.slot_of[t] = s
-        if a.shape != (T, T):  # an edge tile: the part outside the raster is impassable
-            self.cost[s] = np.inf
-        self.cost[s, : a.shape[0], : a.shape[1]] = a  # distances are read only once a cell is OPEN
-        self.loaded += 1
-        self.resident_max = max(self.resident_max, self.cost.shape[0] - self.nfree)
-        if self.seen[t]:  # read again after an eviction: its states and count stand
-            return
-        self.seen[t] = True
-        self.state[t] = np.where(np.isfinite(self.cost[s]), UNSEEN, BLOCKED).astype(np.uint8)
-        self.done[t] = int(T * T - np.isfinite(a).sum())
-        if self.done[t] == T * T:
-            self.free[self.nfree] = s
-            self.nfree += 1
-            self.slot_of[t] = -2
 
 
 def least_cost_paths(
@@ -392,7 +316,7 @@ def least_cost_paths(
     first_win = Window((d[1] // T) * T, (d[0] // T) * T,
                        min(T, shape[1] - (d[1] // T) * T), min(T, shape[0] - (d[0] // T) * T))
     first = np.asarray(read_block(first_win))
-    tiles = _Tiles(read_block, shape, T, memory_mb, first, float(min_cost))
+    tiles = Tiles(read_block, shape, T, memory_mb, first, float(min_cost))
     tiles.load(dt, first)
     if tiles.state[dt, d[0] % T, d[1] % T] == BLOCKED:
         return out
@@ -414,7 +338,8 @@ def least_cost_paths(
     s = tiles.slot_of[dt]
     lr, lc = d[0] % T, d[1] % T
     tiles.dist[s, lr, lc] = 0.0
-    tiles.state[dt, lr, lc] = (SOURCE_DIR << 4) | OPEN
+    tiles.mark_targets(cells)
+    tiles.state[dt, lr, lc] = (SOURCE_DIR << 4) | (tiles.state[dt, lr, lc] & TARGET) | OPEN
     tiles.nopen[dt] = 1
     hk[0], hv[0] = cost_to_go_bound(d[0], d[1], tr, tc, cand, ncand, QW, c_lb), (d[0] << 24) | d[1]
     if bounds is None:

@@ -1,0 +1,107 @@
+"""The exact search's tiles (riskflow.least_cost): which are resident, the pools of their costs and distances.
+
+A tile is read when the search first needs it, freed once all its cells are settled or
+impassable, and evicted when slots run out if it has no OPEN cell (its distances are no
+longer needed; it is read again if the front returns). Cell states (one byte per cell of
+every tile ever read) stay for the tracebacks.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from rasterio.windows import Window
+
+# cell state: low 2 bits status, bit 2 set on a start's cell until it is settled, high 4 bits the
+# direction index of the step that reached it
+UNSEEN, OPEN, SETTLED, BLOCKED = 0, 1, 2, 3
+TARGET = 4
+
+
+class Tiles:
+    """The search's tile bookkeeping and the pools of resident cost and distance tiles."""
+
+    def __init__(self, read_block, shape, tile, memory_mb, first, min_cost):
+        H, W = shape
+        self.read, self.shape, self.T = read_block, shape, tile
+        self.TH, self.TW = -(-H // tile), -(-W // tile)
+        n = self.TH * self.TW
+        self.dtype = np.float64 if first.dtype == np.float64 else np.float32
+        per_tile = tile * tile * (8 + np.dtype(self.dtype).itemsize)
+        slots = int(min(n, max(9, memory_mb * 2**20 // per_tile)))
+        self.memory_mb, self.min_cost = memory_mb, min_cost
+        self.resident_max = 0
+        # np.empty does not touch its pages: only slots and state tiles in use become resident.
+        self.cost = np.empty((slots, tile, tile), self.dtype)
+        self.dist = np.empty((slots, tile, tile), np.float64)
+        self.state = np.empty((n, tile, tile), np.uint8)
+        self.slot_of = np.full(n, -1, np.int64)
+        self.done = np.zeros(n, np.int64)
+        self.nopen = np.zeros(n, np.int64)
+        self.seen = np.zeros(n, bool)
+        self.tile_cells = np.full(n, tile * tile, np.int64)
+        self.free = np.arange(slots - 1, -1, -1, dtype=np.int64)
+        self.nfree = slots
+        self.loaded = self.evicted = 0
+        self.targets: dict[int, list] = {}
+
+    def mark_targets(self, cells) -> None:
+        """Flag the start cells (row, col) in their tiles' states, now for tiles read already, else when read."""
+        self.targets = {}
+        for r, c in cells:
+            self.targets.setdefault((r // self.T) * self.TW + c // self.T, []).append((r % self.T, c % self.T))
+        for t in np.flatnonzero(self.seen):
+            self._flag(int(t))
+
+    def _flag(self, t: int) -> None:
+        for lr, lc in self.targets.get(t, []):
+            if self.state[t, lr, lc] & 3 != BLOCKED:
+                self.state[t, lr, lc] |= TARGET
+
+    def evict(self, near: int) -> None:
+        """Free the slot of a tile with no OPEN cell (its distances are no longer needed), not next to tile near."""
+        r, c = np.divmod(np.arange(self.slot_of.size), self.TW)
+        nr, nc = divmod(near, self.TW)
+        ok = (self.slot_of >= 0) & (self.nopen == 0) & ((np.abs(r - nr) > 1) | (np.abs(c - nc) > 1))
+        if ok.any():
+            v = int(np.flatnonzero(ok)[0])
+            self.free[self.nfree] = self.slot_of[v]
+            self.nfree += 1
+            self.slot_of[v] = -1  # read again if the front comes back to it; its cell states stay
+            self.evicted += 1
+
+    def load(self, t: int, block: np.ndarray | None = None, near: int = -1) -> None:
+        if self.nfree == 0 and near >= 0:
+            self.evict(near)
+        if self.nfree == 0:
+            raise MemoryError(
+                f"the search front needs more than {self.cost.shape[0]} resident {self.T}² tiles "
+                f"(planning.search_memory_mb = {self.memory_mb}); raise it"
+            )
+        tr, tc = divmod(t, self.TW)
+        T = self.T
+        win = Window(tc * T, tr * T, min(T, self.shape[1] - tc * T), min(T, self.shape[0] - tr * T))
+        a = np.asarray(self.read(win) if block is None else block)
+        if a.shape != (win.height, win.width):
+            raise ValueError(f"read_block returned shape {a.shape} for a window of {(win.height, win.width)}")
+        if np.isnan(a).any():
+            raise ValueError(f"cost map contains NaN in window {win}; impassable cells must be +inf")
+        if (a < self.min_cost).any():  # the heuristic's bound must hold, or the search would not be exact
+            raise ValueError(f"cost map has costs below min_cost = {self.min_cost} in window {win}")
+        self.nfree -= 1
+        s = self.free[self.nfree]
+        self.slot_of[t] = s
+        if a.shape != (T, T):  # an edge tile: the part outside the raster is impassable
+            self.cost[s] = np.inf
+        self.cost[s, : a.shape[0], : a.shape[1]] = a  # distances are read only once a cell is OPEN
+        self.loaded += 1
+        self.resident_max = max(self.resident_max, self.cost.shape[0] - self.nfree)
+        if self.seen[t]:  # read again after an eviction: its states and count stand
+            return
+        self.seen[t] = True
+        self.state[t] = np.where(np.isfinite(self.cost[s]), UNSEEN, BLOCKED).astype(np.uint8)
+        self._flag(t)
+        self.done[t] = int(T * T - np.isfinite(a).sum())
+        if self.done[t] == T * T:
+            self.free[self.nfree] = s
+            self.nfree += 1
+            self.slot_of[t] = -2
