@@ -74,7 +74,10 @@ def block_pass(read_block: Callable[[Window], np.ndarray], shape: tuple[int, int
             pad = np.full((h * f, w * f), np.inf)
             pad[: a.shape[0], : a.shape[1]] = a
             bmin[r0 // f : r0 // f + h, c0 // f : c0 // f + w] = pad.reshape(h, f, w, f).min(axis=(1, 3))
-            cc = coarsen(a, f_ub)
+            if a.shape[0] % f_ub or a.shape[1] % f_ub:  # an edge tile: coarsen averages the cells it has
+                cc = coarsen(a, f_ub)
+            else:  # the same, faster: a mean is +inf where any cell is (costs are never NaN or -inf)
+                cc = a.reshape(a.shape[0] // f_ub, f_ub, a.shape[1] // f_ub, f_ub).mean(axis=(1, 3))
             coarse[r0 // f_ub : r0 // f_ub + cc.shape[0], c0 // f_ub : c0 // f_ub + cc.shape[1]] = cc
     return bmin, coarse
 
