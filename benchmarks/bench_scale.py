@@ -90,7 +90,7 @@ def spread_points(n: int, k: int, rng) -> list[list[int]]:
     import rasterio
     from rasterio.windows import Window
 
-    bad = {i for i, c in enumerate(DEMO["classes"]) if c["cost"] == float("inf")}
+    bad = {i for i, c in enumerate(DEMO["classes"]) if float(c["cost"]) == float("inf")}
     pts = []
     with rasterio.open(scene(n) / "labels.tif") as ds:
         while len(pts) < k:
