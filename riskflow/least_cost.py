@@ -8,7 +8,8 @@ is admissible and consistent (octile distance is the step-length metric of the 8
 grid, and each step of length |d| costs ≥ |d|·c_lb), and settling a start only raises h,
 which re-keys stale queue entries lazily; c_lb = 0 is plain Dijkstra.
 
-Pruning (riskflow.search_bounds, optional): with LB_t(x) ≤ d(x, t) and UB_t ≥ d(demand, t)
+Pruning (riskflow.search_bounds; search_demand_exact and search_demand_cog make the bounds,
+least_cost_paths takes them): with LB_t(x) ≤ d(x, t) and UB_t ≥ d(demand, t)
 for each start t, a popped cell x whose g(x) + LB_t(x) > UB_t for every live start is
 settled but not expanded. Why the costs stay exact: every cell y on an optimal path to t
 has g*(y) + d(y, t) = d(demand, t) ≤ UB_t, so it is never skipped while t is live; by
@@ -19,8 +20,8 @@ a live start, and any g is a real path's cost, so no start's cost can come out l
 
 Memory: the raster is cut into tile × tile blocks; a block's costs and tentative distances
 are read when the search first reaches it and dropped once all its cells are settled or
-impassable, so at most `memory_mb` of them are held (the settled front sweeps outward;
-blocks behind it are freed). One byte per reached pixel (state and predecessor direction)
+impassable, or, when the `memory_mb` of slots run out, once none of its cells is OPEN (read
+again if the front returns; riskflow.search_tiles). One byte per reached pixel (state and predecessor direction)
 stays for the tracebacks. The queue is a 4-ary heap in a numba kernel that releases the
 GIL, so searches run in threads.
 """
