@@ -8,7 +8,7 @@ from skimage.graph import MCP_Geometric
 
 from riskflow.least_cost import array_reader, least_cost_paths, search_demand_exact
 from riskflow.search_bounds import cells_of, start_bounds, upper_bounds
-from test_least_cost import assert_same_as_mcp
+from test_least_cost import assert_same_as_mcp, risk_field
 from test_planning import gaussian_cost
 
 
