@@ -8,10 +8,20 @@ is admissible and consistent (octile distance is the step-length metric of the 8
 grid, and each step of length |d| costs ≥ |d|·c_lb), and settling a start only raises h,
 which re-keys stale queue entries lazily; c_lb = 0 is plain Dijkstra.
 
+Pruning (riskflow.search_bounds; search_demand_exact and search_demand_cog make the bounds,
+least_cost_paths takes them): with LB_t(x) ≤ d(x, t) and UB_t ≥ d(demand, t)
+for each start t, a popped cell x whose g(x) + LB_t(x) > UB_t for every live start is
+settled but not expanded. Why the costs stay exact: every cell y on an optimal path to t
+has g*(y) + d(y, t) = d(demand, t) ≤ UB_t, so it is never skipped while t is live; by
+induction along that path each of its cells is popped with g = g*, and t is popped with
+its optimal cost as in plain A* (the queue order, set by the consistent h, is unchanged).
+A skipped cell's g may be too high for cells behind it, but those lie on no optimal path to
+a live start, and any g is a real path's cost, so no start's cost can come out low.
+
 Memory: the raster is cut into tile × tile blocks; a block's costs and tentative distances
 are read when the search first reaches it and dropped once all its cells are settled or
-impassable, so at most `memory_mb` of them are held (the settled front sweeps outward;
-blocks behind it are freed). One byte per reached pixel (state and predecessor direction)
+impassable, or, when the `memory_mb` of slots run out, once none of its cells is OPEN (read
+again if the front returns; riskflow.search_tiles). One byte per reached pixel (state and predecessor direction)
 stays for the tracebacks. The queue is a 4-ary heap in a numba kernel that releases the
 GIL, so searches run in threads.
 """
@@ -19,6 +29,7 @@ GIL, so searches run in threads.
 from __future__ import annotations
 
 import functools
+import os
 from collections.abc import Callable, Mapping
 
 import numba
@@ -27,12 +38,12 @@ import rasterio
 from rasterio.windows import Window
 
 from riskflow.planning import RC, PathResult, check_point
+from riskflow.search_bounds import StartBounds, cells_of, cog_bounds, start_bounds, upper_bounds
+from riskflow.search_tiles import BLOCKED, OPEN, SETTLED, TARGET, UNSEEN, Tiles
 
 TILE = 512  # the cost COGs' block size: a tile is one block read
 MEMORY_MB = 1024
 
-# cell state: low 2 bits status, high 4 bits the direction index of the step that reached it
-UNSEEN, OPEN, SETTLED, BLOCKED = 0, 1, 2, 3
 SOURCE_DIR = 8
 DR = np.array([-1, -1, -1, 0, 0, 1, 1, 1], dtype=np.int64)
 DC = np.array([-1, 0, 1, -1, 1, -1, 0, 1], dtype=np.int64)
@@ -143,12 +154,16 @@ def _pop(hk, hv, n):
 # every call of a helper taking arrays (the heap, the heuristic) did 2 atomic operations per array,
 # ≈ 30 % of the kernel's time (perf: NRT_incref / NRT_decref), even when the helper was inlined.
 @numba.njit(cache=True, nogil=True, _nrt=False)
-def _search(H, W, S, TW, slot_of, cost_pool, dist_pool, state, done, tile_cells, free, ctr,
-            hk, hv, tr, tc, live, cand, ncand, found, c_lb, dr, dc, dlen):
+def _search(H, W, S, TW, slot_of, cost_pool, dist_pool, state, done, nopen, tile_cells, free, ctr,
+            hk, hv, tr, tc, live, cand, ncand, found, c_lb, lbf, ub, FS, dr, dc, dlen):
     """Run the A* until every start is settled, the queue is empty, or a tile or heap space is missing.
 
     Tiles are 2**S cells a side. ctr: [heap size, free-slot count, live starts, missing
-    tile id, settled cells, pushes, targets settled]. Queue values pack (the number of
+    tile id, settled cells, pushes, targets settled, cells settled but not expanded, the start
+    that kept the last one, the tile of the cell that needs the missing one]; nopen counts
+    each tile's OPEN cells.
+    lbf (starts, blocks, blocks; blocks of 2**FS cells) and ub are search_bounds' lower and
+    upper bounds per start (lbf with no starts: expand every cell). Queue values pack (the number of
     targets settled when pushed, row, col) in 16 + 24 + 24 bits, so an entry's key is
     known current without recomputing h. Returns FINISHED, NEED_TILE (ctr[3] names the
     tile; nothing was popped) or HEAP_FULL.
@@ -176,8 +191,17 @@ def _search(H, W, S, TW, slot_of, cost_pool, dist_pool, state, done, tile_cells,
                 _pop(hk, hv, n)
                 _push(hk, hv, n - 1, f, (gen << 48) | (r << 24) | c)
                 continue
+        expand = lbf.shape[0] == 0  # no bounds: expand every cell
+        for j in range(tr.size):  # else only a cell that can be on an optimal path to a live start
+            if expand:
+                break
+            i = (j + ctr[8]) % tr.size  # the start that kept the last cell first: neighbours share it
+            if live[i] and g + lbf[i, r >> FS, c >> FS] <= ub[i]:
+                if g + c_lb * _octile(r, c, tr[i], tc[i]) <= ub[i]:
+                    expand = True
+                    ctr[8] = i
         inner = 0 < lr < M and 0 < lc < M  # all neighbours in this tile
-        if not inner:  # every neighbour's tile must be in memory before this cell is settled
+        if expand and not inner:  # every neighbour's tile must be in memory before this cell is settled
             for k in range(8):
                 nr, nc = r + dr[k], c + dc[k]
                 if 0 <= nr < H and 0 <= nc < W:
@@ -185,6 +209,7 @@ def _search(H, W, S, TW, slot_of, cost_pool, dist_pool, state, done, tile_cells,
                     if slot_of[nt] == -1:
                         ctr[0] = n
                         ctr[3] = nt
+                        ctr[9] = t
                         return NEED_TILE
         if n + 8 > hk.size:
             ctr[0] = n
@@ -192,8 +217,9 @@ def _search(H, W, S, TW, slot_of, cost_pool, dist_pool, state, done, tile_cells,
         _pop(hk, hv, n)
         n -= 1
         state[t, lr, lc] = (st & 0xF0) | SETTLED
+        nopen[t] -= 1
         ctr[4] += 1
-        for i in range(tr.size):
+        for i in range(tr.size if st & TARGET else 0):
             if live[i] and tr[i] == r and tc[i] == c:
                 live[i] = False
                 found[i] = g
@@ -202,7 +228,9 @@ def _search(H, W, S, TW, slot_of, cost_pool, dist_pool, state, done, tile_cells,
                 ctr[6] = gen
                 nearest_candidates(tr, tc, live, H, W, cand, ncand)
         cu = np.float64(cost_pool[s, lr, lc])
-        for k in range(8):
+        if not expand:
+            ctr[7] += 1
+        for k in range(8 if expand else 0):
             nr, nc = r + dr[k], c + dc[k]
             if inner:
                 nt, ns, nlr, nlc = t, s, lr + dr[k], lc + dc[k]
@@ -216,8 +244,9 @@ def _search(H, W, S, TW, slot_of, cost_pool, dist_pool, state, done, tile_cells,
                 continue
             nd = g + dlen[k] * 0.5 * (cu + np.float64(cost_pool[ns, nlr, nlc]))
             if nst == UNSEEN or nd < dist_pool[ns, nlr, nlc]:
+                nopen[nt] += nst == UNSEEN
                 dist_pool[ns, nlr, nlc] = nd
-                state[nt, nlr, nlc] = (k << 4) | OPEN
+                state[nt, nlr, nlc] = (k << 4) | (state[nt, nlr, nlc] & TARGET) | OPEN
                 _push(hk, hv, n, nd + cost_to_go_bound(nr, nc, tr, tc, cand, ncand, QW, c_lb),
                       (gen << 48) | (nr << 24) | nc)
                 n += 1
@@ -246,62 +275,6 @@ def _traceback(state, S, TW, r, c, dr, dc):
     return np.array(rows, dtype=np.int32), np.array(cols, dtype=np.int32)
 
 
-class _Tiles:
-    """The search's tile bookkeeping and the pools of resident cost and distance tiles."""
-
-    def __init__(self, read_block, shape, tile, memory_mb, first, min_cost):
-        H, W = shape
-        self.read, self.shape, self.T = read_block, shape, tile
-        self.TH, self.TW = -(-H // tile), -(-W // tile)
-        n = self.TH * self.TW
-        self.dtype = np.float64 if first.dtype == np.float64 else np.float32
-        per_tile = tile * tile * (8 + np.dtype(self.dtype).itemsize)
-        slots = int(min(n, max(9, memory_mb * 2**20 // per_tile)))
-        self.memory_mb, self.min_cost = memory_mb, min_cost
-        self.resident_max = 0
-        # np.empty does not touch its pages: only slots and state tiles in use become resident.
-        self.cost = np.empty((slots, tile, tile), self.dtype)
-        self.dist = np.empty((slots, tile, tile), np.float64)
-        self.state = np.empty((n, tile, tile), np.uint8)
-        self.slot_of = np.full(n, -1, np.int64)
-        self.done = np.zeros(n, np.int64)
-        self.tile_cells = np.full(n, tile * tile, np.int64)
-        self.free = np.arange(slots - 1, -1, -1, dtype=np.int64)
-        self.nfree = slots
-        self.loaded = 0
-
-    def load(self, t: int, block: np.ndarray | None = None) -> None:
-        if self.nfree == 0:
-            raise MemoryError(
-                f"the search front needs more than {self.cost.shape[0]} resident {self.T}² tiles "
-                f"(planning.search_memory_mb = {self.memory_mb}); raise it"
-            )
-        tr, tc = divmod(t, self.TW)
-        T = self.T
-        win = Window(tc * T, tr * T, min(T, self.shape[1] - tc * T), min(T, self.shape[0] - tr * T))
-        a = np.asarray(self.read(win) if block is None else block)
-        if a.shape != (win.height, win.width):
-            raise ValueError(f"read_block returned shape {a.shape} for a window of {(win.height, win.width)}")
-        if np.isnan(a).any():
-            raise ValueError(f"cost map contains NaN in window {win}; impassable cells must be +inf")
-        if (a < self.min_cost).any():  # the heuristic's bound must hold, or the search would not be exact
-            raise ValueError(f"cost map has costs below min_cost = {self.min_cost} in window {win}")
-        self.nfree -= 1
-        s = self.free[self.nfree]
-        self.slot_of[t] = s
-        if a.shape != (T, T):  # an edge tile: the part outside the raster is impassable
-            self.cost[s] = np.inf
-        self.cost[s, : a.shape[0], : a.shape[1]] = a  # distances are read only once a cell is OPEN
-        self.state[t] = np.where(np.isfinite(self.cost[s]), UNSEEN, BLOCKED).astype(np.uint8)
-        self.done[t] = int(T * T - np.isfinite(a).sum())
-        self.loaded += 1
-        self.resident_max = max(self.resident_max, self.cost.shape[0] - self.nfree)
-        if self.done[t] == T * T:
-            self.free[self.nfree] = s
-            self.nfree += 1
-            self.slot_of[t] = -2
-
-
 def least_cost_paths(
     read_block: Callable[[Window], np.ndarray],
     shape: tuple[int, int],
@@ -311,6 +284,7 @@ def least_cost_paths(
     tile: int = TILE,
     memory_mb: float = MEMORY_MB,
     stats: dict | None = None,
+    bounds: StartBounds | None = None,
 ) -> dict[str, PathResult | None]:
     """Least-cost path from every start to the demand, exact, reading tile × tile cost blocks on demand.
 
@@ -321,8 +295,10 @@ def least_cost_paths(
     outside the raster raises ValueError naming it; an impassable start, one on an
     impassable demand, or one not connected to it maps to None. memory_mb bounds the
     resident cost and distance tiles (MemoryError naming the setting if the front needs
-    more). stats, if given, receives settled cells, pushes, tiles read and the most
-    tiles resident at once (nothing when no search was needed).
+    more). bounds (search_bounds.start_bounds of this map, min_cost and tile over these
+    starts' cells) lets the search skip cells on no optimal path; the costs are the same.
+    stats, if given, receives settled cells, those not expanded, pushes, tiles read and the
+    most tiles resident at once (nothing when no search was needed).
     """
     if not (np.isfinite(min_cost) and min_cost >= 0):
         raise ValueError(f"min_cost must be finite and >= 0, got {min_cost}")
@@ -341,7 +317,7 @@ def least_cost_paths(
     first_win = Window((d[1] // T) * T, (d[0] // T) * T,
                        min(T, shape[1] - (d[1] // T) * T), min(T, shape[0] - (d[0] // T) * T))
     first = np.asarray(read_block(first_win))
-    tiles = _Tiles(read_block, shape, T, memory_mb, first, float(min_cost))
+    tiles = Tiles(read_block, shape, T, memory_mb, first, float(min_cost))
     tiles.load(dt, first)
     if tiles.state[dt, d[0] % T, d[1] % T] == BLOCKED:
         return out
@@ -363,16 +339,24 @@ def least_cost_paths(
     s = tiles.slot_of[dt]
     lr, lc = d[0] % T, d[1] % T
     tiles.dist[s, lr, lc] = 0.0
-    tiles.state[dt, lr, lc] = (SOURCE_DIR << 4) | OPEN
+    tiles.mark_targets(cells)
+    tiles.state[dt, lr, lc] = (SOURCE_DIR << 4) | (tiles.state[dt, lr, lc] & TARGET) | OPEN
+    tiles.nopen[dt] = 1
     hk[0], hv[0] = cost_to_go_bound(d[0], d[1], tr, tc, cand, ncand, QW, c_lb), (d[0] << 24) | d[1]
-    ctr = np.array([1, tiles.nfree, len(cells), -1, 0, 1, 0], np.int64)
+    if bounds is None:
+        lbf, ub, FS = np.empty((0, 1, 1), np.float32), np.empty(0), 0
+    else:
+        idx = [bounds.cells.index(p) for p in cells]
+        lbf, FS = np.ascontiguousarray(bounds.lb[idx]), bounds.shift
+        ub = upper_bounds(bounds, read_block, shape, T, d)[idx]
+    ctr = np.array([1, tiles.nfree, len(cells), -1, 0, 1, 0, 0, 0, -1], np.int64)
     while True:
         code = _search(shape[0], shape[1], T.bit_length() - 1, tiles.TW, tiles.slot_of, tiles.cost, tiles.dist, tiles.state,
-                       tiles.done, tiles.tile_cells, tiles.free, ctr, hk, hv, tr, tc, live, cand, ncand, found,
-                       c_lb, DR, DC, DLEN)
+                       tiles.done, tiles.nopen, tiles.tile_cells, tiles.free, ctr, hk, hv, tr, tc, live, cand, ncand, found,
+                       c_lb, lbf, ub, FS, DR, DC, DLEN)
         if code == NEED_TILE:
             tiles.nfree = int(ctr[1])
-            tiles.load(int(ctr[3]))
+            tiles.load(int(ctr[3]), near=int(ctr[9]))
             ctr[1] = tiles.nfree
         elif code == HEAP_FULL:
             hk = np.concatenate([hk, np.empty_like(hk)])
@@ -380,8 +364,8 @@ def least_cost_paths(
         else:
             break
     if stats is not None:
-        stats.update(settled=int(ctr[4]), pushes=int(ctr[5]), tiles_read=tiles.loaded,
-                     tiles_resident_max=tiles.resident_max)
+        stats.update(settled=int(ctr[4]), not_expanded=int(ctr[7]), pushes=int(ctr[5]), tiles_read=tiles.loaded,
+                     tiles_resident_max=tiles.resident_max, tiles_evicted=tiles.evicted)
     for name, p in pts.items():
         i = cells.index(p) if p in cells else None
         if i is not None and np.isfinite(found[i]):
@@ -396,14 +380,22 @@ def array_reader(cost: np.ndarray, window: Window) -> np.ndarray:
 
 
 def search_demand_exact(
-    cost: np.ndarray, demand_rc: RC, starts: Mapping[str, RC], min_cost: float | None = None, tile: int = TILE
+    cost: np.ndarray, demand_rc: RC, starts: Mapping[str, RC], min_cost: float | None = None, tile: int = TILE,
+    bounds: StartBounds | bool = True, stats: dict | None = None,
 ) -> dict[str, PathResult | None]:
-    """least_cost_paths over an in-memory cost array; min_cost defaults to the array's smallest finite cost."""
+    """least_cost_paths over an in-memory cost array; min_cost defaults to the array's smallest finite cost.
+
+    bounds: a StartBounds made for these starts (shared by the searches of several demands),
+    True to make one here, False for none.
+    """
     cost = np.asarray(cost)
     if min_cost is None:
         finite = cost[np.isfinite(cost)]
         min_cost = float(finite.min()) if finite.size else 0.0
-    return least_cost_paths(functools.partial(array_reader, cost), cost.shape, demand_rc, starts, min_cost, tile)
+    read = functools.partial(array_reader, cost)
+    if bounds is True:
+        bounds = start_bounds(read, cost.shape, cells_of(starts), min_cost, tile)
+    return least_cost_paths(read, cost.shape, demand_rc, starts, min_cost, tile, stats=stats, bounds=bounds or None)
 
 
 def read_cog_block(ds: rasterio.DatasetReader, window: Window) -> np.ndarray:
@@ -421,8 +413,10 @@ def search_demand_cog(
             raise ValueError(f"{cost_path}: raster is {(ds.height, ds.width)}, the job's grid is {tuple(shape)}")
         bh, bw = ds.block_shapes[0]
         tile = bh if bh == bw and bh >= 64 and not bh & (bh - 1) else TILE
+        read = functools.partial(read_cog_block, ds)
         try:
-            return least_cost_paths(functools.partial(read_cog_block, ds), shape, demand_rc, starts, min_cost,
-                                    tile, memory_mb, stats)
+            bounds = cog_bounds(cost_path, os.stat(cost_path).st_mtime_ns, read, shape, tuple(cells_of(starts)),
+                                float(min_cost), tile)
+            return least_cost_paths(read, shape, demand_rc, starts, min_cost, tile, memory_mb, stats, bounds)
         except ValueError as e:  # a bad block: say which raster it is in
             raise ValueError(f"{cost_path}: {e}") from None
