@@ -20,7 +20,7 @@ from riskflow.least_cost import (
     search_demand_exact,
 )
 from riskflow.planning import search_demand
-from test_planning import assert_valid_path, gaussian_cost, reference_costs
+from test_planning import assert_valid_path, gaussian_cost, passable_cells, reference_costs
 
 
 def assert_same_as_mcp(cost, demand, starts, got):
@@ -64,8 +64,7 @@ def test_equals_mcp_with_variance_terms(lam):
     rng = np.random.default_rng(int(lam))
     cost, c_min = risk_field(rng, (96, 130), lam)
     assert cost.dtype == np.float32
-    rc = np.argwhere(np.isfinite(cost))
-    pts = [tuple(int(v) for v in rc[i]) for i in rng.choice(len(rc), 8, replace=False)]
+    pts = passable_cells(cost, 8, rng)
     demand, starts = pts[0], {f"v{i}": p for i, p in enumerate(pts[1:])}
     got = search_demand_exact(cost, demand, starts, min_cost=c_min, tile=16)
     ref = assert_same_as_mcp(cost, demand, starts, got)
@@ -117,8 +116,7 @@ def test_heuristic_never_exceeds_the_true_cost_to_go():
     for lam in (0.0, 50.0):
         cost, c_min = risk_field(rng, (50, 60), lam)
         cost = cost.astype(np.float64)
-        rc = np.argwhere(np.isfinite(cost))
-        targets = [tuple(int(v) for v in rc[i]) for i in rng.choice(len(rc), 3, replace=False)]
+        targets = passable_cells(cost, 3, rng)
         to_go = np.min([reference_costs(cost, t) for t in targets], axis=0)
         tr = np.array([t[0] for t in targets], np.int64)
         tc = np.array([t[1] for t in targets], np.int64)
@@ -184,8 +182,7 @@ def test_reads_the_tiled_cost_raster(tmp_path):
     rng = np.random.default_rng(7)
     cost, c_min = risk_field(rng, (100, 90), 10.0)
     write_cog(tmp_path / "cost.tif", cost)
-    rc = np.argwhere(np.isfinite(cost))
-    pts = [tuple(int(v) for v in rc[i]) for i in rng.choice(len(rc), 6, replace=False)]
+    pts = passable_cells(cost, 6, rng)
     starts = {f"v{i}": p for i, p in enumerate(pts[1:])}
     got = search_demand_cog(str(tmp_path / "cost.tif"), cost.shape, pts[0], starts, c_min)
     assert_same_as_mcp(cost, pts[0], starts, got)
@@ -199,8 +196,7 @@ def test_same_results_on_every_scheduler(tmp_path):
     rng = np.random.default_rng(8)
     cost, c_min = risk_field(rng, (80, 80), 50.0)
     write_cog(tmp_path / "cost.tif", cost)
-    rc = np.argwhere(np.isfinite(cost))
-    pts = [tuple(int(v) for v in rc[i]) for i in rng.choice(len(rc), 9, replace=False)]
+    pts = passable_cells(cost, 9, rng)
     starts = {f"v{i}": p for i, p in enumerate(pts[3:])}
     tasks = [dask.delayed(search_demand_cog)(str(tmp_path / "cost.tif"), cost.shape, d, starts, c_min)
              for d in pts[:3]]

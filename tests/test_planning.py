@@ -50,10 +50,14 @@ def gaussian_cost(rng, shape):
     return 1 + 2 * (f - f.min()) / (f.max() - f.min())
 
 
-def passable_points(cost, n, seed):
-    rng = np.random.default_rng(seed)
+def passable_cells(cost, n, rng):
+    """n distinct finite-cost cells (row, col) of cost, drawn with rng."""
     rc = np.argwhere(np.isfinite(cost))
     return [tuple(int(v) for v in rc[i]) for i in rng.choice(len(rc), n, replace=False)]
+
+
+def passable_points(cost, n, seed):
+    return passable_cells(cost, n, np.random.default_rng(seed))
 
 
 def assert_valid_path(p: PathResult, cost, start, demand):

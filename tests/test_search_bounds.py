@@ -9,7 +9,7 @@ from skimage.graph import MCP_Geometric
 from riskflow.least_cost import array_reader, least_cost_paths, search_demand_exact
 from riskflow.search_bounds import cells_of, start_bounds, upper_bounds
 from test_least_cost import assert_same_as_mcp, risk_field
-from test_planning import gaussian_cost
+from test_planning import gaussian_cost, passable_cells
 
 
 def smooth_risk_field(rng, shape, lam):
@@ -34,8 +34,7 @@ def octile(shape, t):
 def test_ring_bound_never_exceeds_the_cost_to_go(lam, R, f):
     rng = np.random.default_rng(int(lam) + R)
     cost, c_min = smooth_risk_field(rng, (150, 170), lam)
-    rc = np.argwhere(np.isfinite(cost))
-    targets = [tuple(int(v) for v in rc[i]) for i in rng.choice(len(rc), 3, replace=False)] + [(0, 5), (149, 169)]
+    targets = passable_cells(cost, 3, rng) + [(0, 5), (149, 169)]
     targets = [t for t in targets if np.isfinite(cost[t])]
     b = start_bounds(functools.partial(array_reader, cost), cost.shape, targets, c_min, 16, R, f)
     assert b.lb.dtype == np.float32
