@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from riskflow.adaptation import adapt_batchnorm, apply_lut, channel_quantiles, colour_lut, grid_windows
 from riskflow.calibration import stored_temperature
 from riskflow.checkpoint import load_checkpoint
 from riskflow.classes import class_costs, parse_color
@@ -18,6 +19,26 @@ REPO = Path(__file__).resolve().parents[1]
 JOB = REPO / "configs/dubai.yaml"
 DATA = REPO.parent / "shared/data/dubai-aerial"
 FIGURES = REPO / "data/dubai/figures"
+
+
+ADAPT = {  # test-time adaptation → the submodules whose batch norms AdaBN recomputes (None: all)
+    "adabn": lambda meta: None,
+    "adabn_encoder": lambda meta: ["encoder"],
+    "adabn_frozen": lambda meta: ["encoder.stem", *(f"encoder.blocks.{i}" for i in range(meta["training"]["freeze_blocks"]))],
+    "colour": None,
+}
+
+
+def training_quantiles(data: Path = DATA, tiles=(1, 2, 3, 4)) -> np.ndarray:
+    """(3, L) per-channel quantiles of every pixel of the training tiles (the colour-matching reference)."""
+    if data not in _QUANTILES:
+        images = [im for t in tiles for im in MaskFolder(data / f"tile{t}/images", data / f"tile{t}/masks", {}).images]
+        pixels = np.concatenate([im.read(0, 0, *im.shape)[0].reshape(3, -1) for im in images], 1)
+        _QUANTILES[data] = channel_quantiles(pixels)
+    return _QUANTILES[data]
+
+
+_QUANTILES: dict[Path, np.ndarray] = {}
 
 
 @dataclass
@@ -38,17 +59,37 @@ class Setup:
     method: str
     temperature: float
     impassable: list[int]
+    network: object  # the model as loaded, for test-time adaptation
+    data: Path
 
     def stats(self, image: np.ndarray, seed: int, samples: int | None = None, method: str | None = None,
-              temperature: float | None = None, **kw):  # fmt: skip
-        """The tile statistics of `image` by `method` (default: the job's), at the checkpoint's temperature for it."""
+              temperature: float | None = None, adapt: str = "none", **kw):  # fmt: skip
+        """The tile statistics of `image` by `method` (default: the job's), at the checkpoint's temperature for it,
+        after the test-time adaptation `adapt` (ADAPT) to this image."""
         method = method or self.method
         if temperature is None:
             temperature = stored_temperature(self.meta, method)
+        model, image = self.adapted(image, adapt)
         return mc_dropout(
-            self.model, image, samples or self.samples, seed, precision=self.precision, method=method,
+            model, image, samples or self.samples, seed, precision=self.precision, method=method,
             temperature=temperature, impassable=self.impassable, **kw,
         )  # fmt: skip
+
+    def adapted(self, image: np.ndarray, adapt: str):
+        """(inference model, image) after the adaptations in `adapt` ('+'-joined ADAPT names; "none": as is).
+
+        Colour matching first (its table from the image's grid windows), then AdaBN on the matched image's windows.
+        """
+        parts = [] if adapt == "none" else adapt.split("+")
+        if any(p not in ADAPT for p in parts):
+            raise ValueError(f"adapt: {adapt!r} is not a '+'-joined choice of {ADAPT}")
+        if "colour" in parts:
+            image = apply_lut(image, colour_lut(np.moveaxis(grid_windows(image), 1, 0), training_quantiles(self.data)))
+        modules = [ADAPT[p](self.meta) for p in parts if p != "colour"]
+        if not modules:
+            return self.model, image
+        net = adapt_batchnorm(self.network, grid_windows(image), modules[0])
+        return inference_model(net, "cpu", self.precision), image
 
 
 def setup(
@@ -61,8 +102,8 @@ def setup(
     job = load_job(JOB)
     names = [c.name for c in job.classes]
     table = {parse_color(c): names.index(n) for c, n in job.input.label_colors.items()}
-    model, meta = load_checkpoint(checkpoint or job.model.checkpoint, classes=names)
-    model = inference_model(model, "cpu", precision)
+    network, meta = load_checkpoint(checkpoint or job.model.checkpoint, classes=names)
+    model = inference_model(network, "cpu", precision)
     test = MaskFolder(data / f"tile{tile}/images", data / f"tile{tile}/masks", table)
     return Setup(
         names=names,
@@ -78,4 +119,6 @@ def setup(
         method=method or job.inference.uncertainty,
         temperature=stored_temperature(meta, method or job.inference.uncertainty),
         impassable=[i for i, c in enumerate(job.class_specs) if not np.isfinite(c.cost)],
+        network=network,
+        data=data,
     )

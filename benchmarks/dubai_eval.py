@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from dubai_common import DATA, FIGURES, setup
+from dubai_common import ADAPT, DATA, FIGURES, setup
 
 from riskflow.calibration import stored_temperature
 from riskflow.classes import NODATA_LABEL
@@ -30,8 +30,8 @@ from riskflow.seeding import derive_seed
 MEASURES = ("variance", "entropy", "mutual_info", "1-confidence", "p_impassable")
 
 
-def evaluate(s, method: str, samples: int, temperature: float) -> dict:
-    """Scores and AUROCs of one method over every tile-6 image."""
+def evaluate(s, method: str, samples: int, temperature: float, adapt: str = "none") -> dict:
+    """Scores and AUROCs of one method over every image of the tile, each image adapted to by `adapt`."""
     sc = Scores(len(s.names))
     measures = {m: [] for m in MEASURES}
     wrong, flagged, passable_pred = [], [], []
@@ -40,7 +40,7 @@ def evaluate(s, method: str, samples: int, temperature: float) -> dict:
     t0 = time.perf_counter()
     for im in s.images:
         image, truth = im.read(0, 0, *im.shape)
-        st = s.stats(image, derive_seed(s.seed, "dubai_eval", im.name), samples, method, temperature, target=truth)
+        st = s.stats(image, derive_seed(s.seed, "dubai_eval", im.name), samples, method, temperature, target=truth, adapt=adapt)
         sc.add(st.label, truth, st.confidence, st.nll)
         ok = truth != NODATA_LABEL
         for m in MEASURES:
@@ -50,7 +50,7 @@ def evaluate(s, method: str, samples: int, temperature: float) -> dict:
         flagged.append(impassable[truth][ok])
     seconds = time.perf_counter() - t0
     wrong, passable_pred, flagged = (np.concatenate(a) for a in (wrong, passable_pred, flagged))
-    out = {"method": method, "samples": samples, "temperature": temperature, "seconds": seconds,
+    out = {"method": method, "adapt": adapt, "samples": samples, "temperature": temperature, "seconds": seconds,
            **sc.summary(s.names), "auroc_error": {}, "auroc_impassable": {}}  # fmt: skip
     for m in MEASURES:
         v = np.concatenate(measures[m])
@@ -69,6 +69,8 @@ def main() -> None:
     ap.add_argument("--json", type=Path, help="write every figure here")
     ap.add_argument("--checkpoint", type=Path, help="another model than the job's")
     ap.add_argument("--tile", type=int, default=6, help="5 scores the validation tile (to choose by)")
+    ap.add_argument("--adapt", nargs="+", default=["none"], help="test-time adaptations compared, each a '+'-joined "
+                    f"choice of {list(ADAPT)} (per image, from its own pixels; 'none': as trained)")
     ap.add_argument("--figures", type=Path, default=FIGURES)
     args = ap.parse_args()
     s = setup(args.data, checkpoint=args.checkpoint, tile=args.tile)
@@ -79,31 +81,33 @@ def main() -> None:
     print(f"tile {args.tile}: {len(s.images)} images, {mp:.2f} MP, {unknown} ignored pixels (unlabeled/black); "
           f"model {s.meta['arch'].get('name', 'bayesian_segnet')}, precision {s.precision}; job's method {s.method}")
     rows = []
-    for method in args.methods:
-        temps = [stored_temperature(s.meta, method)] + ([1.0] if args.raw else [])
-        for temp in dict.fromkeys(temps):
-            row, sc = evaluate(s, method, counts[method], temp)
-            rows.append(row)
-            if method == s.method and temp == temps[0]:
-                xent_scores = sc
-            print(f"{method} T={counts[method]} temperature {temp:.3f}: mIoU {row['miou']:.3f}, ECE {row['ece']:.4f}, "
-                  f"{row['seconds']:.0f} s", flush=True)
-    print("\n| method | passes | temperature | pixel accuracy | mIoU | ECE | " + " | ".join(s.names) + " | s |")
-    print("|---|---|---|---|---|---|" + "---|" * len(s.names) + "---|")
+    xent_scores = None
+    for adapt in args.adapt:
+        for method in args.methods:
+            temps = [stored_temperature(s.meta, method)] + ([1.0] if args.raw else [])
+            for temp in dict.fromkeys(temps):
+                row, sc = evaluate(s, method, counts[method], temp, adapt)
+                rows.append(row)
+                if method == s.method and temp == temps[0] and xent_scores is None:
+                    xent_scores = sc
+                print(f"{method} adapt {adapt} T={counts[method]} temperature {temp:.3f}: mIoU {row['miou']:.3f}, "
+                      f"ECE {row['ece']:.4f}, {row['seconds']:.0f} s", flush=True)
+    print("\n| method | adapt | passes | temperature | pixel accuracy | mIoU | ECE | " + " | ".join(s.names) + " | s |")
+    print("|---|---|---|---|---|---|---|" + "---|" * len(s.names) + "---|")
     for r in rows:
         iou = " | ".join(f"{r['iou'][n]:.3f}" for n in s.names)
-        print(f"| {r['method']} | {r['samples']} | {r['temperature']:.3f} | {r['pixel_accuracy']:.3f} | {r['miou']:.3f} | "
-              f"{r['ece']:.4f} | {iou} | {r['seconds']:.0f} |")
+        print(f"| {r['method']} | {r['adapt']} | {r['samples']} | {r['temperature']:.3f} | {r['pixel_accuracy']:.3f} | "
+              f"{r['miou']:.3f} | {r['ece']:.4f} | {iou} | {r['seconds']:.0f} |")
     for key, title in (("auroc_error", "misclassified pixels"), ("auroc_impassable", "truth-impassable among predicted-passable pixels")):
-        print(f"\nAUROC flagging {title}:\n\n| method | temperature | " + " | ".join(MEASURES) + " |")
-        print("|---|---|" + "---|" * len(MEASURES))
+        print(f"\nAUROC flagging {title}:\n\n| method | adapt | temperature | " + " | ".join(MEASURES) + " |")
+        print("|---|---|---|" + "---|" * len(MEASURES))
         for r in rows:
-            print(f"| {r['method']} | {r['temperature']:.3f} | " + " | ".join(f"{r[key][m]:.3f}" for m in MEASURES) + " |")
+            print(f"| {r['method']} | {r['adapt']} | {r['temperature']:.3f} | " + " | ".join(f"{r[key][m]:.3f}" for m in MEASURES) + " |")
     print("\ntruth-impassable pixels predicted passable: " + ", ".join(
-        f"{r['method']} {r['truth_impassable_predicted_passable']}" for r in rows))  # fmt: skip
+        f"{r['method']}/{r['adapt']} {r['truth_impassable_predicted_passable']}" for r in rows))  # fmt: skip
     if args.json:
         args.json.write_text(json.dumps(rows, indent=1))
-    if s.method in args.methods:
+    if xent_scores is not None and args.adapt == ["none"]:
         train_px = s.meta["train_class_pixels"]
         path = save_figure(fig_class_xent(s.names, xent_scores.class_xent(), train_px), args.figures / "class_xent.png")
         print(f"\nwrote {path}")
