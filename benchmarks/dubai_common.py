@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from riskflow.adaptation import adapt_batchnorm, apply_lut, channel_quantiles, colour_lut, grid_windows
+from riskflow.adaptation import adapt_batchnorm, apply_lut, channel_quantiles, colour_lut, moments_lut
 from riskflow.calibration import stored_temperature
 from riskflow.checkpoint import load_checkpoint
 from riskflow.classes import class_costs, parse_color
@@ -25,7 +25,9 @@ ADAPT = {  # test-time adaptation → the submodules whose batch norms AdaBN rec
     "adabn": lambda meta: None,
     "adabn_encoder": lambda meta: ["encoder"],
     "adabn_frozen": lambda meta: ["encoder.stem", *(f"encoder.blocks.{i}" for i in range(meta["training"]["freeze_blocks"]))],
+    "adabn_trained": lambda meta: [*(f"encoder.blocks.{i}" for i in range(meta["training"]["freeze_blocks"], 16)), "decoder"],
     "colour": None,
+    "colour_moments": None,
 }
 
 
@@ -34,11 +36,17 @@ def training_quantiles(data: Path = DATA, tiles=(1, 2, 3, 4)) -> np.ndarray:
     if data not in _QUANTILES:
         images = [im for t in tiles for im in MaskFolder(data / f"tile{t}/images", data / f"tile{t}/masks", {}).images]
         pixels = np.concatenate([im.read(0, 0, *im.shape)[0].reshape(3, -1) for im in images], 1)
-        _QUANTILES[data] = channel_quantiles(pixels)
-    return _QUANTILES[data]
+        _QUANTILES[data] = channel_quantiles(pixels), pixels.mean(1), pixels.std(1)
+    return _QUANTILES[data][0]
 
 
-_QUANTILES: dict[Path, np.ndarray] = {}
+def training_moments(data: Path = DATA) -> tuple[np.ndarray, np.ndarray]:
+    """Per-channel mean and standard deviation of every pixel of the training tiles."""
+    training_quantiles(data)
+    return _QUANTILES[data][1:]
+
+
+_QUANTILES: dict[Path, tuple] = {}
 
 
 @dataclass
@@ -63,33 +71,40 @@ class Setup:
     data: Path
 
     def stats(self, image: np.ndarray, seed: int, samples: int | None = None, method: str | None = None,
-              temperature: float | None = None, adapt: str = "none", **kw):  # fmt: skip
-        """The tile statistics of `image` by `method` (default: the job's), at the checkpoint's temperature for it,
-        after the test-time adaptation `adapt` (ADAPT) to this image."""
+              temperature: float | None = None, adapted: tuple | None = None, **kw):  # fmt: skip
+        """The tile statistics of `image` by `method` (default: the job's), at the checkpoint's temperature for it;
+        `adapted` = (model, colour table or None) from `adaptation` replaces the model and maps the image."""
         method = method or self.method
         if temperature is None:
             temperature = stored_temperature(self.meta, method)
-        model, image = self.adapted(image, adapt)
+        model, lut = adapted or (self.model, None)
+        if lut is not None:
+            image = apply_lut(image, lut)
         return mc_dropout(
             model, image, samples or self.samples, seed, precision=self.precision, method=method,
             temperature=temperature, impassable=self.impassable, **kw,
         )  # fmt: skip
 
-    def adapted(self, image: np.ndarray, adapt: str):
-        """(inference model, image) after the adaptations in `adapt` ('+'-joined ADAPT names; "none": as is).
-
-        Colour matching first (its table from the image's grid windows), then AdaBN on the matched image's windows.
-        """
+    def adaptation(self, windows: np.ndarray, adapt: str, weight: float = 1.0) -> tuple:
+        """(inference model, colour table or None) adapted to `windows` (N, 3, h, w) by `adapt`: '+'-joined ADAPT
+        names, "none" for the model as trained. Colour matching first, then AdaBN on the matched windows;
+        `weight` w < 1 keeps (1 − w) of the trained batch-norm statistics and of the identity colour map."""
         parts = [] if adapt == "none" else adapt.split("+")
         if any(p not in ADAPT for p in parts):
-            raise ValueError(f"adapt: {adapt!r} is not a '+'-joined choice of {ADAPT}")
-        if "colour" in parts:
-            image = apply_lut(image, colour_lut(np.moveaxis(grid_windows(image), 1, 0), training_quantiles(self.data)))
-        modules = [ADAPT[p](self.meta) for p in parts if p != "colour"]
+            raise ValueError(f"adapt: {adapt!r} is not a '+'-joined choice of {list(ADAPT)}")
+        lut = None
+        if "colour" in parts or "colour_moments" in parts:
+            pixels, ref = np.moveaxis(windows, 1, 0), training_quantiles(self.data)
+            if "colour" in parts:
+                lut = colour_lut(pixels, ref)
+            else:
+                lut = moments_lut(pixels, *training_moments(self.data))
+            lut = np.rint((1 - weight) * np.arange(256) + weight * lut).astype(np.uint8)
+            windows = np.stack([apply_lut(w, lut) for w in windows])
+        modules = [ADAPT[p](self.meta) for p in parts if not p.startswith("colour")]
         if not modules:
-            return self.model, image
-        net = adapt_batchnorm(self.network, grid_windows(image), modules[0])
-        return inference_model(net, "cpu", self.precision), image
+            return self.model, lut
+        return inference_model(adapt_batchnorm(self.network, windows, modules[0], weight=weight), "cpu", self.precision), lut
 
 
 def setup(

@@ -20,6 +20,8 @@ from pathlib import Path
 import numpy as np
 from dubai_common import ADAPT, DATA, FIGURES, setup
 
+from riskflow.adaptation import grid_windows
+
 from riskflow.calibration import stored_temperature
 from riskflow.classes import NODATA_LABEL
 from riskflow.evaluation import Scores, auroc
@@ -30,17 +32,24 @@ from riskflow.seeding import derive_seed
 MEASURES = ("variance", "entropy", "mutual_info", "1-confidence", "p_impassable")
 
 
-def evaluate(s, method: str, samples: int, temperature: float, adapt: str = "none") -> dict:
-    """Scores and AUROCs of one method over every image of the tile, each image adapted to by `adapt`."""
+def evaluate(s, method: str, samples: int, temperature: float, adapt: str = "none", scope: str = "image",
+             weight: float = 1.0) -> dict:
+    """Scores and AUROCs of one method over every image of the tile, adapted by `adapt` to each image's
+    grid windows (`scope` image) or once to all the tile's (`scope` tile)."""
     sc = Scores(len(s.names))
     measures = {m: [] for m in MEASURES}
     wrong, flagged, passable_pred = [], [], []
     impassable = np.zeros(256, bool)
     impassable[s.impassable] = True
     t0 = time.perf_counter()
+    windows = lambda im: grid_windows(im.read(0, 0, *im.shape)[0])  # noqa: E731
+    if scope == "tile":
+        adapted = s.adaptation(np.concatenate([windows(im) for im in s.images]), adapt, weight)
     for im in s.images:
         image, truth = im.read(0, 0, *im.shape)
-        st = s.stats(image, derive_seed(s.seed, "dubai_eval", im.name), samples, method, temperature, target=truth, adapt=adapt)
+        if scope == "image":
+            adapted = s.adaptation(windows(im), adapt, weight)
+        st = s.stats(image, derive_seed(s.seed, "dubai_eval", im.name), samples, method, temperature, target=truth, adapted=adapted)
         sc.add(st.label, truth, st.confidence, st.nll)
         ok = truth != NODATA_LABEL
         for m in MEASURES:
@@ -50,7 +59,7 @@ def evaluate(s, method: str, samples: int, temperature: float, adapt: str = "non
         flagged.append(impassable[truth][ok])
     seconds = time.perf_counter() - t0
     wrong, passable_pred, flagged = (np.concatenate(a) for a in (wrong, passable_pred, flagged))
-    out = {"method": method, "adapt": adapt, "samples": samples, "temperature": temperature, "seconds": seconds,
+    out = {"method": method, "adapt": adapt if adapt == "none" else f"{adapt} ({scope}{'' if weight == 1 else f', w {weight:g}'})", "samples": samples, "temperature": temperature, "seconds": seconds,
            **sc.summary(s.names), "auroc_error": {}, "auroc_impassable": {}}  # fmt: skip
     for m in MEASURES:
         v = np.concatenate(measures[m])
@@ -70,7 +79,10 @@ def main() -> None:
     ap.add_argument("--checkpoint", type=Path, help="another model than the job's")
     ap.add_argument("--tile", type=int, default=6, help="5 scores the validation tile (to choose by)")
     ap.add_argument("--adapt", nargs="+", default=["none"], help="test-time adaptations compared, each a '+'-joined "
-                    f"choice of {list(ADAPT)} (per image, from its own pixels; 'none': as trained)")
+                    f"choice of {list(ADAPT)} (from the pixels only; 'none': as trained)")
+    ap.add_argument("--scope", choices=("image", "tile"), default="image",
+                    help="adapt to each image's own windows, or once to all the tile's images (one mosaic)")
+    ap.add_argument("--weight", type=float, default=1.0, help="share of the adapted statistics / colour map (1: all)")
     ap.add_argument("--figures", type=Path, default=FIGURES)
     args = ap.parse_args()
     s = setup(args.data, checkpoint=args.checkpoint, tile=args.tile)
@@ -86,7 +98,7 @@ def main() -> None:
         for method in args.methods:
             temps = [stored_temperature(s.meta, method)] + ([1.0] if args.raw else [])
             for temp in dict.fromkeys(temps):
-                row, sc = evaluate(s, method, counts[method], temp, adapt)
+                row, sc = evaluate(s, method, counts[method], temp, adapt, args.scope, args.weight)
                 rows.append(row)
                 if method == s.method and temp == temps[0] and xent_scores is None:
                     xent_scores = sc

@@ -51,13 +51,18 @@ def batchnorm_layers(modules: Sequence[nn.Module]) -> list[nn.BatchNorm2d]:
 
 
 @torch.no_grad()
-def adapt_batchnorm(model: nn.Module, windows: np.ndarray, modules: Sequence[str] | None = None) -> nn.Module:
+def adapt_batchnorm(
+    model: nn.Module, windows: np.ndarray, modules: Sequence[str] | None = None, batch: int = 16, weight: float = 1.0
+) -> nn.Module:
     """A copy of `model` whose batch norms inside `modules` (names of submodules; None: all) hold the mean and
-    variance of their inputs over `windows` (N, C, h, w) pixel values 0..255.
+    (population) variance of their inputs over `windows` (N, C, h, w) pixel values 0..255 — or, with `weight`
+    w < 1, (1 − w)·trained + w·adapted (the source prior of Schneider et al. 2020, "Improving robustness
+    against common corruptions by covariate shift adaptation").
 
-    One forward pass of all windows as one batch, the chosen batch norms in train mode with a cumulative
-    average (momentum None), everything else — dropout included — in eval mode: each layer's statistics are
-    those of its inputs when the layers before it are already adapted, as at inference.
+    The windows run in batches of `batch`, the chosen batch norms normalising by each batch's statistics
+    (train mode), everything else — dropout included — in eval mode; each layer's sums of x and x² are
+    pooled over all batches. With one batch each layer sees its inputs as at inference with the layers
+    before it adapted; with several, its statistics are the pooled ones of what each batch gave it.
     """
     m = copy.deepcopy(model).eval()
     named = dict(m.named_modules())
@@ -67,15 +72,33 @@ def adapt_batchnorm(model: nn.Module, windows: np.ndarray, modules: Sequence[str
     layers = batchnorm_layers([named[n] for n in modules] if modules is not None else [m])
     if not layers:
         raise ValueError("no batch norm to adapt")
-    saved = [bn.momentum for bn in layers]
+    sums = {id(bn): [0, 0.0, 0.0] for bn in layers}
+
+    def record(bn, args):
+        x = args[0].double()
+        acc = sums[id(bn)]
+        acc[0] += x.numel() // x.shape[1]
+        acc[1] = acc[1] + x.sum((0, 2, 3))
+        acc[2] = acc[2] + (x * x).sum((0, 2, 3))
+
+    hooks = [bn.register_forward_pre_hook(record) for bn in layers]
+    try:
+        for bn in layers:
+            bn.train()
+        x = torch.from_numpy(np.ascontiguousarray(windows, dtype=np.float32))
+        for i in range(0, len(x), batch):
+            m(x[i : i + batch])
+    finally:
+        for h in hooks:
+            h.remove()
+        for bn in layers:
+            bn.eval()
     for bn in layers:
-        bn.reset_running_stats()
-        bn.momentum = None
-        bn.train()
-    m(torch.from_numpy(np.ascontiguousarray(windows, dtype=np.float32)))
-    for bn, momentum in zip(layers, saved):
-        bn.momentum = momentum
-        bn.eval()
+        n, s1, s2 = sums[id(bn)]
+        mean = s1 / n
+        var = (s2 / n - mean * mean).clamp_min(0)
+        bn.running_mean.lerp_(mean.to(bn.running_mean.dtype), weight)
+        bn.running_var.lerp_(var.to(bn.running_var.dtype), weight)
     return m
 
 
@@ -95,6 +118,14 @@ def colour_lut(pixels: np.ndarray, reference: np.ndarray, levels: np.ndarray = Q
         mid = cdf - np.bincount(ch, minlength=256) / (2 * ch.size)
         lut[c] = np.clip(np.rint(np.interp(mid, levels, reference[c])), 0, 255)
     return lut
+
+
+def moments_lut(pixels: np.ndarray, mean: np.ndarray, std: np.ndarray) -> np.ndarray:
+    """(C, 256) uint8 lookup tables that give 8-bit (C, ...) `pixels` the per-channel `mean` and `std`."""
+    flat = np.asarray(pixels, np.float64).reshape(pixels.shape[0], -1)
+    v = np.arange(256.0)
+    lut = (v - flat.mean(1)[:, None]) / flat.std(1)[:, None] * np.asarray(std)[:, None] + np.asarray(mean)[:, None]
+    return np.clip(np.rint(lut), 0, 255).astype(np.uint8)
 
 
 def apply_lut(image: np.ndarray, lut: np.ndarray) -> np.ndarray:
