@@ -73,6 +73,7 @@ def adapt_batchnorm(
     if not layers:
         raise ValueError("no batch norm to adapt")
     sums = {id(bn): [0, 0.0, 0.0] for bn in layers}
+    trained = {id(bn): (bn.running_mean.clone(), bn.running_var.clone()) for bn in layers}  # train mode updates them
 
     def record(bn, args):
         x = args[0].double()
@@ -97,8 +98,9 @@ def adapt_batchnorm(
         n, s1, s2 = sums[id(bn)]
         mean = s1 / n
         var = (s2 / n - mean * mean).clamp_min(0)
-        bn.running_mean.lerp_(mean.to(bn.running_mean.dtype), weight)
-        bn.running_var.lerp_(var.to(bn.running_var.dtype), weight)
+        old_mean, old_var = trained[id(bn)]
+        bn.running_mean.copy_(old_mean.lerp(mean.to(old_mean.dtype), weight))
+        bn.running_var.copy_(old_var.lerp(var.to(old_var.dtype), weight))
     return m
 
 

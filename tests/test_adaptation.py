@@ -1,0 +1,112 @@
+"""Test-time adaptation (riskflow.adaptation): AdaBN statistics, colour matching, the window grid."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from riskflow.adaptation import (
+    adapt_batchnorm,
+    apply_lut,
+    channel_quantiles,
+    colour_lut,
+    grid_windows,
+    moments_lut,
+    window_grid,
+)
+from riskflow.efficient_unet import EfficientUNet
+from riskflow.mc_dropout import mc_dropout
+
+torch.set_num_threads(1)
+
+
+def tiny() -> nn.Sequential:
+    torch.manual_seed(0)
+    net = nn.Sequential(nn.Conv2d(3, 4, 3, padding=1), nn.BatchNorm2d(4), nn.ReLU(), nn.Conv2d(4, 5, 1), nn.BatchNorm2d(5))
+    for bn in (net[1], net[4]):
+        bn.running_mean.uniform_(-1, 1)
+        bn.running_var.uniform_(0.5, 2)
+    return net.eval()
+
+
+def windows(n: int = 6, seed: int = 1) -> np.ndarray:
+    return np.random.default_rng(seed).integers(0, 256, (n, 3, 8, 8)).astype(np.uint8)
+
+
+def batch_normalised(h: np.ndarray) -> np.ndarray:
+    return (h - h.mean((0, 2, 3), keepdims=True)) / np.sqrt(h.var((0, 2, 3), keepdims=True) + 1e-5)
+
+
+def test_adapted_statistics_are_the_mean_and_variance_of_each_layers_inputs():
+    net, w = tiny(), windows()
+    x = torch.from_numpy(w.astype(np.float32))
+    with torch.no_grad():
+        h1 = net[0](x).double().numpy()  # the first batch norm's inputs
+        h2 = net[3](torch.from_numpy(np.maximum(batch_normalised(h1), 0)).float()).double().numpy()
+    m = adapt_batchnorm(net, w)
+    for bn, h in ((m[1], h1), (m[4], h2)):
+        np.testing.assert_allclose(bn.running_mean.numpy(), h.mean((0, 2, 3)), rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(bn.running_var.numpy(), h.var((0, 2, 3)), rtol=1e-4)
+    assert not m.training and not m[1].training
+    with torch.no_grad():  # in eval mode the adapted network normalises as one batch of the windows did
+        np.testing.assert_allclose(m(x).numpy(), batch_normalised(h2), atol=1e-3)
+    assert not torch.equal(net[1].running_mean, m[1].running_mean)  # a copy: the model itself is untouched
+
+
+def test_statistics_pool_over_batches_and_only_the_named_layers_change():
+    net, w = tiny(), windows(7)
+    x = torch.from_numpy(w.astype(np.float32))
+    m = adapt_batchnorm(net, w, modules=["1"], batch=3)  # batches of 3, 3 and 1 windows
+    with torch.no_grad():
+        h1 = net[0](x).double().numpy()
+    np.testing.assert_allclose(m[1].running_mean.numpy(), h1.mean((0, 2, 3)), rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(m[1].running_var.numpy(), h1.var((0, 2, 3)), rtol=1e-4)
+    assert torch.equal(m[4].running_mean, net[4].running_mean) and torch.equal(m[4].running_var, net[4].running_var)
+    half = adapt_batchnorm(net, w, modules=["1"], weight=0.25)
+    np.testing.assert_allclose(half[1].running_mean.numpy(), 0.75 * net[1].running_mean.numpy() + 0.25 * h1.mean((0, 2, 3)), rtol=1e-5, atol=1e-6)
+    with pytest.raises(ValueError, match="no submodule 'nope'"):
+        adapt_batchnorm(net, w, modules=["nope"])
+
+
+def test_adapting_a_unet_ignores_dropout_and_is_deterministic():
+    torch.manual_seed(0)
+    net = EfficientUNet(3, decoder=(16, 12, 8, 8), dropout=0.5).eval()
+    image = np.random.default_rng(2).integers(0, 256, (3, 96, 128)).astype(np.uint8)
+    w = grid_windows(image, size=64, count=4)
+    a, b = adapt_batchnorm(net, w, ["encoder.stem", "decoder"]), adapt_batchnorm(net, w, ["encoder.stem", "decoder"])
+    for (k, va), vb in zip(a.state_dict().items(), b.state_dict().values()):
+        assert torch.equal(va, vb), k
+    assert not torch.equal(a.encoder.stem.bn.running_var, net.encoder.stem.bn.running_var)
+    assert torch.equal(a.encoder.blocks[0].depthwise.bn.running_var, net.encoder.blocks[0].depthwise.bn.running_var)
+    s1, s2 = (mc_dropout(m, image, 4, 7, method="tta", precision="fp32") for m in (a, b))
+    assert np.array_equal(s1.label, s2.label) and np.array_equal(s1.variance, s2.variance)
+
+
+def test_window_grid_is_fixed_spread_and_inside_the_image():
+    corners = window_grid((1000, 700), 256, 16)
+    assert corners == window_grid((1000, 700), 256, 16) and len(corners) == 16
+    assert {r for r, _ in corners} == {0, 248, 496, 744} and max(c for _, c in corners) == 700 - 256
+    assert window_grid((100, 300), 256, 16) == [(0, 0), (0, 15), (0, 29), (0, 44)]
+    assert grid_windows(np.zeros((3, 100, 300), np.uint8)).shape == (16, 3, 96, 96)
+
+
+def test_colour_matching_maps_a_shifted_image_back_to_the_reference_quantiles():
+    rng = np.random.default_rng(3)
+    reference = rng.normal([120, 110, 100], [40, 35, 30], (200_000, 3)).T.clip(0, 255).round().astype(np.uint8)
+    ref_q = channel_quantiles(reference)
+    shifted = (reference.astype(np.float64) * [[0.6], [0.7], [0.5]] + [[10], [25], [5]]).round().astype(np.uint8)
+    matched = apply_lut(shifted, colour_lut(shifted, ref_q))
+    inner = slice(8, -8)  # the quantiles in the tails rest on few pixels
+    assert np.abs(channel_quantiles(matched)[:, inner] - ref_q[:, inner]).max() <= 2.0
+    assert np.abs(channel_quantiles(shifted)[:, inner] - ref_q[:, inner]).max() > 20  # it was off before
+    m = apply_lut(shifted, moments_lut(shifted, reference.mean(1), reference.std(1)))
+    np.testing.assert_allclose(m.mean(1), reference.mean(1), atol=1.0)
+    np.testing.assert_allclose(m.std(1), reference.std(1), rtol=0.03)
+
+
+def test_apply_lut_maps_each_channel_through_its_own_table():
+    lut = np.stack([np.arange(256), 255 - np.arange(256), np.full(256, 7)]).astype(np.uint8)
+    image = np.array([[[0, 10]], [[0, 10]], [[0, 10]]], np.uint8)
+    assert apply_lut(image, lut).tolist() == [[[0, 10]], [[255, 245]], [[7, 7]]]
