@@ -36,17 +36,11 @@ def training_quantiles(data: Path = DATA, tiles=(1, 2, 3, 4)) -> np.ndarray:
     if data not in _QUANTILES:
         images = [im for t in tiles for im in MaskFolder(data / f"tile{t}/images", data / f"tile{t}/masks", {}).images]
         pixels = np.concatenate([im.read(0, 0, *im.shape)[0].reshape(3, -1) for im in images], 1)
-        _QUANTILES[data] = channel_quantiles(pixels), pixels.mean(1), pixels.std(1)
-    return _QUANTILES[data][0]
+        _QUANTILES[data] = channel_quantiles(pixels)
+    return _QUANTILES[data]
 
 
-def training_moments(data: Path = DATA) -> tuple[np.ndarray, np.ndarray]:
-    """Per-channel mean and standard deviation of every pixel of the training tiles."""
-    training_quantiles(data)
-    return _QUANTILES[data][1:]
-
-
-_QUANTILES: dict[Path, tuple] = {}
+_QUANTILES: dict[Path, np.ndarray] = {}
 
 
 @dataclass
@@ -94,12 +88,12 @@ class Setup:
             raise ValueError(f"adapt: {adapt!r} is not a '+'-joined choice of {list(ADAPT)}")
         lut = None
         if "colour" in parts or "colour_moments" in parts:
-            pixels, ref = np.moveaxis(windows, 1, 0), training_quantiles(self.data)
+            pixels = np.moveaxis(windows, 1, 0)
             if "colour" in parts:
-                lut = colour_lut(pixels, ref)
+                matched = colour_lut(pixels, training_quantiles(self.data))
+                lut = np.rint((1 - weight) * np.arange(256) + weight * matched).astype(np.uint8)
             else:
-                lut = moments_lut(pixels, *training_moments(self.data))
-            lut = np.rint((1 - weight) * np.arange(256) + weight * lut).astype(np.uint8)
+                lut = moments_lut(pixels, self.meta["input_colour"]["mean"], self.meta["input_colour"]["std"], weight)
             windows = np.stack([apply_lut(w, lut) for w in windows])
         modules = [ADAPT[p](self.meta) for p in parts if not p.startswith("colour")]
         if not modules:

@@ -122,12 +122,14 @@ def colour_lut(pixels: np.ndarray, reference: np.ndarray, levels: np.ndarray = Q
     return lut
 
 
-def moments_lut(pixels: np.ndarray, mean: np.ndarray, std: np.ndarray) -> np.ndarray:
-    """(C, 256) uint8 lookup tables that give 8-bit (C, ...) `pixels` the per-channel `mean` and `std`."""
+def moments_lut(pixels: np.ndarray, mean: Sequence[float], std: Sequence[float], weight: float = 1.0) -> np.ndarray:
+    """(C, 256) uint8 lookup tables that give 8-bit (C, ...) `pixels` the per-channel `mean` and `std` — or, with
+    `weight` w < 1, (1 − w)·identity + w·that map: a partial step towards the reference colours."""
     flat = np.asarray(pixels, np.float64).reshape(pixels.shape[0], -1)
     v = np.arange(256.0)
-    lut = (v - flat.mean(1)[:, None]) / flat.std(1)[:, None] * np.asarray(std)[:, None] + np.asarray(mean)[:, None]
-    return np.clip(np.rint(lut), 0, 255).astype(np.uint8)
+    mu, sd = flat.mean(1)[:, None], np.maximum(flat.std(1), 1e-6)[:, None]
+    matched = (v - mu) / sd * np.asarray(std, np.float64)[:, None] + np.asarray(mean, np.float64)[:, None]
+    return np.clip(np.rint((1 - weight) * v + weight * matched), 0, 255).astype(np.uint8)
 
 
 def apply_lut(image: np.ndarray, lut: np.ndarray) -> np.ndarray:

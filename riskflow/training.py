@@ -204,6 +204,7 @@ def train(
         "classes": [{"name": n, "color": [int(v) for v in c]} for n, c in zip(class_names, colors)],
         "normalisation": {"mean": stats["mean"], "std": stats["std"]} if learns_normalisation else "architecture's",
         "training": config,
+        "input_colour": {"mean": stats["mean"], "std": stats["std"]},  # the reference of inference.adapt: colour
         # training pixels per class: the x axis of the paper's Fig. 4 (cross-entropy against frequency)
         "train_class_pixels": [int(v) for v in np.asarray(stats["class_counts"]).reshape(-1, num_classes).sum(0)],
     }

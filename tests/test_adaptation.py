@@ -104,6 +104,9 @@ def test_colour_matching_maps_a_shifted_image_back_to_the_reference_quantiles():
     m = apply_lut(shifted, moments_lut(shifted, reference.mean(1), reference.std(1)))
     np.testing.assert_allclose(m.mean(1), reference.mean(1), atol=1.0)
     np.testing.assert_allclose(m.std(1), reference.std(1), rtol=0.03)
+    part = moments_lut(shifted, reference.mean(1), reference.std(1), weight=0.2)
+    full = moments_lut(shifted, reference.mean(1), reference.std(1)).astype(float)
+    assert np.abs(part - (0.8 * np.arange(256) + 0.2 * full)).max() <= 0.5 + 1e-9  # a fifth of the way, rounded once
 
 
 def test_apply_lut_maps_each_channel_through_its_own_table():

@@ -240,7 +240,10 @@ def check_job(job: Job, path: str | Path, command: str) -> Checked:
     if job.model is not None and command in ("infer", "run", "validate"):
         from .model_checks import check_checkpoint, check_device
 
-        check_checkpoint(job.model.checkpoint, [c.name for c in job.classes] if job.classes else None)
+        meta = check_checkpoint(job.model.checkpoint, [c.name for c in job.classes] if job.classes else None)
+        if job.inference.adapt == "colour" and "input_colour" not in meta:
+            raise JobError(f"{job.model.checkpoint}: inference.adapt: colour needs the training images' colour statistics "
+                           "(checkpoint meta 'input_colour'), which this checkpoint lacks; retrain it or set inference.adapt: none")
         if remote_address(job.scheduler) is None:
             check_device(job, path)
     check_reachable(job.scheduler, path)

@@ -67,6 +67,7 @@ class InferSpec:
     scale: tuple[float, float] | None = None  # input.scale resolved by the checks: (value → 0, value → 255)
     uncertainty: str = "mc_dropout"  # inference.uncertainty: what varies between the T passes
     impassable: tuple[int, ...] = ()  # class indices of infinite cost: their mean mass is p_impassable.tif
+    colour_lut: tuple[tuple[int, ...], ...] | None = None  # inference.adapt: colour, per band 256 values (colour_table)
 
 
 _MODELS: dict[tuple, object] = {}
@@ -123,6 +124,28 @@ def read_window(path: str, window: Window, bands: list[int] | None = None, fill:
     return scale_to_byte(data, scale), mask
 
 
+def colour_table(mosaic: str, scale, height: int, width: int, reference: dict, weight: float) -> tuple[tuple[int, ...], ...]:
+    """inference.adapt: colour — per-band tables that move the mosaic's channel mean and std `weight` of the way to
+    the training images' (`reference`, the checkpoint's meta 'input_colour').
+
+    The statistics are those of the valid pixels of riskflow.adaptation.window_grid's windows, fixed by the
+    mosaic's size alone: the same for any tiling, scheduler or worker count, and computed once, by the driver.
+    """
+    from riskflow.adaptation import moments_lut, window_grid
+
+    side = min(256, height, width)
+    pixels = []
+    with rasterio.Env(**GDAL_ENV):
+        for r, c in window_grid((height, width), side):
+            image, valid = read_window(mosaic, Window(c, r, side, side), scale=scale)
+            pixels.append(image[:3, valid])
+    pixels = np.concatenate(pixels, 1)
+    if pixels.shape[1] == 0:
+        raise ValueError(f"{mosaic}: inference.adapt: colour found no valid pixel in its sample windows")
+    lut = moments_lut(pixels, reference["mean"], reference["std"], weight)
+    return tuple(tuple(row) for row in lut.tolist())
+
+
 def tile_path(tile_dir: str | Path, tile: Tile) -> Path:
     return Path(tile_dir) / f"{tile.key}.npz"
 
@@ -135,6 +158,7 @@ def infer_tile(spec: InferSpec, tile: Tile, preview: bool = False) -> dict:
     """
     import torch
 
+    from riskflow.adaptation import apply_lut
     from riskflow.mc_dropout import mc_dropout
 
     out = tile_path(spec.tile_dir, tile)
@@ -151,7 +175,7 @@ def infer_tile(spec: InferSpec, tile: Tile, preview: bool = False) -> dict:
     rs, cs = tile.crop
     stats = mc_dropout(
         model,
-        image,
+        image if spec.colour_lut is None else apply_lut(image, np.asarray(spec.colour_lut, np.uint8)),
         spec.samples,
         derive_seed(spec.seed, "infer", tile.row, tile.col),
         chunk=spec.chunk,

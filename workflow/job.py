@@ -215,6 +215,10 @@ class Inference(Section):
         default="mc_dropout", description="what varies between passes: dropout masks, the 8 flips/rotations, or both"
     )
     chunk: int = Field(default=4, ge=1, le=1000, description="MC passes batched together")
+    adapt: Literal["none", "colour"] = Field(
+        default="none", description="test-time adaptation: colour moves the mosaic's channel mean/std towards the training images'"
+    )
+    adapt_weight: float = Field(default=0.2, gt=0, le=1, description="share of the way towards the training colours (adapt: colour)")
 
     @model_validator(mode="after")
     def _tta_passes(self):

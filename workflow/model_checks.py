@@ -38,11 +38,13 @@ def state_dict_problem(state: Mapping[str, torch.Tensor]) -> str | None:
     return None
 
 
-def check_checkpoint(path: Path, classes: list[str] | None) -> None:
-    """The job's checkpoint: loads safely, fits its architecture and the job's classes, sane size, finite, RGB input."""
+def check_checkpoint(path: Path, classes: list[str] | None) -> dict:
+    """The job's checkpoint: loads safely, fits its architecture and the job's classes, sane size, finite, RGB input.
+
+    Returns its metadata."""
     with torch.device("meta"), warnings.catch_warnings():  # the architecture's shapes without its memory
         warnings.filterwarnings("ignore", message=".*copying from a non-meta parameter", category=UserWarning)
-        model, _ = load_checkpoint(path, classes=classes, device="meta")  # loading into meta tensors checks shapes only
+        model, meta = load_checkpoint(path, classes=classes, device="meta")  # loading into meta tensors checks shapes only
     problem = state_dict_problem(model.state_dict())
     if problem is None:
         payload = torch.load(path, map_location="cpu", weights_only=True, mmap=True)
@@ -51,6 +53,7 @@ def check_checkpoint(path: Path, classes: list[str] | None) -> None:
         raise CheckpointError(f"{path}: {problem}")
     if model.arch["in_channels"] != 3:
         raise CheckpointError(f"{path}: the model takes {model.arch['in_channels']} input bands; riskflow feeds it RGB (3)")
+    return meta
 
 
 def check_device(job: Job, path: Path | str) -> None:

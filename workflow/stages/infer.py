@@ -56,6 +56,12 @@ def infer_spec(run: Run, samples: int, tile_dir, with_labels: bool) -> infer_mod
     """What a tile task of this run needs for `samples` MC passes into tile_dir (the sample stage reruns tiles with it)."""
     job, grid = run.job, run.grid
     device = infer_mod.resolve_device(job.model.device)
+    lut = None
+    if job.inference.adapt == "colour":
+        from riskflow.checkpoint import load_checkpoint
+
+        reference = load_checkpoint(job.model.checkpoint)[1]["input_colour"]
+        lut = infer_mod.colour_table(str(run.mosaic), run.checked.scale, grid.height, grid.width, reference, job.inference.adapt_weight)
     return infer_mod.InferSpec(
         mosaic=str(run.mosaic),
         labels=str(run.labels) if run.labels and with_labels else None,
@@ -74,6 +80,7 @@ def infer_spec(run: Run, samples: int, tile_dir, with_labels: bool) -> infer_mod
         scale=run.checked.scale,
         uncertainty=job.inference.uncertainty,
         impassable=impassable_classes(job),
+        colour_lut=lut,
     )
 
 
@@ -142,6 +149,7 @@ def run(run: Run) -> tuple[list[str], dict]:
         "megapixels": round(core_mp, 3),
         "mp_per_s": round(core_mp * len(todo) / max(len(tiles), 1) / seconds, 4) if todo else None,
         "device": device,
+        "adapt": inf.adapt if inf.adapt == "none" else f"{inf.adapt} (weight {inf.adapt_weight:g})",
     }
 
 
