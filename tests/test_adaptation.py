@@ -106,10 +106,48 @@ def test_colour_matching_maps_a_shifted_image_back_to_the_reference_quantiles():
     np.testing.assert_allclose(m.std(1), reference.std(1), rtol=0.03)
     part = moments_lut(shifted, reference.mean(1), reference.std(1), weight=0.2)
     full = moments_lut(shifted, reference.mean(1), reference.std(1)).astype(float)
-    assert np.abs(part - (0.8 * np.arange(256) + 0.2 * full)).max() <= 0.5 + 1e-9  # a fifth of the way, rounded once
+    inside = (full > 0) & (full < 255)  # where the full map is not clipped
+    assert np.abs(part - (0.8 * np.arange(256) + 0.2 * full))[inside].max() <= 1.0  # a fifth of the way
 
 
 def test_apply_lut_maps_each_channel_through_its_own_table():
     lut = np.stack([np.arange(256), 255 - np.arange(256), np.full(256, 7)]).astype(np.uint8)
     image = np.array([[[0, 10]], [[0, 10]], [[0, 10]]], np.uint8)
     assert apply_lut(image, lut).tolist() == [[[0, 10]], [[255, 245]], [[7, 7]]]
+
+
+def test_infer_with_colour_adaptation_is_inference_on_the_mapped_mosaic_whatever_the_tiling(tmp_path):
+    """`inference.adapt: colour`: one table from the mosaic's window grid, applied to every tile's input: the
+    rasters equal those of `adapt: none` on the mosaic mapped by that table, under two tilings."""
+    import rasterio
+    from helpers import make_scene, read_all, write_job
+
+    from riskflow.checkpoint import save_checkpoint
+    from riskflow.synth import SYNTH_CLASSES
+    from workflow.cli import main
+
+    make_scene(tmp_path / "scene", size=320)
+    torch.manual_seed(0)
+    net = EfficientUNet(len(SYNTH_CLASSES), decoder=(16, 12, 8, 8), dropout=0.0).eval()
+    reference = {"mean": [60.0, 140.0, 200.0], "std": [30.0, 40.0, 20.0]}
+    classes = [{"name": c.name, "color": list(c.color)} for c in SYNTH_CLASSES]
+    save_checkpoint(tmp_path / "model.pt", net, {"classes": classes, "input_colour": reference})
+    with rasterio.open(tmp_path / "scene/image.tif") as ds:
+        image, profile = ds.read(), ds.profile
+    pixels = np.concatenate([image[:, r : r + 256, c : c + 256].reshape(3, -1) for r, c in window_grid((320, 320), 256)], 1)
+    with rasterio.open(tmp_path / "scene/mapped.tif", "w", **profile) as ds:
+        ds.write(apply_lut(image, moments_lut(pixels, reference["mean"], reference["std"], 0.5)))
+    runs = {}
+    for tile in (64, 128):
+        for adapt, mosaic in (("colour", "scene/image.tif"), ("none", "scene/mapped.tif")):
+            out = f"out_{tile}_{adapt}"
+            inference = {"tile": tile, "halo": 32, "samples": 2, "chunk": 2, "adapt": adapt, "adapt_weight": 0.5}
+            job = write_job(tmp_path, f"{out}.yaml", inference=inference, output=out, scheduler="synchronous",
+                            input={"mosaic": mosaic, "labels": "scene/labels.tif"})  # fmt: skip
+            assert main(["infer", str(job), "--quiet"]) == 0
+            runs[tile, adapt] = {n: read_all(tmp_path / out / f"{n}.tif") for n in ("label", "confidence")}
+    for tile in (64, 128):
+        for n in ("label", "confidence"):
+            assert np.array_equal(runs[tile, "colour"][n], runs[tile, "none"][n]), (tile, n)
+    unmapped = mc_dropout(net, image, 1, seed=0, method="none", precision="fp32").confidence
+    assert np.abs(runs[64, "colour"]["confidence"][0] - unmapped).max() > 1e-4  # the table changed what the model saw

@@ -173,9 +173,12 @@ def infer_tile(spec: InferSpec, tile: Tile, preview: bool = False) -> dict:
             target = read_window(spec.labels, tile.read, [1], fill=NODATA_LABEL)[0][0]
     model, temperature = worker_model(spec)
     rs, cs = tile.crop
+    seen = image  # the model's input; the thumbnail keeps the mosaic's own colours
+    if spec.colour_lut is not None:  # valid pixels only: the boundless fill stays what it is without adaptation
+        seen = np.where(valid, apply_lut(image, np.asarray(spec.colour_lut, np.uint8)), image)
     stats = mc_dropout(
         model,
-        image if spec.colour_lut is None else apply_lut(image, np.asarray(spec.colour_lut, np.uint8)),
+        seen,
         spec.samples,
         derive_seed(spec.seed, "infer", tile.row, tile.col),
         chunk=spec.chunk,
