@@ -383,6 +383,11 @@ def samples_bool(c: Case):
 
 
 @bad
+def adapt_unknown(c: Case):
+    return c.job(inference={**JOB["inference"], "adapt": "adabn"})
+
+
+@bad
 def lambda_nan(c: Case):
     return c.job(planning={"lambdas": [0, float("nan")]})
 
@@ -539,6 +544,12 @@ def checkpoint_unet_encoder_keys(c: Case):
     sd = payload["state_dict"]
     sd["encoder.blocks.3.dw.weight"] = sd.pop("encoder.blocks.3.depthwise.conv.weight")
     return c.model_file(payload)
+
+
+@bad
+def checkpoint_no_colour_statistics(c: Case):
+    return c.job(inference={**JOB["inference"], "adapt": "colour"})
+
 
 
 GOOD_YAML = "name: bad\nseed: 0\n"
