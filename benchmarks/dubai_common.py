@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from riskflow.adaptation import adapt_batchnorm, apply_lut, channel_quantiles, colour_lut, moments_lut
+from riskflow.adaptation import adapt_batchnorm, apply_lut, channel_quantiles, colour_lut, grid_windows, moments_lut
 from riskflow.calibration import stored_temperature
 from riskflow.checkpoint import load_checkpoint
 from riskflow.classes import class_costs, parse_color
@@ -26,8 +26,8 @@ ADAPT = {  # test-time adaptation → the submodules whose batch norms AdaBN rec
     "adabn_encoder": lambda meta: ["encoder"],
     "adabn_frozen": lambda meta: ["encoder.stem", *(f"encoder.blocks.{i}" for i in range(meta["training"]["freeze_blocks"]))],
     "adabn_trained": lambda meta: [*(f"encoder.blocks.{i}" for i in range(meta["training"]["freeze_blocks"], 16)), "decoder"],
-    "colour": None,
-    "colour_moments": None,
+    "colour": None,  # the pipeline's inference.adapt: colour (channel mean/std)
+    "colour_histogram": None,  # per-channel quantiles of the training tiles
 }
 
 
@@ -62,16 +62,19 @@ class Setup:
     temperature: float
     impassable: list[int]
     network: object  # the model as loaded, for test-time adaptation
+    adapt: str  # the job's inference.adapt
+    adapt_weight: float
     data: Path
 
     def stats(self, image: np.ndarray, seed: int, samples: int | None = None, method: str | None = None,
               temperature: float | None = None, adapted: tuple | None = None, **kw):  # fmt: skip
         """The tile statistics of `image` by `method` (default: the job's), at the checkpoint's temperature for it;
-        `adapted` = (model, colour table or None) from `adaptation` replaces the model and maps the image."""
+        `adapted` = (model, colour table or None) from `adaptation` replaces the model and maps the image; by
+        default the job's inference.adapt adapts to this image's grid windows, as the pipeline to its mosaic."""
         method = method or self.method
         if temperature is None:
             temperature = stored_temperature(self.meta, method)
-        model, lut = adapted or (self.model, None)
+        model, lut = adapted or self.adaptation(grid_windows(image), self.adapt, self.adapt_weight)
         if lut is not None:
             image = apply_lut(image, lut)
         return mc_dropout(
@@ -87,13 +90,13 @@ class Setup:
         if any(p not in ADAPT for p in parts):
             raise ValueError(f"adapt: {adapt!r} is not a '+'-joined choice of {list(ADAPT)}")
         lut = None
-        if "colour" in parts or "colour_moments" in parts:
+        if "colour" in parts or "colour_histogram" in parts:
             pixels = np.moveaxis(windows, 1, 0)
             if "colour" in parts:
+                lut = moments_lut(pixels, self.meta["input_colour"]["mean"], self.meta["input_colour"]["std"], weight)
+            else:
                 matched = colour_lut(pixels, training_quantiles(self.data))
                 lut = np.rint((1 - weight) * np.arange(256) + weight * matched).astype(np.uint8)
-            else:
-                lut = moments_lut(pixels, self.meta["input_colour"]["mean"], self.meta["input_colour"]["std"], weight)
             windows = np.stack([apply_lut(w, lut) for w in windows])
         modules = [ADAPT[p](self.meta) for p in parts if not p.startswith("colour")]
         if not modules:
@@ -129,5 +132,7 @@ def setup(
         temperature=stored_temperature(meta, method or job.inference.uncertainty),
         impassable=[i for i, c in enumerate(job.class_specs) if not np.isfinite(c.cost)],
         network=network,
+        adapt=job.inference.adapt,
+        adapt_weight=job.inference.adapt_weight,
         data=data,
     )

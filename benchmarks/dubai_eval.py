@@ -78,11 +78,12 @@ def main() -> None:
     ap.add_argument("--json", type=Path, help="write every figure here")
     ap.add_argument("--checkpoint", type=Path, help="another model than the job's")
     ap.add_argument("--tile", type=int, default=6, help="5 scores the validation tile (to choose by)")
-    ap.add_argument("--adapt", nargs="+", default=["none"], help="test-time adaptations compared, each a '+'-joined "
-                    f"choice of {list(ADAPT)} (from the pixels only; 'none': as trained)")
+    ap.add_argument("--adapt", nargs="+", help="test-time adaptations compared, each a '+'-joined choice of "
+                    f"{list(ADAPT)} (from the pixels only; 'none': as trained; default: the job's inference.adapt)")
     ap.add_argument("--scope", choices=("image", "tile"), default="image",
                     help="adapt to each image's own windows, or once to all the tile's images (one mosaic)")
-    ap.add_argument("--weight", type=float, default=1.0, help="share of the adapted statistics / colour map (1: all)")
+    ap.add_argument("--weight", type=float, help="share of the adapted statistics / colour map (default: the job's "
+                    "inference.adapt_weight)")
     ap.add_argument("--figures", type=Path, default=FIGURES)
     args = ap.parse_args()
     s = setup(args.data, checkpoint=args.checkpoint, tile=args.tile)
@@ -94,13 +95,14 @@ def main() -> None:
           f"model {s.meta['arch'].get('name', 'bayesian_segnet')}, precision {s.precision}; job's method {s.method}")
     rows = []
     xent_scores = None
-    for adapt in args.adapt:
+    weight = s.adapt_weight if args.weight is None else args.weight
+    for adapt in args.adapt or [s.adapt]:
         for method in args.methods:
             temps = [stored_temperature(s.meta, method)] + ([1.0] if args.raw else [])
             for temp in dict.fromkeys(temps):
-                row, sc = evaluate(s, method, counts[method], temp, adapt, args.scope, args.weight)
+                row, sc = evaluate(s, method, counts[method], temp, adapt, args.scope, weight)
                 rows.append(row)
-                if method == s.method and temp == temps[0] and xent_scores is None:
+                if method == s.method and temp == temps[0] and adapt == s.adapt:
                     xent_scores = sc
                 print(f"{method} adapt {adapt} T={counts[method]} temperature {temp:.3f}: mIoU {row['miou']:.3f}, "
                       f"ECE {row['ece']:.4f}, {row['seconds']:.0f} s", flush=True)
@@ -119,7 +121,7 @@ def main() -> None:
         f"{r['method']}/{r['adapt']} {r['truth_impassable_predicted_passable']}" for r in rows))  # fmt: skip
     if args.json:
         args.json.write_text(json.dumps(rows, indent=1))
-    if xent_scores is not None and args.adapt == ["none"]:
+    if xent_scores is not None:
         train_px = s.meta["train_class_pixels"]
         path = save_figure(fig_class_xent(s.names, xent_scores.class_xent(), train_px), args.figures / "class_xent.png")
         print(f"\nwrote {path}")

@@ -93,7 +93,8 @@ def perceive(s, im, T: int, S: int, cache: Path | None) -> dict:
     passes of the S are the inference's); cached on disk by (tile, image, T, S, model) when `cache` is
     given, so other settings rerun only planning and assignment.
     """
-    stem, model = f"tile{s.tile}_{Path(im.name).stem}_{s.method}_T{T}", hash_model(s)
+    adapt = "" if s.adapt == "none" else f"_{s.adapt}{s.adapt_weight:g}"
+    stem, model = f"tile{s.tile}_{Path(im.name).stem}_{s.method}{adapt}_T{T}", hash_model(s)
     path = cache / f"{stem}_S{S}_{model}.npz" if cache else None
     for have in sorted(cache.glob(f"{stem}_S*_{model}.npz")) if cache else []:
         if int(have.stem.split("_S")[-1].split("_")[0]) >= S:  # more passes than asked: their first S are the same
@@ -316,12 +317,16 @@ def main() -> None:
     ap.add_argument("--passes", type=int, default=200, help="MC passes S ≥ T for the path efficiencies")
     ap.add_argument("--method", help="uncertainty method (default: the job's inference.uncertainty)")
     ap.add_argument("--checkpoint", type=Path, help="a model other than the job's (data/dubai/model.pt)")
+    ap.add_argument("--adapt", choices=("none", "colour"), help="test-time adaptation (default: the job's inference.adapt)")
+    ap.add_argument("--adapt-weight", type=float, help="its weight (default: the job's inference.adapt_weight)")
     ap.add_argument("--images", type=int, help="only the first N images (quick looks)")
     ap.add_argument("--cache", type=Path, help="keep each image's MC passes here (reruns skip inference)")
     ap.add_argument("--json", type=Path, help="write every candidate and assignment row here")
     ap.add_argument("--figures", type=Path, default=FIGURES)
     args = ap.parse_args()
     s = setup(args.data, tile=args.tile, method=args.method, checkpoint=args.checkpoint)
+    s.adapt = args.adapt or s.adapt
+    s.adapt_weight = s.adapt_weight if args.adapt_weight is None else args.adapt_weight
     T = default_passes(s.method, s.model, args.samples or s.samples)
     S = max(T, default_passes(s.method, s.model, args.passes))
     lambdas = {"variance": args.lambdas, "p_impassable": args.p_lambdas, "p_impassable_votes": args.p_lambdas,
@@ -370,8 +375,9 @@ def main() -> None:
     seconds = time.perf_counter() - t_all
     tT, tS, tB = np.sum(times, axis=0)
     n_scen = len(images) * args.scenarios
+    adapt_note = s.adapt if s.adapt == "none" else f"{s.adapt} weight {s.adapt_weight:g}"
     print(f"\ntile {args.tile}: {len(images)} images × {args.scenarios} scenarios of {len(VEHICLES)} vehicles and "
-          f"{len(DEMANDS)} demands ({n_scen} scenarios), {s.method} (temperature {s.temperature:.3f}), T = {T}, S = {S}, vehicle radius {args.radius_m:g} m "
+          f"{len(DEMANDS)} demands ({n_scen} scenarios), {s.method} (temperature {s.temperature:.3f}, adapt {adapt_note}), T = {T}, S = {S}, vehicle radius {args.radius_m:g} m "
           f"({radius_px:g} px), planning map: {args.plan}; {seconds:.0f} s in all")
     print(f"MC passes: T = {T} over whole images {tT:.0f} s, S = {S} {tS:.0f} s ({tS / tT:.1f}×); per-sample blocking "
           f"masks of both rules {tB:.0f} s. Candidate routes cross {tiles[0]} of {tiles[1]} {TILE_PX}² tiles "

@@ -160,6 +160,7 @@ def test_short_training_run_learns(tmp_path):
     train_stats = pixel_statistics(train_set, 3)
     np.testing.assert_allclose(model.arch["mean"], train_stats["mean"])
     assert meta["normalisation"]["std"] == pytest.approx(train_stats["std"])
+    assert meta["input_colour"] == {"mean": pytest.approx(train_stats["mean"]), "std": pytest.approx(train_stats["std"])}
     assert meta["classes"][2] == {"name": "water", "color": list(COLOURS[2])}
     assert meta["training"]["val_images"] == [r.name for r in val_set]
 
