@@ -5,6 +5,8 @@ well each uncertainty measure flags (a) misclassified pixels and (b) truth-impas
 
 Whole images, no tiling; model, classes, colours, seed and T from configs/dubai.yaml, each method's
 temperature from the checkpoint (fitted on tile 5; `--raw` adds the uncalibrated T = 1 rows).
+Each image is first adapted by the job's inference.adapt, or by each of `--adapt` (riskflow.adaptation:
+AdaBN variants and colour matching, from the image's own pixels or, `--scope tile`, the whole tile's).
 Measures: variance (mean over classes of Var_t P_t), predictive entropy, mutual information,
 1 − confidence and p_impassable (mean probability mass on impassable classes). AUROC (b) is taken
 over the pixels predicted passable: positives are those whose truth is impassable.
