@@ -3,10 +3,11 @@
 Batch-norm statistics (AdaBN: Li et al. 2016, "Revisiting Batch Normalization
 For Practical Domain Adaptation") are recomputed from the mosaic's own pixels,
 so features are normalised as the target domain's instead of the training
-domain's. Colour matching maps each input channel's distribution onto the
-training images' (a per-channel lookup table from quantiles). Both read a
-fixed grid of windows of the mosaic, so the result depends on the mosaic
-alone, never on tiling, scheduling or worker count.
+domain's. Colour matching maps each input channel onto the training images'
+colours through a lookup table: their mean and standard deviation (what
+`inference.adapt: colour` does) or their quantiles (histogram matching).
+Both read a fixed grid of windows of the mosaic, so the result depends on the
+mosaic alone, never on tiling, scheduling or worker count.
 """
 
 from __future__ import annotations
@@ -116,8 +117,8 @@ def colour_lut(pixels: np.ndarray, reference: np.ndarray, levels: np.ndarray = Q
     flat = np.asarray(pixels, np.uint8).reshape(pixels.shape[0], -1)
     lut = np.empty((flat.shape[0], 256), np.uint8)
     for c, ch in enumerate(flat):
-        cdf = np.cumsum(np.bincount(ch, minlength=256)) / ch.size
-        mid = cdf - np.bincount(ch, minlength=256) / (2 * ch.size)
+        share = np.bincount(ch, minlength=256) / ch.size
+        mid = np.cumsum(share) - share / 2
         lut[c] = np.clip(np.rint(np.interp(mid, levels, reference[c])), 0, 255)
     return lut
 
