@@ -61,7 +61,8 @@ def evaluate(s, method: str, samples: int, temperature: float, adapt: str = "non
         flagged.append(impassable[truth][ok])
     seconds = time.perf_counter() - t0
     wrong, passable_pred, flagged = (np.concatenate(a) for a in (wrong, passable_pred, flagged))
-    out = {"method": method, "adapt": adapt if adapt == "none" else f"{adapt} ({scope}{'' if weight == 1 else f', w {weight:g}'})", "samples": samples, "temperature": temperature, "seconds": seconds,
+    label = adapt if adapt == "none" else f"{adapt} ({scope}{'' if weight == 1 else f', w {weight:g}'})"
+    out = {"method": method, "adapt": label, "samples": samples, "temperature": temperature, "seconds": seconds,
            **sc.summary(s.names), "auroc_error": {}, "auroc_impassable": {}}  # fmt: skip
     for m in MEASURES:
         v = np.concatenate(measures[m])

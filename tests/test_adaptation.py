@@ -65,7 +65,8 @@ def test_statistics_pool_over_batches_and_only_the_named_layers_change():
     np.testing.assert_allclose(m[1].running_var.numpy(), h1.var((0, 2, 3)), rtol=1e-4)
     assert torch.equal(m[4].running_mean, net[4].running_mean) and torch.equal(m[4].running_var, net[4].running_var)
     half = adapt_batchnorm(net, w, modules=["1"], weight=0.25)
-    np.testing.assert_allclose(half[1].running_mean.numpy(), 0.75 * net[1].running_mean.numpy() + 0.25 * h1.mean((0, 2, 3)), rtol=1e-5, atol=1e-6)
+    blend = 0.75 * net[1].running_mean.numpy() + 0.25 * h1.mean((0, 2, 3))
+    np.testing.assert_allclose(half[1].running_mean.numpy(), blend, rtol=1e-5, atol=1e-6)
     with pytest.raises(ValueError, match="no submodule 'nope'"):
         adapt_batchnorm(net, w, modules=["nope"])
 
