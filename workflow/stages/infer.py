@@ -160,11 +160,14 @@ def impassable_classes(job) -> tuple[int, ...]:
 
 def settings(run: Run) -> tuple:
     job = run.job
+    inference = section(job.inference)
+    if job.inference.adapt == "none":  # as before the adapt keys existed: those run folders stay up to date
+        del inference["adapt"], inference["adapt_weight"]
     return (
         run.input_hash(run.mosaic),
         run.input_hash(run.labels),
         run.input_hash(job.model.checkpoint),
-        section(job.inference),
+        inference,
         job.seed,
         [c.name for c in job.classes],
         infer_mod.resolve_device(job.model.device),
