@@ -152,3 +152,55 @@ def test_infer_with_colour_adaptation_is_inference_on_the_mapped_mosaic_whatever
             assert np.array_equal(runs[tile, "colour"][n], runs[tile, "none"][n]), (tile, n)
     unmapped = mc_dropout(net, image, 1, seed=0, method="none", precision="fp32").confidence
     assert np.abs(runs[64, "colour"]["confidence"][0] - unmapped).max() > 1e-4  # the table changed what the model saw
+
+
+def test_colour_table_uses_the_valid_pixels_of_the_window_grid(tmp_path):
+    """The driver's table: mean/std of the grid windows' valid pixels only (nodata left out), then moments_lut."""
+    import rasterio
+    from rasterio.transform import from_origin
+
+    from workflow.infer import colour_table
+
+    rng = np.random.default_rng(4)
+    image = rng.integers(1, 256, (3, 300, 280)).astype(np.uint8)
+    image[:, :120, :] = 0  # nodata: the top rows
+    with rasterio.open(tmp_path / "m.tif", "w", driver="GTiff", width=280, height=300, count=3, dtype="uint8", nodata=0,
+                       crs="EPSG:32633", transform=from_origin(500000, 4650000, 0.5, 0.5)) as ds:  # fmt: skip
+        ds.write(image)
+    reference = {"mean": [100.0, 110.0, 120.0], "std": [50.0, 40.0, 30.0]}
+    table = np.array(colour_table(str(tmp_path / "m.tif"), None, 300, 280, reference, 0.2), np.uint8)
+    pixels = [image[:, r : r + 256, c : c + 256].reshape(3, -1) for r, c in window_grid((300, 280), 256)]
+    pixels = np.concatenate(pixels, 1)
+    expected = moments_lut(pixels[:, (pixels > 0).all(0)], reference["mean"], reference["std"], 0.2)
+    assert np.array_equal(table, expected)
+    assert not np.array_equal(table, moments_lut(pixels, reference["mean"], reference["std"], 0.2))
+
+
+def test_the_infer_fingerprint_follows_the_adaptation_and_ignores_it_when_off(tmp_path):
+    from helpers import make_model, make_scene, write_job
+
+    from riskflow.checkpoint import load_checkpoint, save_checkpoint
+    from workflow.checks import check_job
+    from workflow.job import load_job
+    from workflow.pipeline import planned_stages, stage_fingerprints
+    from workflow.progress import Progress
+    from workflow.run import NullRecorder, Run
+    from workflow.rundir import RunDir
+
+    make_scene(tmp_path / "scene", size=64)
+    model, meta = load_checkpoint(make_model(tmp_path / "model.pt"))
+    save_checkpoint(tmp_path / "model.pt", model, {**meta, "input_colour": {"mean": [1.0] * 3, "std": [1.0] * 3}})
+
+    def fingerprint(**inference) -> str:
+        path = write_job(tmp_path, points={"vehicles": {"v1": [2, 2]}, "demands": {"d1": [60, 60]}},
+                         inference={"tile": 64, "halo": 16, "samples": 4, "chunk": 2, **inference})  # fmt: skip
+        job = load_job(path)
+        rd = RunDir(tmp_path / "out")
+        run = Run(job, path, rd, None, Progress(rd.file("run.log"), quiet=True), NullRecorder(), check_job(job, path, "run"))
+        stage_fingerprints(run, planned_stages(job, "run"))
+        return run.fps["infer"]
+
+    off = fingerprint()
+    assert fingerprint(adapt="none", adapt_weight=0.7) == off  # the weight of an adaptation that is off changes nothing
+    on = fingerprint(adapt="colour")
+    assert on != off and fingerprint(adapt="colour", adapt_weight=0.5) not in (on, off)
