@@ -64,6 +64,7 @@ class Setup:
     network: object  # the model as loaded, for test-time adaptation
     adapt: str  # the job's inference.adapt
     adapt_weight: float
+    colour_reference: dict | None  # the job's inference.colour_reference
     data: Path
 
     def stats(self, image: np.ndarray, seed: int, samples: int | None = None, method: str | None = None,
@@ -93,7 +94,7 @@ class Setup:
         if "colour" in parts or "colour_histogram" in parts:
             pixels = np.moveaxis(windows, 1, 0)
             if "colour" in parts:
-                lut = moments_lut(pixels, self.meta["input_colour"]["mean"], self.meta["input_colour"]["std"], weight)
+                lut = moments_lut(pixels, self.colour_reference["mean"], self.colour_reference["std"], weight)
             else:
                 matched = colour_lut(pixels, training_quantiles(self.data))
                 lut = np.rint((1 - weight) * np.arange(256) + weight * matched).astype(np.uint8)
@@ -134,5 +135,6 @@ def setup(
         network=network,
         adapt=job.inference.adapt,
         adapt_weight=job.inference.adapt_weight,
+        colour_reference=job.inference.colour_reference(meta),
         data=data,
     )

@@ -204,3 +204,26 @@ def test_the_infer_fingerprint_follows_the_adaptation_and_ignores_it_when_off(tm
     assert fingerprint(adapt="none", adapt_weight=0.7) == off  # the weight of an adaptation that is off changes nothing
     on = fingerprint(adapt="colour")
     assert on != off and fingerprint(adapt="colour", adapt_weight=0.5) not in (on, off)
+    reference = {"mean": [2.0] * 3, "std": [1.0] * 3}  # the job's reference, over the checkpoint's
+    assert fingerprint(adapt="colour", adapt_reference=reference) not in (on, off)
+    assert fingerprint(adapt_reference=reference) == off
+
+
+def test_a_job_colour_reference_serves_a_checkpoint_without_one(tmp_path):
+    """adapt: colour needs the training colours: from the checkpoint's meta, or inference.adapt_reference; neither is refused."""
+    from helpers import make_model, make_scene, write_job
+
+    from workflow.checks import check_job
+    from workflow.job import JobError, load_job
+
+    make_scene(tmp_path / "scene", size=64)
+    make_model(tmp_path / "model.pt")  # its meta has no input_colour
+    base = {"tile": 64, "halo": 16, "samples": 4, "chunk": 2, "adapt": "colour"}
+    points = {"vehicles": {"v1": [2, 2]}, "demands": {"d1": [60, 60]}}
+    path = write_job(tmp_path, "a.yaml", points=points, inference={**base, "adapt_reference": {"mean": [90.0] * 3, "std": [40.0] * 3}})
+    job = load_job(path)
+    check_job(job, path, "run")
+    assert job.inference.colour_reference({}) == {"mean": [90.0] * 3, "std": [40.0] * 3}
+    path = write_job(tmp_path, "b.yaml", points=points, inference=base)
+    with pytest.raises(JobError, match="inference.adapt_reference"):
+        check_job(load_job(path), path, "run")

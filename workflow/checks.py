@@ -241,9 +241,10 @@ def check_job(job: Job, path: str | Path, command: str) -> Checked:
         from .model_checks import check_checkpoint, check_device
 
         meta = check_checkpoint(job.model.checkpoint, [c.name for c in job.classes] if job.classes else None)
-        if job.inference.adapt == "colour" and "input_colour" not in meta:
+        if job.inference.adapt == "colour" and job.inference.colour_reference(meta) is None:
             raise JobError(f"{job.model.checkpoint}: inference.adapt: colour needs the training images' colour statistics "
-                           "(checkpoint meta 'input_colour'), which this checkpoint lacks; retrain it or set inference.adapt: none")
+                           "(checkpoint meta 'input_colour' or inference.adapt_reference), which neither gives; "
+                           "retrain the model, set inference.adapt_reference or set inference.adapt: none")
         if remote_address(job.scheduler) is None:
             check_device(job, path)
     check_reachable(job.scheduler, path)

@@ -207,6 +207,11 @@ class Model(Section):
     precision: Literal["auto", "bf16", "fp32"] = "auto"
 
 
+class ColourReference(Section):
+    mean: list[Annotated[float, Field(ge=0, le=255)]] = Field(min_length=3, max_length=3)
+    std: list[Annotated[float, Field(gt=0, le=255)]] = Field(min_length=3, max_length=3)
+
+
 class Inference(Section):
     tile: int = Field(default=256, ge=16, le=8192, description="core tile size (grid step), pixels")
     halo: int = Field(default=32, ge=0, le=1024, description="context read around each core tile, pixels")
@@ -219,6 +224,13 @@ class Inference(Section):
         default="none", description="test-time adaptation: colour moves the mosaic's channel mean/std towards the training images'"
     )
     adapt_weight: float = Field(default=0.2, gt=0, le=1, description="share of the way towards the training colours (adapt: colour)")
+    adapt_reference: ColourReference | None = Field(
+        default=None, description="the training images' channel mean/std for adapt: colour; default: the checkpoint's meta input_colour"
+    )
+
+    def colour_reference(self, meta: dict) -> dict | None:
+        """The training images' channel mean/std that adapt: colour moves towards: this job's, else the checkpoint's."""
+        return self.adapt_reference.model_dump() if self.adapt_reference else meta.get("input_colour")
 
     @model_validator(mode="after")
     def _tta_passes(self):

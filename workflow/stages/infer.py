@@ -60,7 +60,7 @@ def infer_spec(run: Run, samples: int, tile_dir, with_labels: bool) -> infer_mod
     if job.inference.adapt == "colour":
         from riskflow.checkpoint import load_checkpoint
 
-        reference = load_checkpoint(job.model.checkpoint)[1]["input_colour"]
+        reference = job.inference.colour_reference(load_checkpoint(job.model.checkpoint)[1])
         lut = infer_mod.colour_table(str(run.mosaic), run.checked.scale, grid.height, grid.width, reference, job.inference.adapt_weight)
     return infer_mod.InferSpec(
         mosaic=str(run.mosaic),
@@ -162,7 +162,7 @@ def settings(run: Run) -> tuple:
     job = run.job
     inference = section(job.inference)
     if job.inference.adapt == "none":  # as before the adapt keys existed: those run folders stay up to date
-        del inference["adapt"], inference["adapt_weight"]
+        del inference["adapt"], inference["adapt_weight"], inference["adapt_reference"]
     return (
         run.input_hash(run.mosaic),
         run.input_hash(run.labels),
