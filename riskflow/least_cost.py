@@ -260,6 +260,130 @@ def _search(H, W, S, TW, slot_of, cost_pool, dist_pool, state, done, nopen, tile
     return FINISHED
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _expand_for(g, r, c, tr, tc, live, c_lb, lbf, ub, FS, ctr):
+    """Whether a cell popped at distance g can be on an optimal path to a live start (module docstring)."""
+    if lbf.shape[0] == 0:  # no bounds: expand every cell
+        return True
+    for j in range(tr.size):
+        i = j + ctr[8]  # the start that kept the last cell first: neighbours share it
+        if i >= tr.size:
+            i -= tr.size
+        if live[i] and g + lbf[i, r >> FS, c >> FS] <= ub[i]:
+            if g + c_lb * _octile(r, c, tr[i], tc[i]) <= ub[i]:
+                ctr[8] = i
+                return True
+    return False
+
+
+@numba.njit(cache=True, nogil=True, _nrt=False)
+def _search_dial(H, W, S, TW, slot_of, cost_pool, dist_pool, state, done, nopen, tile_cells, free, ctr,
+                 head, nval, nnext, tr, tc, live, found, inv_delta, c_lb, lbf, ub, FS, dr, dc, dlen):
+    """Dijkstra with a bucket (Dial) queue until every start is settled, the queue is empty, or space is missing.
+
+    Bucket k holds the cells pushed with a distance in [k·δ, (k+1)·δ), δ = 1/inv_delta below
+    every step's cost, so the lowest non-empty bucket's cells all have their final distance
+    and are taken in any order (module docstring). head (NB,) is a ring of buckets, each a
+    linked list of queue nodes (nval: row << 24 | col, nnext: the next node or -1); NB must
+    exceed the largest step over δ plus 2 (least_cost_paths grows it as tiles are read).
+    ctr as in _search, plus [10] the current bucket number, [11] the free-node list, [12]
+    the nodes ever used. Returns FINISHED, NEED_TILE or HEAP_FULL (nodes missing).
+    """
+    T = 1 << S
+    M = T - 1
+    NB = head.size
+    n = ctr[0]
+    cur = ctr[10]
+    fh = ctr[11]
+    used = ctr[12]
+    while n > 0 and ctr[2] > 0:
+        b = cur % NB
+        node = head[b]
+        if node < 0:
+            cur += 1
+            continue
+        v = nval[node]
+        r, c = v >> 24, v & 0xFFFFFF
+        t = (r >> S) * TW + (c >> S)
+        lr, lc = r & M, c & M
+        st = state[t, lr, lc]
+        if st & 3 == SETTLED:  # a stale entry: the cell was reached again at a lower distance
+            head[b] = nnext[node]
+            nnext[node] = fh
+            fh = node
+            n -= 1
+            continue
+        s = slot_of[t]
+        g = dist_pool[s, lr, lc]
+        expand = _expand_for(g, r, c, tr, tc, live, c_lb, lbf, ub, FS, ctr)
+        inner = 0 < lr < M and 0 < lc < M  # all neighbours in this tile
+        if expand and not inner:  # every neighbour's tile must be in memory before this cell is settled
+            for k in range(8):
+                nr, nc = r + dr[k], c + dc[k]
+                if 0 <= nr < H and 0 <= nc < W:
+                    nt = (nr >> S) * TW + (nc >> S)
+                    if slot_of[nt] == -1:
+                        ctr[0], ctr[10], ctr[11], ctr[12] = n, cur, fh, used
+                        ctr[3] = nt
+                        ctr[9] = t
+                        return NEED_TILE
+        if n + 8 > nval.size:
+            ctr[0], ctr[10], ctr[11], ctr[12] = n, cur, fh, used
+            return HEAP_FULL
+        head[b] = nnext[node]
+        nnext[node] = fh
+        fh = node
+        n -= 1
+        state[t, lr, lc] = (st & 0xF0) | SETTLED
+        nopen[t] -= 1
+        ctr[4] += 1
+        for i in range(tr.size if st & TARGET else 0):
+            if live[i] and tr[i] == r and tc[i] == c:
+                live[i] = False
+                found[i] = g
+                ctr[2] -= 1
+                ctr[6] += 1
+        cu = np.float64(cost_pool[s, lr, lc])
+        if not expand:
+            ctr[7] += 1
+        for k in range(8 if expand else 0):
+            nr, nc = r + dr[k], c + dc[k]
+            if inner:
+                nt, ns, nlr, nlc = t, s, lr + dr[k], lc + dc[k]
+            else:
+                if not (0 <= nr < H and 0 <= nc < W):
+                    continue
+                nt = (nr >> S) * TW + (nc >> S)
+                ns, nlr, nlc = slot_of[nt], nr & M, nc & M
+            nst = state[nt, nlr, nlc] & 3
+            if nst == SETTLED or nst == BLOCKED:
+                continue
+            nd = g + dlen[k] * 0.5 * (cu + np.float64(cost_pool[ns, nlr, nlc]))
+            if nst == UNSEEN or nd < dist_pool[ns, nlr, nlc]:
+                nopen[nt] += nst == UNSEEN
+                dist_pool[ns, nlr, nlc] = nd
+                state[nt, nlr, nlc] = (k << 4) | (state[nt, nlr, nlc] & TARGET) | OPEN
+                kb = max(np.int64(nd * inv_delta), cur)  # > cur but for rounding; < cur + NB by NB's size
+                if fh >= 0:
+                    node = fh
+                    fh = nnext[fh]
+                else:
+                    node = used
+                    used += 1
+                nval[node] = (nr << 24) | nc
+                nnext[node] = head[kb % NB]
+                head[kb % NB] = node
+                n += 1
+                ctr[5] += 1
+        done[t] += 1
+        if done[t] == tile_cells[t]:  # every cell settled or impassable: free its slot
+            free[ctr[1]] = s
+            ctr[1] += 1
+            slot_of[t] = -2
+    ctr[0], ctr[10], ctr[11], ctr[12] = n, cur, fh, used
+    return FINISHED
+
+
 @numba.njit(cache=True, nogil=True)
 def _traceback(state, S, TW, r, c, dr, dc):
     """Cells from (r, c) back to the source along the stored step directions."""
@@ -275,6 +399,11 @@ def _traceback(state, S, TW, r, c, dr, dc):
     return np.array(rows, dtype=np.int32), np.array(cols, dtype=np.int32)
 
 
+def _ring_size(c_max: float, inv_delta: float) -> int:
+    """Buckets enough that a step (≤ √2·c_max) from the current bucket never wraps around the ring."""
+    return int(np.sqrt(2) * c_max * inv_delta * (1 + 1e-9)) + 3
+
+
 def least_cost_paths(
     read_block: Callable[[Window], np.ndarray],
     shape: tuple[int, int],
@@ -285,6 +414,7 @@ def least_cost_paths(
     memory_mb: float = MEMORY_MB,
     stats: dict | None = None,
     bounds: StartBounds | None = None,
+    order: str = "auto",
 ) -> dict[str, PathResult | None]:
     """Least-cost path from every start to the demand, exact, reading tile × tile cost blocks on demand.
 
@@ -298,8 +428,14 @@ def least_cost_paths(
     more). bounds (search_bounds.start_bounds of this map, min_cost and tile over these
     starts' cells) lets the search skip cells on no optimal path; the costs are the same.
     stats, if given, receives settled cells, those not expanded, pushes, tiles read and the
-    most tiles resident at once (nothing when no search was needed).
+    most tiles resident at once (nothing when no search was needed). order: "dial" (Dijkstra
+    with a bucket queue; needs min_cost > 0), "astar" (A* with a 4-ary heap) or "auto" (dial
+    if min_cost > 0); the costs are the same.
     """
+    if order == "auto":
+        order = "dial" if min_cost > 0 else "astar"
+    if order not in ("dial", "astar") or (order == "dial" and not min_cost > 0):
+        raise ValueError(f"order must be 'auto', 'astar' or 'dial' (with min_cost > 0), got {order!r}")
     if not (np.isfinite(min_cost) and min_cost >= 0):
         raise ValueError(f"min_cost must be finite and >= 0, got {min_cost}")
     c_lb = float(min_cost) * (1 - 1e-12)  # so float rounding of octile × cost never overshoots a path's sum
@@ -349,8 +485,33 @@ def least_cost_paths(
         idx = [bounds.cells.index(p) for p in cells]
         lbf, FS = np.ascontiguousarray(bounds.lb[idx]), bounds.shift
         ub = upper_bounds(bounds, read_block, shape, T, d)[idx]
-    ctr = np.array([1, tiles.nfree, len(cells), -1, 0, 1, 0, 0, 0, -1], np.int64)
-    while True:
+    ctr = np.array([1, tiles.nfree, len(cells), -1, 0, 1, 0, 0, 0, -1, 0, -1, 1], np.int64)
+    if order == "dial":  # the source, distance 0, is node 0 in bucket 0
+        # bucket width δ a little under min_cost ≤ every step's cost, so a step always reaches a later bucket
+        inv_delta = 1.0 / (float(min_cost) * (1 - 2.0**-20))
+        head = np.full(_ring_size(tiles.c_max, inv_delta), -1, np.int64)
+        nval, nnext = np.empty(1 << 16, np.int64), np.empty(1 << 16, np.int64)
+        nval[0], nnext[0], head[0] = (d[0] << 24) | d[1], -1, 0
+    while order == "dial":
+        code = _search_dial(shape[0], shape[1], T.bit_length() - 1, tiles.TW, tiles.slot_of, tiles.cost, tiles.dist,
+                            tiles.state, tiles.done, tiles.nopen, tiles.tile_cells, tiles.free, ctr, head, nval, nnext,
+                            tr, tc, live, found, inv_delta, c_lb, lbf, ub, FS, DR, DC, DLEN)
+        if code == NEED_TILE:
+            tiles.nfree = int(ctr[1])
+            tiles.load(int(ctr[3]), near=int(ctr[9]))
+            ctr[1] = tiles.nfree
+            nb = _ring_size(tiles.c_max, inv_delta)
+            if nb > head.size:  # a costlier tile: a longer ring, each bucket moved to its slot there
+                cur, old = int(ctr[10]), head
+                head = np.full(max(nb, 2 * old.size), -1, np.int64)
+                for j in np.flatnonzero(old >= 0):
+                    head[(cur + (j - cur) % old.size) % head.size] = old[j]
+        elif code == HEAP_FULL:
+            nval = np.concatenate([nval, np.empty_like(nval)])
+            nnext = np.concatenate([nnext, np.empty_like(nnext)])
+        else:
+            break
+    while order == "astar":
         code = _search(shape[0], shape[1], T.bit_length() - 1, tiles.TW, tiles.slot_of, tiles.cost, tiles.dist, tiles.state,
                        tiles.done, tiles.nopen, tiles.tile_cells, tiles.free, ctr, hk, hv, tr, tc, live, cand, ncand, found,
                        c_lb, lbf, ub, FS, DR, DC, DLEN)

@@ -42,6 +42,7 @@ class Tiles:
         self.free = np.arange(slots - 1, -1, -1, dtype=np.int64)
         self.nfree = slots
         self.loaded = self.evicted = 0
+        self.c_max = 0.0  # the largest finite cost read so far (the bucket queue's span)
         self.targets: dict[int, list] = {}
 
     def mark_targets(self, cells) -> None:
@@ -93,6 +94,8 @@ class Tiles:
         if a.shape != (T, T):  # an edge tile: the part outside the raster is impassable
             self.cost[s] = np.inf
         self.cost[s, : a.shape[0], : a.shape[1]] = a  # distances are read only once a cell is OPEN
+        fin = np.isfinite(a)
+        self.c_max = max(self.c_max, float(np.max(a, where=fin, initial=0.0)))
         self.loaded += 1
         self.resident_max = max(self.resident_max, self.cost.shape[0] - self.nfree)
         if self.seen[t]:  # read again after an eviction: its states and count stand
@@ -100,7 +103,7 @@ class Tiles:
         self.seen[t] = True
         self.state[t] = np.where(np.isfinite(self.cost[s]), UNSEEN, BLOCKED).astype(np.uint8)
         self._flag(t)
-        self.done[t] = int(T * T - np.isfinite(a).sum())
+        self.done[t] = int(T * T - fin.sum())
         if self.done[t] == T * T:
             self.free[self.nfree] = s
             self.nfree += 1

@@ -166,7 +166,8 @@ def test_heuristic_settles_fewer_cells_than_dijkstra():
     demand, starts = (100, 100), {"a": (100, 190), "b": (110, 180)}
     s0, s1 = {}, {}
     a = least_cost_paths(functools.partial(array_reader, cost), cost.shape, demand, starts, 0.0, 32, stats=s0)
-    b = least_cost_paths(functools.partial(array_reader, cost), cost.shape, demand, starts, 1.0, 32, stats=s1)
+    b = least_cost_paths(functools.partial(array_reader, cost), cost.shape, demand, starts, 1.0, 32, stats=s1,
+                         order="astar")
     assert [a[k].cost for k in starts] == pytest.approx([b[k].cost for k in starts], rel=1e-12)
     assert s1["settled"] < 0.5 * s0["settled"]
 
