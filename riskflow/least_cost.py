@@ -285,19 +285,19 @@ def _search_dial(H, W, S, TW, slot_of, cost_pool, dist_pool, state, done, nopen,
     every step's cost, so the lowest non-empty bucket's cells all have their final distance
     and are taken in any order (module docstring). head (NB,) is a ring of buckets, each a
     linked list of queue nodes (nval: row << 24 | col, nnext: the next node or -1); NB must
-    exceed the largest step over δ plus 2 (least_cost_paths grows it as tiles are read).
+    exceed the largest step over δ plus 2 and be a power of two (least_cost_paths grows it as tiles are read).
     ctr as in _search, plus [10] the current bucket number, [11] the free-node list, [12]
     the nodes ever used. Returns FINISHED, NEED_TILE or HEAP_FULL (nodes missing).
     """
     T = 1 << S
     M = T - 1
-    NB = head.size
+    NBM = head.size - 1  # a power of two
     n = ctr[0]
     cur = ctr[10]
     fh = ctr[11]
     used = ctr[12]
     while n > 0 and ctr[2] > 0:
-        b = cur % NB
+        b = cur & NBM
         node = head[b]
         if node < 0:
             cur += 1
@@ -363,7 +363,7 @@ def _search_dial(H, W, S, TW, slot_of, cost_pool, dist_pool, state, done, nopen,
                 nopen[nt] += nst == UNSEEN
                 dist_pool[ns, nlr, nlc] = nd
                 state[nt, nlr, nlc] = (k << 4) | (state[nt, nlr, nlc] & TARGET) | OPEN
-                kb = max(np.int64(nd * inv_delta), cur)  # > cur but for rounding; < cur + NB by NB's size
+                kb = max(np.int64(nd * inv_delta), cur) & NBM  # > cur but for rounding; < cur + NB by NB's size
                 if fh >= 0:
                     node = fh
                     fh = nnext[fh]
@@ -371,8 +371,8 @@ def _search_dial(H, W, S, TW, slot_of, cost_pool, dist_pool, state, done, nopen,
                     node = used
                     used += 1
                 nval[node] = (nr << 24) | nc
-                nnext[node] = head[kb % NB]
-                head[kb % NB] = node
+                nnext[node] = head[kb]
+                head[kb] = node
                 n += 1
                 ctr[5] += 1
         done[t] += 1
@@ -400,8 +400,8 @@ def _traceback(state, S, TW, r, c, dr, dc):
 
 
 def _ring_size(c_max: float, inv_delta: float) -> int:
-    """Buckets enough that a step (≤ √2·c_max) from the current bucket never wraps around the ring."""
-    return int(np.sqrt(2) * c_max * inv_delta * (1 + 1e-9)) + 3
+    """Buckets enough that a step (≤ √2·c_max) from the current bucket never wraps around the ring: a power of two."""
+    return 1 << (int(np.sqrt(2) * c_max * inv_delta * (1 + 1e-9)) + 2).bit_length()
 
 
 def least_cost_paths(
