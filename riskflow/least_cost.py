@@ -261,19 +261,21 @@ def _search(H, W, S, TW, slot_of, cost_pool, dist_pool, state, done, nopen, tile
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def _expand_for(g, r, c, tr, tc, live, c_lb, lbf, ub, FS, ctr):
-    """Whether a cell popped at distance g can be on an optimal path to a live start (module docstring)."""
-    if lbf.shape[0] == 0:  # no bounds: expand every cell
-        return True
+def _expand_for(g, r, c, tr, tc, live, c_lb, lbf, ub, FS, last):
+    """The first live start (from last on) to which a cell popped at distance g can be on an optimal path, or -1.
+
+    (Module docstring.) With no bounds (lbf without starts) every cell is expanded (returns last).
+    """
+    if lbf.shape[0] == 0:
+        return last
     for j in range(tr.size):
-        i = j + ctr[8]  # the start that kept the last cell first: neighbours share it
+        i = j + last  # the start that kept the last cell first: neighbours share it
         if i >= tr.size:
             i -= tr.size
         if live[i] and g + lbf[i, r >> FS, c >> FS] <= ub[i]:
             if g + c_lb * _octile(r, c, tr[i], tc[i]) <= ub[i]:
-                ctr[8] = i
-                return True
-    return False
+                return i
+    return -1
 
 
 @numba.njit(cache=True, nogil=True, _nrt=False)
@@ -296,7 +298,8 @@ def _search_dial(H, W, S, TW, slot_of, cost_pool, dist_pool, state, done, nopen,
     cur = ctr[10]
     fh = ctr[11]
     used = ctr[12]
-    while n > 0 and ctr[2] > 0:
+    nlive, settled, pushes, kept, last = ctr[2], ctr[4], ctr[5], ctr[7], ctr[8]  # in registers, saved on return
+    while n > 0 and nlive > 0:
         b = cur & NBM
         node = head[b]
         if node < 0:
@@ -315,7 +318,10 @@ def _search_dial(H, W, S, TW, slot_of, cost_pool, dist_pool, state, done, nopen,
             continue
         s = slot_of[t]
         g = dist_pool[s, lr, lc]
-        expand = _expand_for(g, r, c, tr, tc, live, c_lb, lbf, ub, FS, ctr)
+        i = _expand_for(g, r, c, tr, tc, live, c_lb, lbf, ub, FS, last)
+        expand = i >= 0
+        if expand:
+            last = i
         inner = 0 < lr < M and 0 < lc < M  # all neighbours in this tile
         if expand and not inner:  # every neighbour's tile must be in memory before this cell is settled
             for k in range(8):
@@ -324,11 +330,13 @@ def _search_dial(H, W, S, TW, slot_of, cost_pool, dist_pool, state, done, nopen,
                     nt = (nr >> S) * TW + (nc >> S)
                     if slot_of[nt] == -1:
                         ctr[0], ctr[10], ctr[11], ctr[12] = n, cur, fh, used
+                        ctr[2], ctr[4], ctr[5], ctr[7], ctr[8] = nlive, settled, pushes, kept, last
                         ctr[3] = nt
                         ctr[9] = t
                         return NEED_TILE
         if n + 8 > nval.size:
             ctr[0], ctr[10], ctr[11], ctr[12] = n, cur, fh, used
+            ctr[2], ctr[4], ctr[5], ctr[7], ctr[8] = nlive, settled, pushes, kept, last
             return HEAP_FULL
         head[b] = nnext[node]
         nnext[node] = fh
@@ -336,16 +344,16 @@ def _search_dial(H, W, S, TW, slot_of, cost_pool, dist_pool, state, done, nopen,
         n -= 1
         state[t, lr, lc] = (st & 0xF0) | SETTLED
         nopen[t] -= 1
-        ctr[4] += 1
+        settled += 1
         for i in range(tr.size if st & TARGET else 0):
             if live[i] and tr[i] == r and tc[i] == c:
                 live[i] = False
                 found[i] = g
-                ctr[2] -= 1
+                nlive -= 1
                 ctr[6] += 1
         cu = np.float64(cost_pool[s, lr, lc])
         if not expand:
-            ctr[7] += 1
+            kept += 1
         for k in range(8 if expand else 0):
             nr, nc = r + dr[k], c + dc[k]
             if inner:
@@ -374,13 +382,14 @@ def _search_dial(H, W, S, TW, slot_of, cost_pool, dist_pool, state, done, nopen,
                 nnext[node] = head[kb]
                 head[kb] = node
                 n += 1
-                ctr[5] += 1
+                pushes += 1
         done[t] += 1
         if done[t] == tile_cells[t]:  # every cell settled or impassable: free its slot
             free[ctr[1]] = s
             ctr[1] += 1
             slot_of[t] = -2
     ctr[0], ctr[10], ctr[11], ctr[12] = n, cur, fh, used
+    ctr[2], ctr[4], ctr[5], ctr[7], ctr[8] = nlive, settled, pushes, kept, last
     return FINISHED
 
 
