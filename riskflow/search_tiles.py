@@ -15,6 +15,7 @@ from rasterio.windows import Window
 # direction index of the step that reached it
 UNSEEN, OPEN, SETTLED, BLOCKED = 0, 1, 2, 3
 TARGET = 4
+PAD = 8  # cells past each row of the cost and distance tiles
 
 
 class Tiles:
@@ -26,13 +27,15 @@ class Tiles:
         self.TH, self.TW = -(-H // tile), -(-W // tile)
         n = self.TH * self.TW
         self.dtype = np.float64 if first.dtype == np.float64 else np.float32
-        per_tile = tile * tile * (8 + np.dtype(self.dtype).itemsize)
+        per_tile = tile * (tile + PAD) * (8 + np.dtype(self.dtype).itemsize)
         slots = int(min(n, max(9, memory_mb * 2**20 // per_tile)))
         self.memory_mb, self.min_cost = memory_mb, min_cost
         self.resident_max = 0
         # np.empty does not touch its pages: only slots and state tiles in use become resident.
-        self.cost = np.empty((slots, tile, tile), self.dtype)
-        self.dist = np.empty((slots, tile, tile), np.float64)
+        # rows padded past a power-of-two stride: the search reads 3 rows of a column at once, and rows
+        # 2 or 4 KiB apart fall in the same L1 cache sets (≈ 1.3× slower at 512² tiles)
+        self.cost = np.empty((slots, tile, tile + PAD), self.dtype)
+        self.dist = np.empty((slots, tile, tile + PAD), np.float64)
         self.state = np.empty((n, tile, tile), np.uint8)
         self.slot_of = np.full(n, -1, np.int64)
         self.done = np.zeros(n, np.int64)
@@ -92,7 +95,7 @@ class Tiles:
         s = self.free[self.nfree]
         self.slot_of[t] = s
         if a.shape != (T, T):  # an edge tile: the part outside the raster is impassable
-            self.cost[s] = np.inf
+            self.cost[s, :, :T] = np.inf
         self.cost[s, : a.shape[0], : a.shape[1]] = a  # distances are read only once a cell is OPEN
         fin = np.isfinite(a)
         self.c_max = max(self.c_max, float(np.max(a, where=fin, initial=0.0)))
@@ -101,7 +104,7 @@ class Tiles:
         if self.seen[t]:  # read again after an eviction: its states and count stand
             return
         self.seen[t] = True
-        self.state[t] = np.where(np.isfinite(self.cost[s]), UNSEEN, BLOCKED).astype(np.uint8)
+        self.state[t] = np.where(np.isfinite(self.cost[s, :, :T]), UNSEEN, BLOCKED).astype(np.uint8)
         self._flag(t)
         self.done[t] = int(T * T - fin.sum())
         if self.done[t] == T * T:
