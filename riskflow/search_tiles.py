@@ -15,7 +15,7 @@ from rasterio.windows import Window
 # direction index of the step that reached it
 UNSEEN, OPEN, SETTLED, BLOCKED = 0, 1, 2, 3
 TARGET = 4
-PAD = 8  # cells past each row of the cost and distance tiles
+PAD = 8  # cells past each row of the cost and distance tiles of 128 cells a side or more
 
 
 class Tiles:
@@ -27,15 +27,16 @@ class Tiles:
         self.TH, self.TW = -(-H // tile), -(-W // tile)
         n = self.TH * self.TW
         self.dtype = np.float64 if first.dtype == np.float64 else np.float32
-        per_tile = tile * (tile + PAD) * (8 + np.dtype(self.dtype).itemsize)
+        pad = PAD if tile >= 128 else 0
+        per_tile = tile * (tile + pad) * (8 + np.dtype(self.dtype).itemsize)
         slots = int(min(n, max(9, memory_mb * 2**20 // per_tile)))
         self.memory_mb, self.min_cost = memory_mb, min_cost
         self.resident_max = 0
         # np.empty does not touch its pages: only slots and state tiles in use become resident.
         # rows padded past a power-of-two stride: the search reads 3 rows of a column at once, and rows
         # 2 or 4 KiB apart fall in the same L1 cache sets (≈ 1.3× slower at 512² tiles)
-        self.cost = np.empty((slots, tile, tile + PAD), self.dtype)
-        self.dist = np.empty((slots, tile, tile + PAD), np.float64)
+        self.cost = np.empty((slots, tile, tile + pad), self.dtype)
+        self.dist = np.empty((slots, tile, tile + pad), np.float64)
         self.state = np.empty((n, tile, tile), np.uint8)
         self.slot_of = np.full(n, -1, np.int64)
         self.done = np.zeros(n, np.int64)
