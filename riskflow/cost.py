@@ -19,9 +19,9 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import cv2
+import numba
 import numpy as np
 from rasterio.windows import Window
-from skimage.draw import line
 
 from riskflow.classes import NODATA_LABEL
 
@@ -202,12 +202,44 @@ def coarse_to_fine_path(
         exit_r = a[1] if dr > 0 else a[0] if dr < 0 else pr
         exit_c = a[3] if dc > 0 else a[2] if dc < 0 else pc
         waypoints += [(exit_r, exit_c), (exit_r + dr, exit_c + dc), centres[k]]
-    segs_r, segs_c = [np.array([waypoints[0][0]])], [np.array([waypoints[0][1]])]
-    for a, b in zip(waypoints[:-1], waypoints[1:]):
-        r, c = line(a[0], a[1], b[0], b[1])  # Bresenham: 8-connected, inside the bbox of a, b
-        segs_r.append(r[1:])
-        segs_c.append(c[1:])
-    return np.concatenate(segs_r).astype(np.int32), np.concatenate(segs_c).astype(np.int32)
+    return _polyline(np.array(waypoints, np.int64))
+
+
+@numba.njit(cache=True)
+def _polyline(wp):
+    """The Bresenham lines (skimage.draw.line's pixels: 8-connected, inside the bbox of their ends)
+    through waypoints wp (k, 2), joined; int32 rows, cols."""
+    n = 1
+    for k in range(wp.shape[0] - 1):
+        n += max(abs(wp[k + 1, 0] - wp[k, 0]), abs(wp[k + 1, 1] - wp[k, 1]))
+    rows, cols = np.empty(n, np.int32), np.empty(n, np.int32)
+    rows[0], cols[0] = wp[0, 0], wp[0, 1]
+    j = 1
+    for k in range(wp.shape[0] - 1):
+        r, c, r1, c1 = wp[k, 0], wp[k, 1], wp[k + 1, 0], wp[k + 1, 1]
+        dr, dc = abs(r1 - r), abs(c1 - c)
+        sr = 1 if r1 - r > 0 else -1
+        sc = 1 if c1 - c > 0 else -1
+        steep = dr > dc
+        if steep:  # step along rows: swap the roles
+            r, c = c, r
+            dr, dc = dc, dr
+            sr, sc = sc, sr
+        if dc == 0:  # a repeated waypoint adds no pixel
+            continue
+        d = 2 * dr - dc
+        for i in range(dc):
+            while d >= 0:
+                r += sr
+                d -= 2 * dc
+            c += sc
+            d += 2 * dr
+            if i < dc - 1:
+                rows[j], cols[j] = (c, r) if steep else (r, c)
+                j += 1
+        rows[j], cols[j] = r1, c1
+        j += 1
+    return rows[:j], cols[:j]
 
 
 def cost_block(

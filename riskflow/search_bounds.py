@@ -31,7 +31,6 @@ from scipy.ndimage import minimum_filter
 from skimage.graph import MCP_Geometric
 
 from riskflow.cost import coarse_to_fine_path, coarsen
-from riskflow.planning import search_demand
 
 RING_R = 3  # μ's neighbourhood radius in blocks
 BLOCK = 16  # the ring bound's block side (cells)
@@ -51,6 +50,7 @@ class StartBounds:
     shift: int
     coarse: np.ndarray
     f_ub: int
+    coarse_min: float = 0.0  # ≤ every finite coarse cost (the coarse search's bucket width; 0: a heap)
 
 
 def block_pass(read_block: Callable[[Window], np.ndarray], shape: tuple[int, int], tile: int, f: int, f_ub: int,
@@ -164,7 +164,7 @@ def start_bounds(read_block: Callable[[Window], np.ndarray], shape: tuple[int, i
         d = ring_bound(mu, R, *offsets, r // f, c // f)
         lb[i] = d
         lb[i][lb[i] > d] = np.nextafter(lb[i][lb[i] > d], np.float32(0))  # float32 rounded down, still a bound
-    return StartBounds(tuple(cells), lb, f.bit_length() - 1, coarse, f_ub)
+    return StartBounds(tuple(cells), lb, f.bit_length() - 1, coarse, f_ub, float(c_lb) * (1 - 1e-9))
 
 
 def cell_costs(read_block: Callable[[Window], np.ndarray], shape: tuple[int, int], tile: int, rows, cols) -> np.ndarray:
@@ -213,8 +213,12 @@ def upper_bounds(bounds: StartBounds, read_block: Callable[[Window], np.ndarray]
     if ed is None:
         return ub
     exits = {i: _exit(read_block, shape, bounds.coarse, f, p) for i, p in enumerate(bounds.cells)}
-    res = search_demand(bounds.coarse, (ed[0] // f, ed[1] // f),
-                        {i: (e[0] // f, e[1] // f) for i, (e, _) in exits.items() if e is not None})
+    from riskflow.least_cost import search_demand_exact  # (it imports this module)
+
+    # the coarse least-cost paths (any path gives a bound; the tiled search is ≈ 3× faster than MCP here)
+    res = search_demand_exact(bounds.coarse, (ed[0] // f, ed[1] // f),
+                              {i: (e[0] // f, e[1] // f) for i, (e, _) in exits.items() if e is not None},
+                              min_cost=bounds.coarse_min, bounds=False)
     fine = {i: coarse_to_fine_path(p.rows, p.cols, f, shape, start_rc=exits[i][0], end_rc=ed)
             for i, p in res.items() if p is not None}
     if fine:

@@ -141,3 +141,20 @@ def test_expected_cost_prices_impassable_probability_by_the_penalty():
     np.testing.assert_allclose(expected_cost(p, var + 0.5, lut, 100.0, lam=4.0)[0, :2], [3.0, 28.25])
     with pytest.raises(ValueError, match="penalty"):
         expected_cost(p, var, lut, penalty=1.5, lam=0.0)  # cheaper than land: water would be a shortcut
+
+
+def test_polyline_is_skimage_bresenham_joined():
+    from skimage.draw import line
+
+    from riskflow.cost import _polyline
+
+    rng = np.random.default_rng(0)
+    for trial in range(3000):
+        wp = rng.integers(-3, 40, (rng.integers(1, 6), 2)) if trial % 2 else rng.integers(0, 4, (rng.integers(1, 6), 2))
+        rows, cols = [wp[:1, 0]], [wp[:1, 1]]
+        for a, b in zip(wp[:-1], wp[1:]):  # repeated waypoints included (the second adds nothing)
+            r, c = line(a[0], a[1], b[0], b[1])
+            rows.append(r[1:])
+            cols.append(c[1:])
+        got = _polyline(wp.astype(np.int64))
+        assert np.array_equal(got[0], np.concatenate(rows)) and np.array_equal(got[1], np.concatenate(cols)), wp
