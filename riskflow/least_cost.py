@@ -42,6 +42,7 @@ from riskflow.search_bounds import StartBounds, cells_of, cog_bounds, start_boun
 from riskflow.search_tiles import BLOCKED, OPEN, SETTLED, TARGET, UNSEEN, Tiles
 
 TILE = 512  # the cost COGs' block size: a tile is one block read
+QUEUE0 = 1 << 16  # the queue's first size (entries; doubled when full)
 MEMORY_MB = 1024
 
 SOURCE_DIR = 8
@@ -479,8 +480,8 @@ def least_cost_paths(
     cand = np.empty((-(-shape[0] >> HS) * QW, len(cells)), np.int64)
     ncand = np.empty(cand.shape[0], np.int64)
     nearest_candidates(tr, tc, live, shape[0], shape[1], cand, ncand)
-    hk = np.empty(1 << 16, np.float64)
-    hv = np.empty(1 << 16, np.int64)
+    hk = np.empty(QUEUE0, np.float64)
+    hv = np.empty(QUEUE0, np.int64)
     s = tiles.slot_of[dt]
     lr, lc = d[0] % T, d[1] % T
     tiles.dist[s, lr, lc] = 0.0
@@ -499,7 +500,7 @@ def least_cost_paths(
         # bucket width δ a little under min_cost ≤ every step's cost, so a step always reaches a later bucket
         inv_delta = 1.0 / (float(min_cost) * (1 - 2.0**-20))
         head = np.full(_ring_size(tiles.c_max, inv_delta), -1, np.int64)
-        nval, nnext = np.empty(1 << 16, np.int64), np.empty(1 << 16, np.int64)
+        nval, nnext = np.empty(QUEUE0, np.int64), np.empty(QUEUE0, np.int64)
         nval[0], nnext[0], head[0] = (d[0] << 24) | d[1], -1, 0
     while order == "dial":
         code = _search_dial(shape[0], shape[1], T.bit_length() - 1, tiles.TW, tiles.slot_of, tiles.cost, tiles.dist,
@@ -536,6 +537,8 @@ def least_cost_paths(
     if stats is not None:
         stats.update(settled=int(ctr[4]), not_expanded=int(ctr[7]), pushes=int(ctr[5]), tiles_read=tiles.loaded,
                      tiles_resident_max=tiles.resident_max, tiles_evicted=tiles.evicted)
+        if order == "dial":
+            stats["buckets"] = head.size
     for name, p in pts.items():
         i = cells.index(p) if p in cells else None
         if i is not None and np.isfinite(found[i]):

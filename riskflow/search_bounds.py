@@ -82,6 +82,17 @@ def block_pass(read_block: Callable[[Window], np.ndarray], shape: tuple[int, int
     return bmin, coarse
 
 
+def ring_near(bmin: np.ndarray, f: int, R: int):
+    """(μ_R, f·Σ_{j=1..R} (μ_j − μ_R)): μ_j the blocks' minima within j blocks; 0 where μ_R is +inf (module docstring)."""
+    mus = [minimum_filter(bmin, size=2 * j + 1, mode="constant", cval=np.inf) for j in range(1, R + 1)]
+    mu = mus[-1]
+    fin = np.isfinite(mu)
+    near = np.zeros_like(mu)
+    for m in mus[:-1]:
+        near[fin] += m[fin] - mu[fin]  # +inf where μ_j is (the block and its near ring impassable)
+    return mu, near * f
+
+
 def ring_offsets(f: int, R: int):
     """The ring's block offsets (dr, dc) at Chebyshev distance R and each one's octile length bound (cells)."""
     d = np.array([(dr, dc) for dr in range(-R, R + 1) for dc in range(-R, R + 1) if max(abs(dr), abs(dc)) == R])
@@ -91,10 +102,11 @@ def ring_offsets(f: int, R: int):
 
 
 @numba.njit(cache=True, nogil=True)
-def ring_bound(mu, R, odr, odc, olen, br, bc):
+def ring_bound(mu, near, R, odr, odc, olen, br, bc):
     """The ring lower bound on the cost from each block to a cell in block (br, bc) (module docstring).
 
-    mu: the blocks' neighbourhood minima; (odr, odc, olen) = ring_offsets(f, R).
+    mu: the blocks' minima within R blocks; near: the shells' extra (ring_near); (odr, odc, olen)
+    = ring_offsets(f, R).
     """
     CH, CW = mu.shape
     dist = np.full((CH, CW), np.inf)
@@ -118,7 +130,7 @@ def ring_bound(mu, R, odr, odc, olen, br, bc):
             ra, ca = rb + odr[k], cb + odc[k]
             if not (0 <= ra < CH and 0 <= ca < CW):
                 continue
-            nd = key + mu[ra, ca] * olen[k]
+            nd = key + near[ra, ca] + mu[ra, ca] * olen[k]
             if nd < dist[ra, ca]:
                 dist[ra, ca] = nd
                 if n == hk.size:
@@ -157,11 +169,11 @@ def start_bounds(read_block: Callable[[Window], np.ndarray], shape: tuple[int, i
     f = min(f or BLOCK, tile)
     f_ub = min(8, tile)
     bmin, coarse = block_pass(read_block, shape, tile, f, f_ub, c_lb)
-    mu = minimum_filter(bmin, size=2 * R + 1, mode="constant", cval=np.inf)
+    mu, near = ring_near(bmin, f, R)
     offsets = ring_offsets(f, R)
     lb = np.empty((len(cells),) + mu.shape, np.float32)
     for i, (r, c) in enumerate(cells):
-        d = ring_bound(mu, R, *offsets, r // f, c // f)
+        d = ring_bound(mu, near, R, *offsets, r // f, c // f)
         lb[i] = d
         lb[i][lb[i] > d] = np.nextafter(lb[i][lb[i] > d], np.float32(0))  # float32 rounded down, still a bound
     return StartBounds(tuple(cells), lb, f.bit_length() - 1, coarse, f_ub, float(c_lb) * (1 - 1e-9))

@@ -250,3 +250,75 @@ def test_tiles_with_no_open_cell_are_evicted_and_read_again():
     assert got["pocket"] is None
     assert_same_as_mcp(cost, demand, starts, got)
     assert stats["tiles_evicted"] > 0 and stats["tiles_read"] > 256 and stats["tiles_resident_max"] <= 102
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_bucket_and_heap_orders_equal_mcp(seed):
+    """Dijkstra with the bucket queue (the default when min_cost > 0) and A* with the heap: MCP's costs,
+    pruned or not, on fields with obstacles and λ·Var terms, starts on the map's edges and corners."""
+    from test_search_bounds import smooth_risk_field
+
+    from riskflow.search_bounds import cells_of, start_bounds
+
+    rng = np.random.default_rng(300 + seed)
+    shape = tuple(int(v) for v in rng.integers(40, 140, 2))
+    if seed % 2:
+        cost, c_min = risk_field(rng, shape, [0.0, 10.0, 50.0][seed % 3])
+    else:
+        cost, c_min = smooth_risk_field(rng, shape, [0.0, 10.0, 50.0][seed % 3])
+        cost[rng.random(shape) < 0.1] = np.inf
+    pts = passable_cells(cost, 7, rng)
+    rim = [p for p in map(tuple, np.argwhere(np.isfinite(cost)))
+           if p[0] in (0, shape[0] - 1) or p[1] in (0, shape[1] - 1)]
+    demand = rim[0] if seed % 3 == 0 else pts[0]  # sometimes the demand on the edge too
+    starts = {f"v{i}": p for i, p in enumerate(pts[1:] + rim[1:: max(1, len(rim) // 4)][:4])}
+    read = functools.partial(array_reader, cost)
+    for tile in (8, 32):
+        b = start_bounds(read, shape, cells_of(starts), c_min, tile, R=2, f=4)
+        got = {}
+        for order in ("dial", "astar"):
+            for bounds in (None, b):
+                got[order, bounds is None] = least_cost_paths(read, shape, demand, starts, c_min, tile, bounds=bounds,
+                                                              order=order)
+                assert_same_as_mcp(cost, demand, starts, got[order, bounds is None])
+        for v in starts:  # the orders break ties differently but find the same costs
+            costs = {k: None if r[v] is None else r[v].cost for k, r in got.items()}
+            assert len({c is None for c in costs.values()}) == 1
+            if costs["dial", True] is not None:
+                assert max(costs.values()) == pytest.approx(min(costs.values()), rel=1e-12)
+
+
+def test_bucket_ring_and_queue_grow(monkeypatch):
+    """Tiles far from the demand cost up to 400× the floor (the ring of buckets grows when they are read),
+    and the queue starts at 4 entries (grown many times): still MCP's costs; also float64 costs."""
+    import riskflow.least_cost as lc
+
+    monkeypatch.setattr(lc, "QUEUE0", 4)
+    rng = np.random.default_rng(21)
+    r, c = np.mgrid[:90, :110]
+    cost = 1 + rng.random((90, 110)) * (1 + 399 * ((r > 40) | (c > 60)))
+    cost[rng.random(cost.shape) < 0.15] = np.inf
+    demand = (5, 5)
+    cost[demand] = 1.0
+    starts = {f"v{i}": p for i, p in enumerate(passable_cells(cost, 8, rng) + [(89, 109), (0, 109)])}
+    stats = {}
+    got = search_demand_exact(cost, demand, starts, tile=8, bounds=False, stats=stats)
+    assert_same_as_mcp(cost, demand, starts, got)
+    assert stats["buckets"] >= 512  # grown from 8 (the demand's tile costs ≤ 2)
+    for order in ("dial", "astar"):
+        got = least_cost_paths(functools.partial(array_reader, cost), cost.shape, demand, starts, 1.0, 16, order=order)
+        assert_same_as_mcp(cost, demand, starts, got)
+    got = search_demand_exact(cost.astype(np.float32), demand, starts, tile=16)
+    assert_same_as_mcp(cost.astype(np.float32), demand, starts, got)
+
+
+def test_queue_order_is_checked():
+    cost = np.ones((20, 20))
+    with pytest.raises(ValueError, match="order"):
+        least_cost_paths(functools.partial(array_reader, cost), cost.shape, (0, 0), {"v": (5, 5)}, 0.0, 8,
+                         order="dial")  # buckets need min_cost > 0
+    with pytest.raises(ValueError, match="order"):
+        least_cost_paths(functools.partial(array_reader, cost), cost.shape, (0, 0), {"v": (5, 5)}, 1.0, 8,
+                         order="radix")
+    a = least_cost_paths(functools.partial(array_reader, cost), cost.shape, (0, 0), {"v": (5, 5)}, 0.0, 8)  # auto: heap
+    assert a["v"].cost == pytest.approx(5 * np.sqrt(2))

@@ -30,7 +30,7 @@ def octile(shape, t):
     return np.maximum(a, b) + (np.sqrt(2) - 1) * np.minimum(a, b)
 
 
-@pytest.mark.parametrize("lam, R, f", [(0.0, 2, 8), (50.0, 2, 4), (10.0, 3, 4), (50.0, 1, 8)])
+@pytest.mark.parametrize("lam, R, f", [(0.0, 2, 8), (50.0, 2, 4), (10.0, 3, 4), (50.0, 1, 8), (10.0, 4, 8), (0.0, 6, 4)])
 def test_ring_bound_never_exceeds_the_cost_to_go(lam, R, f):
     rng = np.random.default_rng(int(lam) + R)
     cost, c_min = smooth_risk_field(rng, (150, 170), lam)
