@@ -42,6 +42,7 @@ from riskflow.search_bounds import StartBounds, cells_of, cog_bounds, start_boun
 from riskflow.search_tiles import BLOCKED, OPEN, SETTLED, TARGET, UNSEEN, Tiles
 
 TILE = 512  # the cost COGs' block size: a tile is one block read
+ARRAY_TILE = 256  # the tile over in-memory arrays: ≈ 1.2× faster than 512² tiles at 4000² (more of the front in cache)
 QUEUE0 = 1 << 16  # the queue's first size (entries; doubled when full)
 MEMORY_MB = 1024
 
@@ -553,7 +554,7 @@ def array_reader(cost: np.ndarray, window: Window) -> np.ndarray:
 
 
 def search_demand_exact(
-    cost: np.ndarray, demand_rc: RC, starts: Mapping[str, RC], min_cost: float | None = None, tile: int = TILE,
+    cost: np.ndarray, demand_rc: RC, starts: Mapping[str, RC], min_cost: float | None = None, tile: int = ARRAY_TILE,
     bounds: StartBounds | bool = True, stats: dict | None = None,
 ) -> dict[str, PathResult | None]:
     """least_cost_paths over an in-memory cost array; min_cost defaults to the array's smallest finite cost.
