@@ -263,18 +263,19 @@ def _search(H, W, S, TW, slot_of, cost_pool, dist_pool, state, done, nopen, tile
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def _expand_for(g, r, c, tr, tc, live, c_lb, lbf, ub, FS, last):
+def _expand_for(g, r, c, tr, tc, live, c_lb, lbt, ub, FS, last):
     """The first live start (from last on) to which a cell popped at distance g can be on an optimal path, or -1.
 
-    (Module docstring.) With no bounds (lbf without starts) every cell is expanded (returns last).
+    (Module docstring.) lbt: the lower bounds as (blocks, blocks, starts), a block's starts in one
+    cache line; with no starts every cell is expanded (returns last).
     """
-    if lbf.shape[0] == 0:
+    if lbt.shape[2] == 0:
         return last
     for j in range(tr.size):
         i = j + last  # the start that kept the last cell first: neighbours share it
         if i >= tr.size:
             i -= tr.size
-        if live[i] and g + lbf[i, r >> FS, c >> FS] <= ub[i]:
+        if live[i] and g + lbt[r >> FS, c >> FS, i] <= ub[i]:
             if g + c_lb * _octile(r, c, tr[i], tc[i]) <= ub[i]:
                 return i
     return -1
@@ -282,7 +283,7 @@ def _expand_for(g, r, c, tr, tc, live, c_lb, lbf, ub, FS, last):
 
 @numba.njit(cache=True, nogil=True, _nrt=False)
 def _search_dial(H, W, S, TW, slot_of, cost_pool, dist_pool, state, done, nopen, tile_cells, free, ctr,
-                 head, nval, nnext, tr, tc, live, found, inv_delta, c_lb, lbf, ub, FS, dr, dc, dlen):
+                 head, nval, nnext, tr, tc, live, found, inv_delta, c_lb, lbt, ub, FS, dr, dc, dlen):
     """Dijkstra with a bucket (Dial) queue until every start is settled, the queue is empty, or space is missing.
 
     Bucket k holds the cells pushed with a distance in [k·δ, (k+1)·δ), δ = 1/inv_delta below
@@ -320,7 +321,7 @@ def _search_dial(H, W, S, TW, slot_of, cost_pool, dist_pool, state, done, nopen,
             continue
         s = slot_of[t]
         g = dist_pool[s, lr, lc]
-        i = _expand_for(g, r, c, tr, tc, live, c_lb, lbf, ub, FS, last)
+        i = _expand_for(g, r, c, tr, tc, live, c_lb, lbt, ub, FS, last)
         expand = i >= 0
         if expand:
             last = i
@@ -503,10 +504,11 @@ def least_cost_paths(
         head = np.full(_ring_size(tiles.c_max, inv_delta), -1, np.int64)
         nval, nnext = np.empty(QUEUE0, np.int64), np.empty(QUEUE0, np.int64)
         nval[0], nnext[0], head[0] = (d[0] << 24) | d[1], -1, 0
+        lbt = np.ascontiguousarray(lbf.transpose(1, 2, 0))
     while order == "dial":
         code = _search_dial(shape[0], shape[1], T.bit_length() - 1, tiles.TW, tiles.slot_of, tiles.cost, tiles.dist,
                             tiles.state, tiles.done, tiles.nopen, tiles.tile_cells, tiles.free, ctr, head, nval, nnext,
-                            tr, tc, live, found, inv_delta, c_lb, lbf, ub, FS, DR, DC, DLEN)
+                            tr, tc, live, found, inv_delta, c_lb, lbt, ub, FS, DR, DC, DLEN)
         if code == NEED_TILE:
             tiles.nfree = int(ctr[1])
             tiles.load(int(ctr[3]), near=int(ctr[9]))
