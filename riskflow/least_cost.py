@@ -2,28 +2,44 @@
 
 The metric is MCP_Geometric's (a step a→b costs |d|·(c_a + c_b)/2, |d| ∈ {1, √2},
 +inf impassable), so costs equal planning.search_demand's to float rounding. The search
-is A* rooted at the demand toward the starts not yet settled, stopping once all are:
-the heuristic h(x) = c_lb·octile(x, nearest unsettled start) with c_lb ≤ every cell cost
-is admissible and consistent (octile distance is the step-length metric of the 8-connected
-grid, and each step of length |d| costs ≥ |d|·c_lb), and settling a start only raises h,
-which re-keys stale queue entries lazily; c_lb = 0 is plain Dijkstra.
+is rooted at the demand and stops once every start is settled, in one of two orders:
+
+- "dial" (the default when min_cost > 0): Dijkstra with a bucket queue. Every step costs
+  ≥ min_cost (|d| ≥ 1 and both cells cost ≥ min_cost), so with buckets of width δ a little
+  under min_cost (bucket k: distances in [k·δ, (k+1)·δ)) a step from a cell of bucket k
+  always lands in a later bucket. Hence every cell of the lowest non-empty bucket already
+  has its final distance (a shorter path to it would end with a step from a cell of a
+  lower bucket, all of which are settled and expanded), and the bucket's cells are taken
+  in any order (a stack). The buckets form a ring of a power-of-two size above the largest
+  step over δ (√2 × the costliest finite cell read so far, over δ), grown as costlier tiles
+  are read; each bucket is a linked list in one node pool. O(1) a push and a pop.
+- "astar" (min_cost = 0 gives plain Dijkstra): A* with a 4-ary heap toward the starts not yet
+  settled: h(x) = c_lb·octile(x, nearest unsettled start) with c_lb ≤ every cell cost is
+  admissible and consistent (octile distance is the step-length metric of the 8-connected
+  grid, and each step of length |d| costs ≥ |d|·c_lb), and settling a start only raises h,
+  which re-keys stale queue entries lazily.
 
 Pruning (riskflow.search_bounds; search_demand_exact and search_demand_cog make the bounds,
 least_cost_paths takes them): with LB_t(x) ≤ d(x, t) and UB_t ≥ d(demand, t)
 for each start t, a popped cell x whose g(x) + LB_t(x) > UB_t for every live start is
-settled but not expanded. Why the costs stay exact: every cell y on an optimal path to t
-has g*(y) + d(y, t) = d(demand, t) ≤ UB_t, so it is never skipped while t is live; by
-induction along that path each of its cells is popped with g = g*, and t is popped with
-its optimal cost as in plain A* (the queue order, set by the consistent h, is unchanged).
-A skipped cell's g may be too high for cells behind it, but those lie on no optimal path to
-a live start, and any g is a real path's cost, so no start's cost can come out low.
+settled but not expanded. Why the costs stay exact, in either order: every cell y on an
+optimal path to t has g*(y) + d(y, t) = d(demand, t) ≤ UB_t, so it is never skipped while
+t is live; by induction along that path each of its cells is popped with g = g* (its
+predecessor on the path was popped earlier — in Dijkstra order from a lower bucket, since
+g* grows by ≥ min_cost a step; in A* order by the consistent h — and expanded, as t was
+still live), and t is popped with its optimal cost. The order itself is the plain
+search's: pruning only withholds pushes. A skipped cell's g may be too high for cells
+behind it, but those lie on no optimal path to a live start, and any g is a real path's
+cost, so no start's cost can come out low. Measured at 4000² with the bench_planning
+fields, both orders settle the same cells to 1 % with these bounds; the buckets cost ≈ half
+the heap's CPU time per settled cell (no log-factor sifts, no h per push).
 
 Memory: the raster is cut into tile × tile blocks; a block's costs and tentative distances
 are read when the search first reaches it and dropped once all its cells are settled or
 impassable, or, when the `memory_mb` of slots run out, once none of its cells is OPEN (read
-again if the front returns; riskflow.search_tiles). One byte per reached pixel (state and predecessor direction)
-stays for the tracebacks. The queue is a 4-ary heap in a numba kernel that releases the
-GIL, so searches run in threads.
+again if the front returns; riskflow.search_tiles). One byte per reached pixel (state and
+predecessor direction) stays for the tracebacks. The queues live in numba kernels that
+release the GIL, so searches run in threads.
 """
 
 from __future__ import annotations

@@ -5,14 +5,19 @@ if g + LB_t(x) ≤ UB_t, where LB_t(x) ≤ d(x, t) and UB_t ≥ d(demand, t): ev
 optimal path to t satisfies it with equality-or-less. The search does not expand a cell that
 fails it for every live start. Both bounds come from one pass over the cost tiles:
 
-- LB (ring bound, per start and block): the raster in f × f blocks, μ(A) the smallest cost
-  within Chebyshev block distance R of block A. A path from a cell of A to t, unless block(t)
-  is within R of A, first leaves those blocks into a block B at distance exactly R + 1; until
-  then it crosses at least the minimal row and column offset Δ between A's and B's cells, so
-  it costs at least w(A, B) = μ(A)·octile(Δ) − (μ(A) − c_lb)/√2 (every step but the last has
-  both cells within R, a step's length is ≥ its octile offset, the last step costs ≥
-  |d|·(μ + c_lb)/2). A Dijkstra over those edges from the blocks within R of block(t) gives
-  a lower bound per block; the search maxes it with c_lb·octile(x, t).
+- LB (ring bound, per start and block): the raster in f × f blocks, μ_j(A) the smallest cost
+  within Chebyshev block distance j of block A, μ = μ_R. Sample a path from a cell x of A
+  to t each time its Chebyshev distance from the last sample reaches exactly R·f (unless it
+  reaches t first): the next sample y lies in a block B exactly R blocks from A along one
+  axis (the ring offsets), the other axis' offset is ≥ o = (j − 1)·f + 1 cells when B is j > 0
+  blocks off it, and the segment x → y stays within R blocks of A. So the segment costs ≥
+  μ(A)·octile(R·f, o) (its length is ≥ the octile offset, every cell costs ≥ μ(A)). Sharper:
+  for each level ℓ = 1..R·f, the step that first reaches Chebyshev distance ℓ from x ends on a
+  cell ≤ ⌈ℓ/f⌉ blocks from A, so costs ≥ μ_⌈ℓ/f⌉(A); these R·f steps are distinct, and the
+  remaining length (≥ octile − R·f) costs ≥ μ(A) a unit, so the segment costs ≥
+  w(A, B) = μ(A)·octile(R·f, o) + f·Σ_{j=1..R} (μ_j(A) − μ(A)) (ring_near). A Dijkstra over those
+  edges from the blocks within R of block(t) (where the last, partial segment may start; it is
+  charged 0) gives a lower bound per block; the search maxes it with c_lb·octile(x, t).
 - UB (per start): the least-cost path on the grid coarsened by f_ub (riskflow.cost.coarsen,
   an MCP_Geometric search), mapped to the fine grid and priced there; +inf where the coarse
   grid has no path (then nothing is pruned for that start).
