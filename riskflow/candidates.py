@@ -1,7 +1,7 @@
 """Candidate paths of one (demand, λ): every vehicle to the demand on the cost map of λ, read from its COG.
 
-On the pixel grid the search is exact (riskflow.least_cost: A* rooted at the
-demand, MCP_Geometric's costs, cost blocks read on demand and freed behind the
+On the pixel grid the search is exact (riskflow.least_cost: Dijkstra with a bucket
+queue rooted at the demand, pruned by provable bounds, MCP_Geometric's costs, cost blocks read on demand and freed behind the
 front, at most `memory_mb` of them resident). With `coarsen` = k > 1 it plans,
 approximately, on cells of k × k pixels inside a corridor window around the
 demand and the starts and refines each route back onto the pixel grid.
@@ -23,7 +23,7 @@ def search_candidates(cost_path: str, shape: tuple[int, int], demand_rc, starts:
                       min_cost: float, memory_mb: float, margin_px: int):
     """One search per (demand, λ): the least-cost path of every start to the demand (None where unreachable).
 
-    min_cost: a lower bound on every cell's cost (the A* heuristic's scale, riskflow.cost.cost_floor).
+    min_cost: a lower bound on every cell's cost (the search's bucket width and bounds' floor, riskflow.cost.cost_floor).
     """
     if coarsen_by == 1:
         return search_demand_cog(cost_path, shape, demand_rc, starts, min_cost, memory_mb)

@@ -222,7 +222,7 @@ def upper_bounds(bounds: StartBounds, read_block: Callable[[Window], np.ndarray]
 
     The path: from a point in a coarse cell with an obstacle, the cheapest way (MCP in a window
     of ±2·f_ub) to a fine cell of a passable coarse cell; between those, the least-cost path on
-    the coarse grid mapped to the fine grid and priced there.
+    the coarse grid (least_cost's search on it) mapped to the fine grid and priced there.
     """
     f = bounds.f_ub
     ub = np.full(len(bounds.cells), np.inf)
