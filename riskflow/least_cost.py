@@ -60,6 +60,7 @@ from riskflow.search_tiles import BLOCKED, OPEN, SETTLED, TARGET, UNSEEN, Tiles
 TILE = 512  # the cost COGs' block size: a tile is one block read
 ARRAY_TILE = 256  # the tile over in-memory arrays: ≈ 1.2× faster than 512² tiles at 4000² (more of the front in cache)
 QUEUE0 = 1 << 16  # the queue's first size (entries; doubled when full)
+MAX_BUCKETS = 1 << 20  # the most buckets in the ring; a wider cost range is searched with the heap
 MEMORY_MB = 1024
 
 SOURCE_DIR = 8
@@ -514,9 +515,11 @@ def least_cost_paths(
         lbf, FS = np.ascontiguousarray(bounds.lb[idx]), bounds.shift
         ub = upper_bounds(bounds, read_block, shape, T, d)[idx]
     ctr = np.array([1, tiles.nfree, len(cells), -1, 0, 1, 0, 0, 0, -1, 0, -1, 1], np.int64)
+    # bucket width δ a little under min_cost ≤ every step's cost, so a step always reaches a later bucket
+    inv_delta = 1.0 / (float(min_cost) * (1 - 2.0**-20)) if min_cost > 0 else 0.0
+    if order == "dial" and _ring_size(tiles.c_max, inv_delta) > MAX_BUCKETS:
+        order = "astar"  # costs spanning more than ≈ 7·10^5 × min_cost: the heap (same costs)
     if order == "dial":  # the source, distance 0, is node 0 in bucket 0
-        # bucket width δ a little under min_cost ≤ every step's cost, so a step always reaches a later bucket
-        inv_delta = 1.0 / (float(min_cost) * (1 - 2.0**-20))
         head = np.full(_ring_size(tiles.c_max, inv_delta), -1, np.int64)
         nval, nnext = np.empty(QUEUE0, np.int64), np.empty(QUEUE0, np.int64)
         nval[0], nnext[0], head[0] = (d[0] << 24) | d[1], -1, 0
@@ -530,6 +533,10 @@ def least_cost_paths(
             tiles.load(int(ctr[3]), near=int(ctr[9]))
             ctr[1] = tiles.nfree
             nb = _ring_size(tiles.c_max, inv_delta)
+            if nb > MAX_BUCKETS:  # a tile far costlier than min_cost: start again with the heap
+                del tiles
+                return least_cost_paths(read_block, shape, demand_rc, starts, min_cost, tile, memory_mb, stats, bounds,
+                                        order="astar")
             if nb > head.size:  # a costlier tile: a longer ring, each bucket moved to its slot there
                 cur, old = int(ctr[10]), head
                 head = np.full(max(nb, 2 * old.size), -1, np.int64)

@@ -322,3 +322,21 @@ def test_queue_order_is_checked():
                          order="radix")
     a = least_cost_paths(functools.partial(array_reader, cost), cost.shape, (0, 0), {"v": (5, 5)}, 0.0, 8)  # auto: heap
     assert a["v"].cost == pytest.approx(5 * np.sqrt(2))
+
+
+def test_huge_cost_range_falls_back_to_the_heap(monkeypatch):
+    """Costs spanning more buckets than MAX_BUCKETS: the heap, up front or once such a tile is read."""
+    import riskflow.least_cost as lc
+
+    monkeypatch.setattr(lc, "MAX_BUCKETS", 64)
+    rng = np.random.default_rng(5)
+    cost = 1 + rng.random((60, 70))
+    cost[30:, 40:] *= 1e3  # far tiles cost up to 2000× the floor
+    cost[rng.random(cost.shape) < 0.1] = np.inf
+    cost[3, 3] = 1.0
+    starts = {f"v{i}": p for i, p in enumerate(passable_cells(cost, 6, rng) + [(59, 69)])}
+    for demand in ((3, 3), (50, 60)):  # the first tile cheap (restart mid-search) or costly (heap up front)
+        stats = {}
+        got = search_demand_exact(cost, demand, starts, tile=8, stats=stats)
+        assert_same_as_mcp(cost, demand, starts, got)
+        assert "buckets" not in stats  # the heap ran
