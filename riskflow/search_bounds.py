@@ -18,8 +18,8 @@ fails it for every live start. Both bounds come from one pass over the cost tile
   w(A, B) = μ(A)·octile(R·f, o) + f·Σ_{j=1..R} (μ_j(A) − μ(A)) (ring_near). A Dijkstra over those
   edges from the blocks within R of block(t) (where the last, partial segment may start; it is
   charged 0) gives a lower bound per block; the search maxes it with c_lb·octile(x, t).
-- UB (per start): the least-cost path on the grid coarsened by f_ub (riskflow.cost.coarsen,
-  an MCP_Geometric search), mapped to the fine grid and priced there; +inf where the coarse
+- UB (per start): the least-cost path on the grid coarsened by f_ub (riskflow.cost.coarsen;
+  least_cost's bucket search, unpruned), mapped to the fine grid and priced there; +inf where the coarse
   grid has no path (then nothing is pruned for that start).
 """
 
@@ -47,7 +47,7 @@ class StartBounds:
     """One cost map's lower bounds toward a fixed set of starts, and the coarse grid for upper bounds.
 
     lb: (starts, blocks down, blocks across) float32, the ring bound in blocks of 2**shift
-    cells; coarse: the map coarsened by f_ub (for upper_bounds).
+    cells; coarse: the map coarsened by f_ub (for upper_bounds), coarse_min ≤ its finite costs.
     """
 
     cells: tuple
