@@ -174,15 +174,15 @@ def _pop(hk, hv, n):
 # ≈ 30 % of the kernel's time (perf: NRT_incref / NRT_decref), even when the helper was inlined.
 @numba.njit(cache=True, nogil=True, _nrt=False)
 def _search(H, W, S, TW, slot_of, cost_pool, dist_pool, state, done, nopen, tile_cells, free, ctr,
-            hk, hv, tr, tc, live, cand, ncand, found, c_lb, lbf, ub, FS, dr, dc, dlen):
+            hk, hv, tr, tc, live, cand, ncand, found, c_lb, lbt, ub, FS, dr, dc, dlen):
     """Run the A* until every start is settled, the queue is empty, or a tile or heap space is missing.
 
     Tiles are 2**S cells a side. ctr: [heap size, free-slot count, live starts, missing
     tile id, settled cells, pushes, targets settled, cells settled but not expanded, the start
     that kept the last one, the tile of the cell that needs the missing one]; nopen counts
     each tile's OPEN cells.
-    lbf (starts, blocks, blocks; blocks of 2**FS cells) and ub are search_bounds' lower and
-    upper bounds per start (lbf with no starts: expand every cell). Queue values pack (the number of
+    lbt (blocks, blocks, starts; blocks of 2**FS cells) and ub are search_bounds' lower and
+    upper bounds per start (lbt with no starts: expand every cell). Queue values pack (the number of
     targets settled when pushed, row, col) in 16 + 24 + 24 bits, so an entry's key is
     known current without recomputing h. Returns FINISHED, NEED_TILE (ctr[3] names the
     tile; nothing was popped) or HEAP_FULL.
@@ -210,12 +210,12 @@ def _search(H, W, S, TW, slot_of, cost_pool, dist_pool, state, done, nopen, tile
                 _pop(hk, hv, n)
                 _push(hk, hv, n - 1, f, (gen << 48) | (r << 24) | c)
                 continue
-        expand = lbf.shape[0] == 0  # no bounds: expand every cell
+        expand = lbt.shape[2] == 0  # no bounds: expand every cell
         for j in range(tr.size):  # else only a cell that can be on an optimal path to a live start
             if expand:
                 break
             i = (j + ctr[8]) % tr.size  # the start that kept the last cell first: neighbours share it
-            if live[i] and g + lbf[i, r >> FS, c >> FS] <= ub[i]:
+            if live[i] and g + lbt[r >> FS, c >> FS, i] <= ub[i]:
                 if g + c_lb * _octile(r, c, tr[i], tc[i]) <= ub[i]:
                     expand = True
                     ctr[8] = i
@@ -509,10 +509,11 @@ def least_cost_paths(
     tiles.nopen[dt] = 1
     hk[0], hv[0] = cost_to_go_bound(d[0], d[1], tr, tc, cand, ncand, QW, c_lb), (d[0] << 24) | d[1]
     if bounds is None:
-        lbf, ub, FS = np.empty((0, 1, 1), np.float32), np.empty(0), 0
+        lbt, ub, FS = np.empty((1, 1, 0), np.float32), np.empty(0), 0
     else:
         idx = [bounds.cells.index(p) for p in cells]
-        lbf, FS = np.ascontiguousarray(bounds.lb[idx]), bounds.shift
+        FS = bounds.shift  # the bounds as they are when they are for these cells (no copy), else those columns
+        lbt = bounds.lb if idx == list(range(len(bounds.cells))) else np.ascontiguousarray(bounds.lb[:, :, idx])
         ub = upper_bounds(bounds, read_block, shape, T, d)[idx]
     ctr = np.array([1, tiles.nfree, len(cells), -1, 0, 1, 0, 0, 0, -1, 0, -1, 1], np.int64)
     # bucket width δ a little under min_cost ≤ every step's cost, so a step always reaches a later bucket
@@ -523,7 +524,6 @@ def least_cost_paths(
         head = np.full(_ring_size(tiles.c_max, inv_delta), -1, np.int64)
         nval, nnext = np.empty(QUEUE0, np.int64), np.empty(QUEUE0, np.int64)
         nval[0], nnext[0], head[0] = (d[0] << 24) | d[1], -1, 0
-        lbt = np.ascontiguousarray(lbf.transpose(1, 2, 0))
     while order == "dial":
         code = _search_dial(shape[0], shape[1], T.bit_length() - 1, tiles.TW, tiles.slot_of, tiles.cost, tiles.dist,
                             tiles.state, tiles.done, tiles.nopen, tiles.tile_cells, tiles.free, ctr, head, nval, nnext,
@@ -550,7 +550,7 @@ def least_cost_paths(
     while order == "astar":
         code = _search(shape[0], shape[1], T.bit_length() - 1, tiles.TW, tiles.slot_of, tiles.cost, tiles.dist, tiles.state,
                        tiles.done, tiles.nopen, tiles.tile_cells, tiles.free, ctr, hk, hv, tr, tc, live, cand, ncand, found,
-                       c_lb, lbf, ub, FS, DR, DC, DLEN)
+                       c_lb, lbt, ub, FS, DR, DC, DLEN)
         if code == NEED_TILE:
             tiles.nfree = int(ctr[1])
             tiles.load(int(ctr[3]), near=int(ctr[9]))

@@ -46,8 +46,8 @@ MARGIN = 1e-9  # relative slack on UB, far above the float rounding of the bound
 class StartBounds:
     """One cost map's lower bounds toward a fixed set of starts, and the coarse grid for upper bounds.
 
-    lb: (starts, blocks down, blocks across) float32, the ring bound in blocks of 2**shift
-    cells; coarse: the map coarsened by f_ub (for upper_bounds), coarse_min ≤ its finite costs.
+    lb: (blocks down, blocks across, starts) float32, the ring bound in blocks of 2**shift
+    cells (a block's starts side by side: the search reads them together); coarse: the map coarsened by f_ub (for upper_bounds), coarse_min ≤ its finite costs.
     """
 
     cells: tuple
@@ -176,11 +176,12 @@ def start_bounds(read_block: Callable[[Window], np.ndarray], shape: tuple[int, i
     bmin, coarse = block_pass(read_block, shape, tile, f, f_ub, c_lb)
     mu, near = ring_near(bmin, f, R)
     offsets = ring_offsets(f, R)
-    lb = np.empty((len(cells),) + mu.shape, np.float32)
+    lb = np.empty(mu.shape + (len(cells),), np.float32)
     for i, (r, c) in enumerate(cells):
         d = ring_bound(mu, near, R, *offsets, r // f, c // f)
-        lb[i] = d
-        lb[i][lb[i] > d] = np.nextafter(lb[i][lb[i] > d], np.float32(0))  # float32 rounded down, still a bound
+        d32 = d.astype(np.float32)
+        d32[d32 > d] = np.nextafter(d32[d32 > d], np.float32(0))  # float32 rounded down, still a bound
+        lb[:, :, i] = d32
     return StartBounds(tuple(cells), lb, f.bit_length() - 1, coarse, f_ub, float(c_lb) * (1 - 1e-9))
 
 

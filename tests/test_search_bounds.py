@@ -41,7 +41,7 @@ def test_ring_bound_never_exceeds_the_cost_to_go(lam, R, f):
     tight, ratio = False, []
     for i, t in enumerate(b.cells):
         exact = mcp_to_go(cost, t)
-        lb = np.repeat(np.repeat(b.lb[i], f, 0), f, 1)[: cost.shape[0], : cost.shape[1]].astype(np.float64)
+        lb = np.repeat(np.repeat(b.lb[:, :, i], f, 0), f, 1)[: cost.shape[0], : cost.shape[1]].astype(np.float64)
         reach = np.isfinite(exact)
         assert (lb[reach] <= exact[reach]).all(), t
         far = reach & (octile(cost.shape, t) > 40)
