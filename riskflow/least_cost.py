@@ -444,6 +444,7 @@ def least_cost_paths(
     stats: dict | None = None,
     bounds: StartBounds | None = None,
     order: str = "auto",
+    block: int | None = None,
 ) -> dict[str, PathResult | None]:
     """Least-cost path from every start to the demand, exact, reading tile × tile cost blocks on demand.
 
@@ -459,7 +460,9 @@ def least_cost_paths(
     stats, if given, receives settled cells, those not expanded, pushes, tiles read and the
     most tiles resident at once (nothing when no search was needed). order: "dial" (Dijkstra
     with a bucket queue; needs min_cost > 0), "astar" (A* with a 4-ary heap) or "auto" (dial
-    if min_cost > 0); the costs are the same.
+    if min_cost > 0); the costs are the same. block (a multiple of tile): read the raster a
+    block × block window at a time and keep that read's other tiles too (a COG's blocks,
+    searched in smaller tiles).
     """
     if order == "auto":
         order = "dial" if min_cost > 0 else "astar"
@@ -482,7 +485,10 @@ def least_cost_paths(
     first_win = Window((d[1] // T) * T, (d[0] // T) * T,
                        min(T, shape[1] - (d[1] // T) * T), min(T, shape[0] - (d[0] // T) * T))
     first = np.asarray(read_block(first_win))
-    tiles = Tiles(read_block, shape, T, memory_mb, first, float(min_cost))
+    group = 1 if block is None else int(block) // T
+    if group < 1 or group * T != (block or T):
+        raise ValueError(f"block must be a multiple of tile, got {block} and {T}")
+    tiles = Tiles(read_block, shape, T, memory_mb, first, float(min_cost), group)
     tiles.load(dt, first)
     if tiles.state[dt, d[0] % T, d[1] % T] == BLOCKED:
         return out
@@ -536,7 +542,7 @@ def least_cost_paths(
             if nb > MAX_BUCKETS:  # a tile far costlier than min_cost: start again with the heap
                 del tiles
                 return least_cost_paths(read_block, shape, demand_rc, starts, min_cost, tile, memory_mb, stats, bounds,
-                                        order="astar")
+                                        order="astar", block=block)
             if nb > head.size:  # a costlier tile: a longer ring, each bucket moved to its slot there
                 cur, old = int(ctr[10]), head
                 head = np.full(max(nb, 2 * old.size), -1, np.int64)
@@ -613,9 +619,11 @@ def search_demand_cog(
         bh, bw = ds.block_shapes[0]
         tile = bh if bh == bw and bh >= 64 and not bh & (bh - 1) else TILE
         read = functools.partial(read_cog_block, ds)
+        T = min(tile, ARRAY_TILE)  # the search's tiles: a block's quarters for 512² blocks, read a block at a time
         try:
             bounds = cog_bounds(cost_path, os.stat(cost_path).st_mtime_ns, read, shape, tuple(cells_of(starts)),
                                 float(min_cost), tile)
-            return least_cost_paths(read, shape, demand_rc, starts, min_cost, tile, memory_mb, stats, bounds)
+            return least_cost_paths(read, shape, demand_rc, starts, min_cost, T, memory_mb, stats, bounds,
+                                    block=tile if T < tile else None)
         except ValueError as e:  # a bad block: say which raster it is in
             raise ValueError(f"{cost_path}: {e}") from None

@@ -54,8 +54,9 @@ def _fill(a, cost, state, set_state, min_cost):
 class Tiles:
     """The search's tile bookkeeping and the pools of resident cost and distance tiles."""
 
-    def __init__(self, read_block, shape, tile, memory_mb, first, min_cost):
+    def __init__(self, read_block, shape, tile, memory_mb, first, min_cost, group=1):
         H, W = shape
+        self.group = group  # tiles read group × group at a time (one block of the raster), the others kept
         self.read, self.shape, self.T = read_block, shape, tile
         self.TH, self.TW = -(-H // tile), -(-W // tile)
         n = self.TH * self.TW
@@ -108,6 +109,21 @@ class Tiles:
             self.evicted += 1
 
     def load(self, t: int, block: np.ndarray | None = None, near: int = -1) -> None:
+        """Make tile t resident (read, or from block); with group > 1, also its group's other tiles not
+        resident, while free slots last (they are evictable until the front reaches them)."""
+        if self.group == 1 or block is not None:
+            return self._load(t, block, near)
+        G, T, (H, W) = self.group, self.T, self.shape
+        tr, tc = divmod(t, self.TW)
+        gr, gc = tr // G * G, tc // G * G
+        big = np.asarray(self.read(Window(gc * T, gr * T, min(G * T, W - gc * T), min(G * T, H - gr * T))))
+        group = [(r, c) for r in range(gr, min(gr + G, self.TH)) for c in range(gc, min(gc + G, self.TW))]
+        for r, c in sorted(group, key=lambda rc: rc != (tr, tc)):  # t first: the others only take free slots
+            t2 = r * self.TW + c
+            if t2 == t or (self.slot_of[t2] == -1 and self.nfree > 0):
+                self._load(t2, big[(r - gr) * T : (r - gr + 1) * T, (c - gc) * T : (c - gc + 1) * T], near)
+
+    def _load(self, t: int, block: np.ndarray | None, near: int) -> None:
         if self.nfree == 0 and near >= 0:
             self.evict(near)
         if self.nfree == 0:

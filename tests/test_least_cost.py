@@ -340,3 +340,31 @@ def test_huge_cost_range_falls_back_to_the_heap(monkeypatch):
         got = search_demand_exact(cost, demand, starts, tile=8, stats=stats)
         assert_same_as_mcp(cost, demand, starts, got)
         assert "buckets" not in stats  # the heap ran
+
+
+def test_tiles_read_a_block_at_a_time():
+    """block = k·tile: the reader sees block windows only (but the demand's first tile), the read's other
+    tiles are kept (evicted again when slots run out), and the costs are MCP's."""
+    rng = np.random.default_rng(8)
+    cost = gaussian_cost(rng, (150, 170))
+    cost[rng.random(cost.shape) < 0.1] = np.inf
+    pts = passable_cells(cost, 8, rng)
+    demand, starts = pts[0], {f"v{i}": p for i, p in enumerate(pts[1:] + [(149, 169), (0, 169)])}
+    for block, memory_mb in ((16, 1024), (32, 1024), (32, 0.08)):  # 0.08 MB: the front needs ≈ 55 tiles, the blocks' others crowd the slots and are evicted
+        wins = []
+
+        def read(win):
+            wins.append(win)
+            return array_reader(cost, win)
+
+        stats = {}
+        got = least_cost_paths(read, cost.shape, demand, starts, 1.0, 8, memory_mb=memory_mb, stats=stats, block=block)
+        assert_same_as_mcp(cost, demand, starts, got)
+        blocks = [w for w in wins[1:] if w.width > 1]  # the first read is the demand's tile; 1 × 1 reads check starts
+        assert all(w.row_off % block == 0 and w.col_off % block == 0 for w in blocks)
+        assert max(w.width for w in blocks) == block
+        assert stats["tiles_read"] > len(blocks)  # a read brought in more than one tile
+        if memory_mb < 1:
+            assert stats["tiles_evicted"] > 0
+    with pytest.raises(ValueError, match="multiple of tile"):
+        least_cost_paths(functools.partial(array_reader, cost), cost.shape, demand, starts, 1.0, 8, block=12)
