@@ -2,28 +2,44 @@
 
 The metric is MCP_Geometric's (a step a→b costs |d|·(c_a + c_b)/2, |d| ∈ {1, √2},
 +inf impassable), so costs equal planning.search_demand's to float rounding. The search
-is A* rooted at the demand toward the starts not yet settled, stopping once all are:
-the heuristic h(x) = c_lb·octile(x, nearest unsettled start) with c_lb ≤ every cell cost
-is admissible and consistent (octile distance is the step-length metric of the 8-connected
-grid, and each step of length |d| costs ≥ |d|·c_lb), and settling a start only raises h,
-which re-keys stale queue entries lazily; c_lb = 0 is plain Dijkstra.
+is rooted at the demand and stops once every start is settled, in one of two orders:
+
+- "dial" (the default when min_cost > 0): Dijkstra with a bucket queue. Every step costs
+  ≥ min_cost (|d| ≥ 1 and both cells cost ≥ min_cost), so with buckets of width δ a little
+  under min_cost (bucket k: distances in [k·δ, (k+1)·δ)) a step from a cell of bucket k
+  always lands in a later bucket. Hence every cell of the lowest non-empty bucket already
+  has its final distance (a shorter path to it would end with a step from a cell of a
+  lower bucket, all of which are settled and expanded), and the bucket's cells are taken
+  in any order (a stack). The buckets form a ring of a power-of-two size above the largest
+  step over δ (√2 × the costliest finite cell read so far, over δ), grown as costlier tiles
+  are read; each bucket is a linked list in one node pool. O(1) a push and a pop.
+- "astar" (min_cost = 0 gives plain Dijkstra): A* with a 4-ary heap toward the starts not yet
+  settled: h(x) = c_lb·octile(x, nearest unsettled start) with c_lb ≤ every cell cost is
+  admissible and consistent (octile distance is the step-length metric of the 8-connected
+  grid, and each step of length |d| costs ≥ |d|·c_lb), and settling a start only raises h,
+  which re-keys stale queue entries lazily.
 
 Pruning (riskflow.search_bounds; search_demand_exact and search_demand_cog make the bounds,
 least_cost_paths takes them): with LB_t(x) ≤ d(x, t) and UB_t ≥ d(demand, t)
 for each start t, a popped cell x whose g(x) + LB_t(x) > UB_t for every live start is
-settled but not expanded. Why the costs stay exact: every cell y on an optimal path to t
-has g*(y) + d(y, t) = d(demand, t) ≤ UB_t, so it is never skipped while t is live; by
-induction along that path each of its cells is popped with g = g*, and t is popped with
-its optimal cost as in plain A* (the queue order, set by the consistent h, is unchanged).
-A skipped cell's g may be too high for cells behind it, but those lie on no optimal path to
-a live start, and any g is a real path's cost, so no start's cost can come out low.
+settled but not expanded. Why the costs stay exact, in either order: every cell y on an
+optimal path to t has g*(y) + d(y, t) = d(demand, t) ≤ UB_t, so it is never skipped while
+t is live; by induction along that path each of its cells is popped with g = g* (its
+predecessor on the path was popped earlier — in Dijkstra order from a lower bucket, since
+g* grows by ≥ min_cost a step; in A* order by the consistent h — and expanded, as t was
+still live), and t is popped with its optimal cost. The order itself is the plain
+search's: pruning only withholds pushes. A skipped cell's g may be too high for cells
+behind it, but those lie on no optimal path to a live start, and any g is a real path's
+cost, so no start's cost can come out low. Measured at 4000² with the bench_planning
+fields, both orders settle the same cells to 1 % with these bounds; the buckets cost ≈ half
+the heap's CPU time per settled cell (no log-factor sifts, no h per push).
 
 Memory: the raster is cut into tile × tile blocks; a block's costs and tentative distances
 are read when the search first reaches it and dropped once all its cells are settled or
 impassable, or, when the `memory_mb` of slots run out, once none of its cells is OPEN (read
-again if the front returns; riskflow.search_tiles). One byte per reached pixel (state and predecessor direction)
-stays for the tracebacks. The queue is a 4-ary heap in a numba kernel that releases the
-GIL, so searches run in threads.
+again if the front returns; riskflow.search_tiles). One byte per reached pixel (state and
+predecessor direction) stays for the tracebacks. The queues live in numba kernels that
+release the GIL, so searches run in threads.
 """
 
 from __future__ import annotations
@@ -42,6 +58,9 @@ from riskflow.search_bounds import StartBounds, cells_of, cog_bounds, start_boun
 from riskflow.search_tiles import BLOCKED, OPEN, SETTLED, TARGET, UNSEEN, Tiles
 
 TILE = 512  # the cost COGs' block size: a tile is one block read
+ARRAY_TILE = 256  # the tile over in-memory arrays: ≈ 1.2× faster than 512² tiles at 4000² (more of the front in cache)
+QUEUE0 = 1 << 16  # the queue's first size (entries; doubled when full)
+MAX_BUCKETS = 1 << 20  # the most buckets in the ring; a wider cost range is searched with the heap
 MEMORY_MB = 1024
 
 SOURCE_DIR = 8
@@ -155,15 +174,15 @@ def _pop(hk, hv, n):
 # ≈ 30 % of the kernel's time (perf: NRT_incref / NRT_decref), even when the helper was inlined.
 @numba.njit(cache=True, nogil=True, _nrt=False)
 def _search(H, W, S, TW, slot_of, cost_pool, dist_pool, state, done, nopen, tile_cells, free, ctr,
-            hk, hv, tr, tc, live, cand, ncand, found, c_lb, lbf, ub, FS, dr, dc, dlen):
+            hk, hv, tr, tc, live, cand, ncand, found, c_lb, lbt, ub, FS, dr, dc, dlen):
     """Run the A* until every start is settled, the queue is empty, or a tile or heap space is missing.
 
     Tiles are 2**S cells a side. ctr: [heap size, free-slot count, live starts, missing
     tile id, settled cells, pushes, targets settled, cells settled but not expanded, the start
     that kept the last one, the tile of the cell that needs the missing one]; nopen counts
     each tile's OPEN cells.
-    lbf (starts, blocks, blocks; blocks of 2**FS cells) and ub are search_bounds' lower and
-    upper bounds per start (lbf with no starts: expand every cell). Queue values pack (the number of
+    lbt (blocks, blocks, starts; blocks of 2**FS cells) and ub are search_bounds' lower and
+    upper bounds per start (lbt with no starts: expand every cell). Queue values pack (the number of
     targets settled when pushed, row, col) in 16 + 24 + 24 bits, so an entry's key is
     known current without recomputing h. Returns FINISHED, NEED_TILE (ctr[3] names the
     tile; nothing was popped) or HEAP_FULL.
@@ -191,12 +210,12 @@ def _search(H, W, S, TW, slot_of, cost_pool, dist_pool, state, done, nopen, tile
                 _pop(hk, hv, n)
                 _push(hk, hv, n - 1, f, (gen << 48) | (r << 24) | c)
                 continue
-        expand = lbf.shape[0] == 0  # no bounds: expand every cell
+        expand = lbt.shape[2] == 0  # no bounds: expand every cell
         for j in range(tr.size):  # else only a cell that can be on an optimal path to a live start
             if expand:
                 break
             i = (j + ctr[8]) % tr.size  # the start that kept the last cell first: neighbours share it
-            if live[i] and g + lbf[i, r >> FS, c >> FS] <= ub[i]:
+            if live[i] and g + lbt[r >> FS, c >> FS, i] <= ub[i]:
                 if g + c_lb * _octile(r, c, tr[i], tc[i]) <= ub[i]:
                     expand = True
                     ctr[8] = i
@@ -260,6 +279,140 @@ def _search(H, W, S, TW, slot_of, cost_pool, dist_pool, state, done, nopen, tile
     return FINISHED
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _expand_for(g, r, c, tr, tc, live, c_lb, lbt, ub, FS, last):
+    """The first live start (from last on) to which a cell popped at distance g can be on an optimal path, or -1.
+
+    (Module docstring.) lbt: the lower bounds as (blocks, blocks, starts), a block's starts in one
+    cache line; with no starts every cell is expanded (returns last).
+    """
+    if lbt.shape[2] == 0:
+        return last
+    for j in range(tr.size):
+        i = j + last  # the start that kept the last cell first: neighbours share it
+        if i >= tr.size:
+            i -= tr.size
+        if live[i] and g + lbt[r >> FS, c >> FS, i] <= ub[i]:
+            if g + c_lb * _octile(r, c, tr[i], tc[i]) <= ub[i]:
+                return i
+    return -1
+
+
+@numba.njit(cache=True, nogil=True, _nrt=False)
+def _search_dial(H, W, S, TW, slot_of, cost_pool, dist_pool, state, done, nopen, tile_cells, free, ctr,
+                 head, nval, nnext, tr, tc, live, found, inv_delta, c_lb, lbt, ub, FS, dr, dc, dlen):
+    """Dijkstra with a bucket (Dial) queue until every start is settled, the queue is empty, or space is missing.
+
+    Bucket k holds the cells pushed with a distance in [k·δ, (k+1)·δ), δ = 1/inv_delta below
+    every step's cost, so the lowest non-empty bucket's cells all have their final distance
+    and are taken in any order (module docstring). head (NB,) is a ring of buckets, each a
+    linked list of queue nodes (nval: row << 24 | col, nnext: the next node or -1); NB must
+    exceed the largest step over δ plus 2 and be a power of two (least_cost_paths grows it as tiles are read).
+    ctr as in _search, plus [10] the current bucket number, [11] the free-node list, [12]
+    the nodes ever used. Returns FINISHED, NEED_TILE or HEAP_FULL (nodes missing).
+    """
+    T = 1 << S
+    M = T - 1
+    NBM = head.size - 1  # a power of two
+    n = ctr[0]
+    cur = ctr[10]
+    fh = ctr[11]
+    used = ctr[12]
+    nlive, settled, pushes, kept, last = ctr[2], ctr[4], ctr[5], ctr[7], ctr[8]  # in registers, saved on return
+    while n > 0 and nlive > 0:
+        b = cur & NBM
+        node = head[b]
+        if node < 0:
+            cur += 1
+            continue
+        v = nval[node]
+        r, c = v >> 24, v & 0xFFFFFF
+        t = (r >> S) * TW + (c >> S)
+        lr, lc = r & M, c & M
+        st = state[t, lr, lc]
+        if st & 3 == SETTLED:  # a stale entry: the cell was reached again at a lower distance
+            head[b] = nnext[node]
+            nnext[node] = fh
+            fh = node
+            n -= 1
+            continue
+        s = slot_of[t]
+        g = dist_pool[s, lr, lc]
+        i = _expand_for(g, r, c, tr, tc, live, c_lb, lbt, ub, FS, last)
+        expand = i >= 0
+        if expand:
+            last = i
+        inner = 0 < lr < M and 0 < lc < M  # all neighbours in this tile
+        if expand and not inner:  # every neighbour's tile must be in memory before this cell is settled
+            for k in range(8):
+                nr, nc = r + dr[k], c + dc[k]
+                if 0 <= nr < H and 0 <= nc < W:
+                    nt = (nr >> S) * TW + (nc >> S)
+                    if slot_of[nt] == -1:
+                        ctr[0], ctr[10], ctr[11], ctr[12] = n, cur, fh, used
+                        ctr[2], ctr[4], ctr[5], ctr[7], ctr[8] = nlive, settled, pushes, kept, last
+                        ctr[3] = nt
+                        ctr[9] = t
+                        return NEED_TILE
+        if n + 8 > nval.size:
+            ctr[0], ctr[10], ctr[11], ctr[12] = n, cur, fh, used
+            ctr[2], ctr[4], ctr[5], ctr[7], ctr[8] = nlive, settled, pushes, kept, last
+            return HEAP_FULL
+        head[b] = nnext[node]
+        nnext[node] = fh
+        fh = node
+        n -= 1
+        state[t, lr, lc] = (st & 0xF0) | SETTLED
+        nopen[t] -= 1
+        settled += 1
+        for i in range(tr.size if st & TARGET else 0):
+            if live[i] and tr[i] == r and tc[i] == c:
+                live[i] = False
+                found[i] = g
+                nlive -= 1
+                ctr[6] += 1
+        cu = np.float64(cost_pool[s, lr, lc])
+        if not expand:
+            kept += 1
+        for k in range(8 if expand else 0):
+            nr, nc = r + dr[k], c + dc[k]
+            if inner:
+                nt, ns, nlr, nlc = t, s, lr + dr[k], lc + dc[k]
+            else:
+                if not (0 <= nr < H and 0 <= nc < W):
+                    continue
+                nt = (nr >> S) * TW + (nc >> S)
+                ns, nlr, nlc = slot_of[nt], nr & M, nc & M
+            nst = state[nt, nlr, nlc] & 3
+            if nst == SETTLED or nst == BLOCKED:
+                continue
+            nd = g + dlen[k] * 0.5 * (cu + np.float64(cost_pool[ns, nlr, nlc]))
+            if nst == UNSEEN or nd < dist_pool[ns, nlr, nlc]:
+                nopen[nt] += nst == UNSEEN
+                dist_pool[ns, nlr, nlc] = nd
+                state[nt, nlr, nlc] = (k << 4) | (state[nt, nlr, nlc] & TARGET) | OPEN
+                kb = max(np.int64(nd * inv_delta), cur) & NBM  # > cur but for rounding; < cur + NB by NB's size
+                if fh >= 0:
+                    node = fh
+                    fh = nnext[fh]
+                else:
+                    node = used
+                    used += 1
+                nval[node] = (nr << 24) | nc
+                nnext[node] = head[kb]
+                head[kb] = node
+                n += 1
+                pushes += 1
+        done[t] += 1
+        if done[t] == tile_cells[t]:  # every cell settled or impassable: free its slot
+            free[ctr[1]] = s
+            ctr[1] += 1
+            slot_of[t] = -2
+    ctr[0], ctr[10], ctr[11], ctr[12] = n, cur, fh, used
+    ctr[2], ctr[4], ctr[5], ctr[7], ctr[8] = nlive, settled, pushes, kept, last
+    return FINISHED
+
+
 @numba.njit(cache=True, nogil=True)
 def _traceback(state, S, TW, r, c, dr, dc):
     """Cells from (r, c) back to the source along the stored step directions."""
@@ -275,6 +428,11 @@ def _traceback(state, S, TW, r, c, dr, dc):
     return np.array(rows, dtype=np.int32), np.array(cols, dtype=np.int32)
 
 
+def _ring_size(c_max: float, inv_delta: float) -> int:
+    """Buckets enough that a step (≤ √2·c_max) from the current bucket never wraps around the ring: a power of two."""
+    return 1 << (int(np.sqrt(2) * c_max * inv_delta * (1 + 1e-9)) + 2).bit_length()
+
+
 def least_cost_paths(
     read_block: Callable[[Window], np.ndarray],
     shape: tuple[int, int],
@@ -285,6 +443,8 @@ def least_cost_paths(
     memory_mb: float = MEMORY_MB,
     stats: dict | None = None,
     bounds: StartBounds | None = None,
+    order: str = "auto",
+    block: int | None = None,
 ) -> dict[str, PathResult | None]:
     """Least-cost path from every start to the demand, exact, reading tile × tile cost blocks on demand.
 
@@ -298,8 +458,16 @@ def least_cost_paths(
     more). bounds (search_bounds.start_bounds of this map, min_cost and tile over these
     starts' cells) lets the search skip cells on no optimal path; the costs are the same.
     stats, if given, receives settled cells, those not expanded, pushes, tiles read and the
-    most tiles resident at once (nothing when no search was needed).
+    most tiles resident at once (nothing when no search was needed). order: "dial" (Dijkstra
+    with a bucket queue; needs min_cost > 0), "astar" (A* with a 4-ary heap) or "auto" (dial
+    if min_cost > 0); the costs are the same. block (a multiple of tile): read the raster a
+    block × block window at a time and keep that read's other tiles too (a COG's blocks,
+    searched in smaller tiles).
     """
+    if order == "auto":
+        order = "dial" if min_cost > 0 else "astar"
+    if order not in ("dial", "astar") or (order == "dial" and not min_cost > 0):
+        raise ValueError(f"order must be 'auto', 'astar' or 'dial' (with min_cost > 0), got {order!r}")
     if not (np.isfinite(min_cost) and min_cost >= 0):
         raise ValueError(f"min_cost must be finite and >= 0, got {min_cost}")
     c_lb = float(min_cost) * (1 - 1e-12)  # so float rounding of octile × cost never overshoots a path's sum
@@ -317,7 +485,10 @@ def least_cost_paths(
     first_win = Window((d[1] // T) * T, (d[0] // T) * T,
                        min(T, shape[1] - (d[1] // T) * T), min(T, shape[0] - (d[0] // T) * T))
     first = np.asarray(read_block(first_win))
-    tiles = Tiles(read_block, shape, T, memory_mb, first, float(min_cost))
+    group = 1 if block is None else int(block) // T
+    if group < 1 or group * T != (block or T):
+        raise ValueError(f"block must be a multiple of tile, got {block} and {T}")
+    tiles = Tiles(read_block, shape, T, memory_mb, first, float(min_cost), group)
     tiles.load(dt, first)
     if tiles.state[dt, d[0] % T, d[1] % T] == BLOCKED:
         return out
@@ -334,8 +505,8 @@ def least_cost_paths(
     cand = np.empty((-(-shape[0] >> HS) * QW, len(cells)), np.int64)
     ncand = np.empty(cand.shape[0], np.int64)
     nearest_candidates(tr, tc, live, shape[0], shape[1], cand, ncand)
-    hk = np.empty(1 << 16, np.float64)
-    hv = np.empty(1 << 16, np.int64)
+    hk = np.empty(QUEUE0, np.float64)
+    hv = np.empty(QUEUE0, np.int64)
     s = tiles.slot_of[dt]
     lr, lc = d[0] % T, d[1] % T
     tiles.dist[s, lr, lc] = 0.0
@@ -344,16 +515,48 @@ def least_cost_paths(
     tiles.nopen[dt] = 1
     hk[0], hv[0] = cost_to_go_bound(d[0], d[1], tr, tc, cand, ncand, QW, c_lb), (d[0] << 24) | d[1]
     if bounds is None:
-        lbf, ub, FS = np.empty((0, 1, 1), np.float32), np.empty(0), 0
+        lbt, ub, FS = np.empty((1, 1, 0), np.float32), np.empty(0), 0
     else:
         idx = [bounds.cells.index(p) for p in cells]
-        lbf, FS = np.ascontiguousarray(bounds.lb[idx]), bounds.shift
+        FS = bounds.shift  # the bounds as they are when they are for these cells (no copy), else those columns
+        lbt = bounds.lb if idx == list(range(len(bounds.cells))) else np.ascontiguousarray(bounds.lb[:, :, idx])
         ub = upper_bounds(bounds, read_block, shape, T, d)[idx]
-    ctr = np.array([1, tiles.nfree, len(cells), -1, 0, 1, 0, 0, 0, -1], np.int64)
-    while True:
+    ctr = np.array([1, tiles.nfree, len(cells), -1, 0, 1, 0, 0, 0, -1, 0, -1, 1], np.int64)
+    # bucket width δ a little under min_cost ≤ every step's cost, so a step always reaches a later bucket
+    inv_delta = 1.0 / (float(min_cost) * (1 - 2.0**-20)) if min_cost > 0 else 0.0
+    if order == "dial" and _ring_size(tiles.c_max, inv_delta) > MAX_BUCKETS:
+        order = "astar"  # costs spanning more than ≈ 7·10^5 × min_cost: the heap (same costs)
+    if order == "dial":  # the source, distance 0, is node 0 in bucket 0
+        head = np.full(_ring_size(tiles.c_max, inv_delta), -1, np.int64)
+        nval, nnext = np.empty(QUEUE0, np.int64), np.empty(QUEUE0, np.int64)
+        nval[0], nnext[0], head[0] = (d[0] << 24) | d[1], -1, 0
+    while order == "dial":
+        code = _search_dial(shape[0], shape[1], T.bit_length() - 1, tiles.TW, tiles.slot_of, tiles.cost, tiles.dist,
+                            tiles.state, tiles.done, tiles.nopen, tiles.tile_cells, tiles.free, ctr, head, nval, nnext,
+                            tr, tc, live, found, inv_delta, c_lb, lbt, ub, FS, DR, DC, DLEN)
+        if code == NEED_TILE:
+            tiles.nfree = int(ctr[1])
+            tiles.load(int(ctr[3]), near=int(ctr[9]))
+            ctr[1] = tiles.nfree
+            nb = _ring_size(tiles.c_max, inv_delta)
+            if nb > MAX_BUCKETS:  # a tile far costlier than min_cost: start again with the heap
+                del tiles
+                return least_cost_paths(read_block, shape, demand_rc, starts, min_cost, tile, memory_mb, stats, bounds,
+                                        order="astar", block=block)
+            if nb > head.size:  # a costlier tile: a longer ring, each bucket moved to its slot there
+                cur, old = int(ctr[10]), head
+                head = np.full(max(nb, 2 * old.size), -1, np.int64)
+                for j in np.flatnonzero(old >= 0):
+                    head[(cur + (j - cur) % old.size) % head.size] = old[j]
+        elif code == HEAP_FULL:
+            nval = np.concatenate([nval, np.empty_like(nval)])
+            nnext = np.concatenate([nnext, np.empty_like(nnext)])
+        else:
+            break
+    while order == "astar":
         code = _search(shape[0], shape[1], T.bit_length() - 1, tiles.TW, tiles.slot_of, tiles.cost, tiles.dist, tiles.state,
                        tiles.done, tiles.nopen, tiles.tile_cells, tiles.free, ctr, hk, hv, tr, tc, live, cand, ncand, found,
-                       c_lb, lbf, ub, FS, DR, DC, DLEN)
+                       c_lb, lbt, ub, FS, DR, DC, DLEN)
         if code == NEED_TILE:
             tiles.nfree = int(ctr[1])
             tiles.load(int(ctr[3]), near=int(ctr[9]))
@@ -366,6 +569,8 @@ def least_cost_paths(
     if stats is not None:
         stats.update(settled=int(ctr[4]), not_expanded=int(ctr[7]), pushes=int(ctr[5]), tiles_read=tiles.loaded,
                      tiles_resident_max=tiles.resident_max, tiles_evicted=tiles.evicted)
+        if order == "dial":
+            stats["buckets"] = head.size
     for name, p in pts.items():
         i = cells.index(p) if p in cells else None
         if i is not None and np.isfinite(found[i]):
@@ -380,7 +585,7 @@ def array_reader(cost: np.ndarray, window: Window) -> np.ndarray:
 
 
 def search_demand_exact(
-    cost: np.ndarray, demand_rc: RC, starts: Mapping[str, RC], min_cost: float | None = None, tile: int = TILE,
+    cost: np.ndarray, demand_rc: RC, starts: Mapping[str, RC], min_cost: float | None = None, tile: int = ARRAY_TILE,
     bounds: StartBounds | bool = True, stats: dict | None = None,
 ) -> dict[str, PathResult | None]:
     """least_cost_paths over an in-memory cost array; min_cost defaults to the array's smallest finite cost.
@@ -414,9 +619,11 @@ def search_demand_cog(
         bh, bw = ds.block_shapes[0]
         tile = bh if bh == bw and bh >= 64 and not bh & (bh - 1) else TILE
         read = functools.partial(read_cog_block, ds)
+        T = min(tile, ARRAY_TILE)  # the search's tiles: a block's quarters for 512² blocks, read a block at a time
         try:
             bounds = cog_bounds(cost_path, os.stat(cost_path).st_mtime_ns, read, shape, tuple(cells_of(starts)),
                                 float(min_cost), tile)
-            return least_cost_paths(read, shape, demand_rc, starts, min_cost, tile, memory_mb, stats, bounds)
+            return least_cost_paths(read, shape, demand_rc, starts, min_cost, T, memory_mb, stats, bounds,
+                                    block=tile if T < tile else None)
         except ValueError as e:  # a bad block: say which raster it is in
             raise ValueError(f"{cost_path}: {e}") from None

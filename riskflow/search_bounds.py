@@ -5,16 +5,21 @@ if g + LB_t(x) ≤ UB_t, where LB_t(x) ≤ d(x, t) and UB_t ≥ d(demand, t): ev
 optimal path to t satisfies it with equality-or-less. The search does not expand a cell that
 fails it for every live start. Both bounds come from one pass over the cost tiles:
 
-- LB (ring bound, per start and block): the raster in f × f blocks, μ(A) the smallest cost
-  within Chebyshev block distance R of block A. A path from a cell of A to t, unless block(t)
-  is within R of A, first leaves those blocks into a block B at distance exactly R + 1; until
-  then it crosses at least the minimal row and column offset Δ between A's and B's cells, so
-  it costs at least w(A, B) = μ(A)·octile(Δ) − (μ(A) − c_lb)/√2 (every step but the last has
-  both cells within R, a step's length is ≥ its octile offset, the last step costs ≥
-  |d|·(μ + c_lb)/2). A Dijkstra over those edges from the blocks within R of block(t) gives
-  a lower bound per block; the search maxes it with c_lb·octile(x, t).
-- UB (per start): the least-cost path on the grid coarsened by f_ub (riskflow.cost.coarsen,
-  an MCP_Geometric search), mapped to the fine grid and priced there; +inf where the coarse
+- LB (ring bound, per start and block): the raster in f × f blocks, μ_j(A) the smallest cost
+  within Chebyshev block distance j of block A, μ = μ_R. Sample a path from a cell x of A
+  to t each time its Chebyshev distance from the last sample reaches exactly R·f (unless it
+  reaches t first): the next sample y lies in a block B exactly R blocks from A along one
+  axis (the ring offsets), the other axis' offset is ≥ o = (j − 1)·f + 1 cells when B is j > 0
+  blocks off it, and the segment x → y stays within R blocks of A. So the segment costs ≥
+  μ(A)·octile(R·f, o) (its length is ≥ the octile offset, every cell costs ≥ μ(A)). Sharper:
+  for each level ℓ = 1..R·f, the step that first reaches Chebyshev distance ℓ from x ends on a
+  cell ≤ ⌈ℓ/f⌉ blocks from A, so costs ≥ μ_⌈ℓ/f⌉(A); these R·f steps are distinct, and the
+  remaining length (≥ octile − R·f) costs ≥ μ(A) a unit, so the segment costs ≥
+  w(A, B) = μ(A)·octile(R·f, o) + f·Σ_{j=1..R} (μ_j(A) − μ(A)) (ring_near). A Dijkstra over those
+  edges from the blocks within R of block(t) (where the last, partial segment may start; it is
+  charged 0) gives a lower bound per block; the search maxes it with c_lb·octile(x, t).
+- UB (per start): the least-cost path on the grid coarsened by f_ub (riskflow.cost.coarsen;
+  least_cost's bucket search, unpruned), mapped to the fine grid and priced there; +inf where the coarse
   grid has no path (then nothing is pruned for that start).
 """
 
@@ -31,7 +36,6 @@ from scipy.ndimage import minimum_filter
 from skimage.graph import MCP_Geometric
 
 from riskflow.cost import coarse_to_fine_path, coarsen
-from riskflow.planning import search_demand
 
 RING_R = 3  # μ's neighbourhood radius in blocks
 BLOCK = 16  # the ring bound's block side (cells)
@@ -42,8 +46,8 @@ MARGIN = 1e-9  # relative slack on UB, far above the float rounding of the bound
 class StartBounds:
     """One cost map's lower bounds toward a fixed set of starts, and the coarse grid for upper bounds.
 
-    lb: (starts, blocks down, blocks across) float32, the ring bound in blocks of 2**shift
-    cells; coarse: the map coarsened by f_ub (for upper_bounds).
+    lb: (blocks down, blocks across, starts) float32, the ring bound in blocks of 2**shift
+    cells (a block's starts side by side: the search reads them together); coarse: the map coarsened by f_ub (for upper_bounds), coarse_min ≤ its finite costs.
     """
 
     cells: tuple
@@ -51,6 +55,7 @@ class StartBounds:
     shift: int
     coarse: np.ndarray
     f_ub: int
+    coarse_min: float = 0.0  # ≤ every finite coarse cost (the coarse search's bucket width; 0: a heap)
 
 
 def block_pass(read_block: Callable[[Window], np.ndarray], shape: tuple[int, int], tile: int, f: int, f_ub: int,
@@ -82,6 +87,17 @@ def block_pass(read_block: Callable[[Window], np.ndarray], shape: tuple[int, int
     return bmin, coarse
 
 
+def ring_near(bmin: np.ndarray, f: int, R: int):
+    """(μ_R, f·Σ_{j=1..R} (μ_j − μ_R)): μ_j the blocks' minima within j blocks; 0 where μ_R is +inf (module docstring)."""
+    mus = [minimum_filter(bmin, size=2 * j + 1, mode="constant", cval=np.inf) for j in range(1, R + 1)]
+    mu = mus[-1]
+    fin = np.isfinite(mu)
+    near = np.zeros_like(mu)
+    for m in mus[:-1]:
+        near[fin] += m[fin] - mu[fin]  # +inf where μ_j is (the block and its near ring impassable)
+    return mu, near * f
+
+
 def ring_offsets(f: int, R: int):
     """The ring's block offsets (dr, dc) at Chebyshev distance R and each one's octile length bound (cells)."""
     d = np.array([(dr, dc) for dr in range(-R, R + 1) for dc in range(-R, R + 1) if max(abs(dr), abs(dc)) == R])
@@ -91,10 +107,11 @@ def ring_offsets(f: int, R: int):
 
 
 @numba.njit(cache=True, nogil=True)
-def ring_bound(mu, R, odr, odc, olen, br, bc):
+def ring_bound(mu, near, R, odr, odc, olen, br, bc):
     """The ring lower bound on the cost from each block to a cell in block (br, bc) (module docstring).
 
-    mu: the blocks' neighbourhood minima; (odr, odc, olen) = ring_offsets(f, R).
+    mu: the blocks' minima within R blocks; near: the shells' extra (ring_near); (odr, odc, olen)
+    = ring_offsets(f, R).
     """
     CH, CW = mu.shape
     dist = np.full((CH, CW), np.inf)
@@ -118,7 +135,7 @@ def ring_bound(mu, R, odr, odc, olen, br, bc):
             ra, ca = rb + odr[k], cb + odc[k]
             if not (0 <= ra < CH and 0 <= ca < CW):
                 continue
-            nd = key + mu[ra, ca] * olen[k]
+            nd = key + near[ra, ca] + mu[ra, ca] * olen[k]
             if nd < dist[ra, ca]:
                 dist[ra, ca] = nd
                 if n == hk.size:
@@ -157,14 +174,15 @@ def start_bounds(read_block: Callable[[Window], np.ndarray], shape: tuple[int, i
     f = min(f or BLOCK, tile)
     f_ub = min(8, tile)
     bmin, coarse = block_pass(read_block, shape, tile, f, f_ub, c_lb)
-    mu = minimum_filter(bmin, size=2 * R + 1, mode="constant", cval=np.inf)
+    mu, near = ring_near(bmin, f, R)
     offsets = ring_offsets(f, R)
-    lb = np.empty((len(cells),) + mu.shape, np.float32)
+    lb = np.empty(mu.shape + (len(cells),), np.float32)
     for i, (r, c) in enumerate(cells):
-        d = ring_bound(mu, R, *offsets, r // f, c // f)
-        lb[i] = d
-        lb[i][lb[i] > d] = np.nextafter(lb[i][lb[i] > d], np.float32(0))  # float32 rounded down, still a bound
-    return StartBounds(tuple(cells), lb, f.bit_length() - 1, coarse, f_ub)
+        d = ring_bound(mu, near, R, *offsets, r // f, c // f)
+        d32 = d.astype(np.float32)
+        d32[d32 > d] = np.nextafter(d32[d32 > d], np.float32(0))  # float32 rounded down, still a bound
+        lb[:, :, i] = d32
+    return StartBounds(tuple(cells), lb, f.bit_length() - 1, coarse, f_ub, float(c_lb) * (1 - 1e-9))
 
 
 def cell_costs(read_block: Callable[[Window], np.ndarray], shape: tuple[int, int], tile: int, rows, cols) -> np.ndarray:
@@ -205,7 +223,7 @@ def upper_bounds(bounds: StartBounds, read_block: Callable[[Window], np.ndarray]
 
     The path: from a point in a coarse cell with an obstacle, the cheapest way (MCP in a window
     of ±2·f_ub) to a fine cell of a passable coarse cell; between those, the least-cost path on
-    the coarse grid mapped to the fine grid and priced there.
+    the coarse grid (least_cost's search on it) mapped to the fine grid and priced there.
     """
     f = bounds.f_ub
     ub = np.full(len(bounds.cells), np.inf)
@@ -213,8 +231,12 @@ def upper_bounds(bounds: StartBounds, read_block: Callable[[Window], np.ndarray]
     if ed is None:
         return ub
     exits = {i: _exit(read_block, shape, bounds.coarse, f, p) for i, p in enumerate(bounds.cells)}
-    res = search_demand(bounds.coarse, (ed[0] // f, ed[1] // f),
-                        {i: (e[0] // f, e[1] // f) for i, (e, _) in exits.items() if e is not None})
+    from riskflow.least_cost import search_demand_exact  # (it imports this module)
+
+    # the coarse least-cost paths (any path gives a bound; the tiled search is ≈ 3× faster than MCP here)
+    res = search_demand_exact(bounds.coarse, (ed[0] // f, ed[1] // f),
+                              {i: (e[0] // f, e[1] // f) for i, (e, _) in exits.items() if e is not None},
+                              min_cost=bounds.coarse_min, bounds=False)
     fine = {i: coarse_to_fine_path(p.rows, p.cols, f, shape, start_rc=exits[i][0], end_rc=ed)
             for i, p in res.items() if p is not None}
     if fine:

@@ -166,7 +166,8 @@ def test_heuristic_settles_fewer_cells_than_dijkstra():
     demand, starts = (100, 100), {"a": (100, 190), "b": (110, 180)}
     s0, s1 = {}, {}
     a = least_cost_paths(functools.partial(array_reader, cost), cost.shape, demand, starts, 0.0, 32, stats=s0)
-    b = least_cost_paths(functools.partial(array_reader, cost), cost.shape, demand, starts, 1.0, 32, stats=s1)
+    b = least_cost_paths(functools.partial(array_reader, cost), cost.shape, demand, starts, 1.0, 32, stats=s1,
+                         order="astar")
     assert [a[k].cost for k in starts] == pytest.approx([b[k].cost for k in starts], rel=1e-12)
     assert s1["settled"] < 0.5 * s0["settled"]
 
@@ -249,3 +250,121 @@ def test_tiles_with_no_open_cell_are_evicted_and_read_again():
     assert got["pocket"] is None
     assert_same_as_mcp(cost, demand, starts, got)
     assert stats["tiles_evicted"] > 0 and stats["tiles_read"] > 256 and stats["tiles_resident_max"] <= 102
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_bucket_and_heap_orders_equal_mcp(seed):
+    """Dijkstra with the bucket queue (the default when min_cost > 0) and A* with the heap: MCP's costs,
+    pruned or not, on fields with obstacles and λ·Var terms, starts on the map's edges and corners."""
+    from test_search_bounds import smooth_risk_field
+
+    from riskflow.search_bounds import cells_of, start_bounds
+
+    rng = np.random.default_rng(300 + seed)
+    shape = tuple(int(v) for v in rng.integers(40, 140, 2))
+    if seed % 2:
+        cost, c_min = risk_field(rng, shape, [0.0, 10.0, 50.0][seed % 3])
+    else:
+        cost, c_min = smooth_risk_field(rng, shape, [0.0, 10.0, 50.0][seed % 3])
+        cost[rng.random(shape) < 0.1] = np.inf
+    pts = passable_cells(cost, 7, rng)
+    rim = [p for p in map(tuple, np.argwhere(np.isfinite(cost)))
+           if p[0] in (0, shape[0] - 1) or p[1] in (0, shape[1] - 1)]
+    demand = rim[0] if seed % 3 == 0 else pts[0]  # sometimes the demand on the edge too
+    starts = {f"v{i}": p for i, p in enumerate(pts[1:] + rim[1:: max(1, len(rim) // 4)][:4])}
+    read = functools.partial(array_reader, cost)
+    for tile in (8, 32):
+        b = start_bounds(read, shape, cells_of(starts), c_min, tile, R=2, f=4)
+        got = {}
+        for order in ("dial", "astar"):
+            for bounds in (None, b):
+                got[order, bounds is None] = least_cost_paths(read, shape, demand, starts, c_min, tile, bounds=bounds,
+                                                              order=order)
+                assert_same_as_mcp(cost, demand, starts, got[order, bounds is None])
+        for v in starts:  # the orders break ties differently but find the same costs
+            costs = {k: None if r[v] is None else r[v].cost for k, r in got.items()}
+            assert len({c is None for c in costs.values()}) == 1
+            if costs["dial", True] is not None:
+                assert max(costs.values()) == pytest.approx(min(costs.values()), rel=1e-12)
+
+
+def test_bucket_ring_and_queue_grow(monkeypatch):
+    """Tiles far from the demand cost up to 400× the floor (the ring of buckets grows when they are read),
+    and the queue starts at 4 entries (grown many times): still MCP's costs; also float64 costs."""
+    import riskflow.least_cost as lc
+
+    monkeypatch.setattr(lc, "QUEUE0", 4)
+    rng = np.random.default_rng(21)
+    r, c = np.mgrid[:90, :110]
+    cost = 1 + rng.random((90, 110)) * (1 + 399 * ((r > 40) | (c > 60)))
+    cost[rng.random(cost.shape) < 0.15] = np.inf
+    demand = (5, 5)
+    cost[demand] = 1.0
+    starts = {f"v{i}": p for i, p in enumerate(passable_cells(cost, 8, rng) + [(89, 109), (0, 109)])}
+    stats = {}
+    got = search_demand_exact(cost, demand, starts, tile=8, bounds=False, stats=stats)
+    assert_same_as_mcp(cost, demand, starts, got)
+    assert stats["buckets"] >= 512  # grown from 8 (the demand's tile costs ≤ 2)
+    for order in ("dial", "astar"):
+        got = least_cost_paths(functools.partial(array_reader, cost), cost.shape, demand, starts, 1.0, 16, order=order)
+        assert_same_as_mcp(cost, demand, starts, got)
+    got = search_demand_exact(cost.astype(np.float32), demand, starts, tile=16)
+    assert_same_as_mcp(cost.astype(np.float32), demand, starts, got)
+
+
+def test_queue_order_is_checked():
+    cost = np.ones((20, 20))
+    with pytest.raises(ValueError, match="order"):
+        least_cost_paths(functools.partial(array_reader, cost), cost.shape, (0, 0), {"v": (5, 5)}, 0.0, 8,
+                         order="dial")  # buckets need min_cost > 0
+    with pytest.raises(ValueError, match="order"):
+        least_cost_paths(functools.partial(array_reader, cost), cost.shape, (0, 0), {"v": (5, 5)}, 1.0, 8,
+                         order="radix")
+    a = least_cost_paths(functools.partial(array_reader, cost), cost.shape, (0, 0), {"v": (5, 5)}, 0.0, 8)  # auto: heap
+    assert a["v"].cost == pytest.approx(5 * np.sqrt(2))
+
+
+def test_huge_cost_range_falls_back_to_the_heap(monkeypatch):
+    """Costs spanning more buckets than MAX_BUCKETS: the heap, up front or once such a tile is read."""
+    import riskflow.least_cost as lc
+
+    monkeypatch.setattr(lc, "MAX_BUCKETS", 64)
+    rng = np.random.default_rng(5)
+    cost = 1 + rng.random((60, 70))
+    cost[30:, 40:] *= 1e3  # far tiles cost up to 2000× the floor
+    cost[rng.random(cost.shape) < 0.1] = np.inf
+    cost[3, 3] = 1.0
+    starts = {f"v{i}": p for i, p in enumerate(passable_cells(cost, 6, rng) + [(59, 69)])}
+    for demand in ((3, 3), (50, 60)):  # the first tile cheap (restart mid-search) or costly (heap up front)
+        stats = {}
+        got = search_demand_exact(cost, demand, starts, tile=8, stats=stats)
+        assert_same_as_mcp(cost, demand, starts, got)
+        assert "buckets" not in stats  # the heap ran
+
+
+def test_tiles_read_a_block_at_a_time():
+    """block = k·tile: the reader sees block windows only (but the demand's first tile), the read's other
+    tiles are kept (evicted again when slots run out), and the costs are MCP's."""
+    rng = np.random.default_rng(8)
+    cost = gaussian_cost(rng, (150, 170))
+    cost[rng.random(cost.shape) < 0.1] = np.inf
+    pts = passable_cells(cost, 8, rng)
+    demand, starts = pts[0], {f"v{i}": p for i, p in enumerate(pts[1:] + [(149, 169), (0, 169)])}
+    for block, memory_mb in ((16, 1024), (32, 1024), (32, 0.08)):  # 0.08 MB: the front needs ≈ 55 tiles, the blocks' others crowd the slots and are evicted
+        wins = []
+
+        def read(win):
+            wins.append(win)
+            return array_reader(cost, win)
+
+        stats = {}
+        got = least_cost_paths(read, cost.shape, demand, starts, 1.0, 8, memory_mb=memory_mb, stats=stats, block=block)
+        assert_same_as_mcp(cost, demand, starts, got)
+        blocks = [w for w in wins[1:] if w.width > 1]  # the first read is the demand's tile; 1 × 1 reads check starts
+        assert all(w.row_off % block == 0 and w.col_off % block == 0 for w in blocks)
+        assert max(w.width for w in blocks) == block
+        assert stats["tiles_read"] > len(blocks)  # a read brought in more than one tile
+        if memory_mb < 1:
+            assert stats["tiles_evicted"] > 0
+    with pytest.raises(ValueError, match="multiple of tile"):
+        least_cost_paths(functools.partial(array_reader, cost), cost.shape, demand, starts, 1.0, 8, block=12)
