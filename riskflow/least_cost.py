@@ -520,7 +520,7 @@ def least_cost_paths(
         idx = [bounds.cells.index(p) for p in cells]
         FS = bounds.shift  # the bounds as they are when they are for these cells (no copy), else those columns
         lbt = bounds.lb if idx == list(range(len(bounds.cells))) else np.ascontiguousarray(bounds.lb[:, :, idx])
-        ub = upper_bounds(bounds, read_block, shape, T, d)[idx]
+        ub = upper_bounds(bounds, read_block, shape, T, d, coarse_paths)[idx]
     ctr = np.array([1, tiles.nfree, len(cells), -1, 0, 1, 0, 0, 0, -1, 0, -1, 1], np.int64)
     # bucket width δ a little under min_cost ≤ every step's cost, so a step always reaches a later bucket
     inv_delta = 1.0 / (float(min_cost) * (1 - 2.0**-20)) if min_cost > 0 else 0.0
@@ -601,6 +601,11 @@ def search_demand_exact(
     if bounds is True:
         bounds = start_bounds(read, cost.shape, cells_of(starts), min_cost, tile)
     return least_cost_paths(read, cost.shape, demand_rc, starts, min_cost, tile, stats=stats, bounds=bounds or None)
+
+
+def coarse_paths(cost: np.ndarray, demand_rc: RC, starts: Mapping, min_cost: float) -> dict[str, PathResult | None]:
+    """The unpruned search on a coarse grid: search_bounds.upper_bounds' paths."""
+    return search_demand_exact(cost, demand_rc, starts, min_cost=min_cost, bounds=False)
 
 
 def read_cog_block(ds: rasterio.DatasetReader, window: Window) -> np.ndarray:

@@ -218,12 +218,14 @@ def _exit(read_block, shape, coarse, f, rc):
 
 
 def upper_bounds(bounds: StartBounds, read_block: Callable[[Window], np.ndarray], shape: tuple[int, int],
-                 tile: int, demand_rc) -> np.ndarray:
+                 tile: int, demand_rc, coarse_search: Callable) -> np.ndarray:
     """UB per cell of bounds.cells: a real path's cost to the demand (+inf if none found).
 
     The path: from a point in a coarse cell with an obstacle, the cheapest way (MCP in a window
     of ±2·f_ub) to a fine cell of a passable coarse cell; between those, the least-cost path on
-    the coarse grid (least_cost's search on it) mapped to the fine grid and priced there.
+    the coarse grid mapped to the fine grid and priced there. coarse_search(cost, demand, starts,
+    min_cost) → {key: path with .rows, .cols or None} finds those coarse paths (least_cost passes
+    its own search, ≈ 3× faster than MCP here; any path gives a bound).
     """
     f = bounds.f_ub
     ub = np.full(len(bounds.cells), np.inf)
@@ -231,12 +233,8 @@ def upper_bounds(bounds: StartBounds, read_block: Callable[[Window], np.ndarray]
     if ed is None:
         return ub
     exits = {i: _exit(read_block, shape, bounds.coarse, f, p) for i, p in enumerate(bounds.cells)}
-    from riskflow.least_cost import search_demand_exact  # (it imports this module)
-
-    # the coarse least-cost paths (any path gives a bound; the tiled search is ≈ 3× faster than MCP here)
-    res = search_demand_exact(bounds.coarse, (ed[0] // f, ed[1] // f),
-                              {i: (e[0] // f, e[1] // f) for i, (e, _) in exits.items() if e is not None},
-                              min_cost=bounds.coarse_min, bounds=False)
+    res = coarse_search(bounds.coarse, (ed[0] // f, ed[1] // f),
+                        {i: (e[0] // f, e[1] // f) for i, (e, _) in exits.items() if e is not None}, bounds.coarse_min)
     fine = {i: coarse_to_fine_path(p.rows, p.cols, f, shape, start_rc=exits[i][0], end_rc=ed)
             for i, p in res.items() if p is not None}
     if fine:

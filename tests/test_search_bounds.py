@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from skimage.graph import MCP_Geometric
 
-from riskflow.least_cost import array_reader, least_cost_paths, search_demand_exact
+from riskflow.least_cost import array_reader, coarse_paths, least_cost_paths, search_demand_exact
 from riskflow.search_bounds import cells_of, start_bounds, upper_bounds
 from test_least_cost import assert_same_as_mcp, risk_field
 from test_planning import gaussian_cost, passable_cells
@@ -60,7 +60,7 @@ def test_upper_bounds_are_real_paths_or_inf():
     demand = next(tuple(int(v) for v in p) for p in rc if p[1] < 70)
     read = functools.partial(array_reader, cost)
     b = start_bounds(read, cost.shape, cells_of({i: p for i, p in enumerate(starts)}), c_min, 16)
-    ub = upper_bounds(b, read, cost.shape, 16, demand)
+    ub = upper_bounds(b, read, cost.shape, 16, demand, coarse_paths)
     exact = mcp_to_go(cost, demand)
     for t, u in zip(b.cells, ub):
         assert u >= exact[t] * (1 - 1e-12)
