@@ -61,7 +61,7 @@ TILE = 512  # the cost COGs' block size: a tile is one block read
 ARRAY_TILE = 256  # the tile over in-memory arrays: ≈ 1.2× faster than 512² tiles at 4000² (more of the front in cache)
 QUEUE0 = 1 << 16  # the queue's first size (entries; doubled when full)
 MAX_BUCKETS = 1 << 20  # the most buckets in the ring; a wider cost range is searched with the heap
-MEMORY_MB = 1024
+MEMORY_MB = 384  # a search's tile pool: 16384², 10 spread starts: the front held ≤ 176 256² tiles (140 MB); 1024 took 1.3 GB more RSS, no faster
 
 SOURCE_DIR = 8
 DR = np.array([-1, -1, -1, 0, 0, 1, 1, 1], dtype=np.int64)
@@ -457,8 +457,8 @@ def least_cost_paths(
     resident cost and distance tiles (MemoryError naming the setting if the front needs
     more). bounds (search_bounds.start_bounds of this map, min_cost and tile over these
     starts' cells) lets the search skip cells on no optimal path; the costs are the same.
-    stats, if given, receives settled cells, those not expanded, pushes, tiles read and the
-    most tiles resident at once (nothing when no search was needed). order: "dial" (Dijkstra
+    stats, if given, receives settled cells, those not expanded, pushes, tiles read, the
+    most tiles resident at once, the most with OPEN cells (the front's need) (nothing when no search was needed). order: "dial" (Dijkstra
     with a bucket queue; needs min_cost > 0), "astar" (A* with a 4-ary heap) or "auto" (dial
     if min_cost > 0); the costs are the same. block (a multiple of tile): read the raster a
     block × block window at a time and keep that read's other tiles too (a COG's blocks,
@@ -568,7 +568,8 @@ def least_cost_paths(
             break
     if stats is not None:
         stats.update(settled=int(ctr[4]), not_expanded=int(ctr[7]), pushes=int(ctr[5]), tiles_read=tiles.loaded,
-                     tiles_resident_max=tiles.resident_max, tiles_evicted=tiles.evicted)
+                     tiles_resident_max=tiles.resident_max, tiles_open_max=tiles.open_max,
+                     tiles_evicted=tiles.evicted)
         if order == "dial":
             stats["buckets"] = head.size
     for name, p in pts.items():

@@ -66,6 +66,7 @@ class Tiles:
         slots = int(min(n, max(9, memory_mb * 2**20 // per_tile)))
         self.memory_mb, self.min_cost = memory_mb, min_cost
         self.resident_max = 0
+        self.open_max = 0  # the most tiles with OPEN cells at a load: what the front needs resident
         # np.empty does not touch its pages: only slots and state tiles in use become resident.
         # rows padded past a power-of-two stride: the search reads 3 rows of a column at once, and rows
         # 2 or 4 KiB apart fall in the same L1 cache sets (≈ 1.3× slower at 512² tiles)
@@ -150,6 +151,7 @@ class Tiles:
         self.c_max = max(self.c_max, c_max)
         self.loaded += 1
         self.resident_max = max(self.resident_max, self.cost.shape[0] - self.nfree)
+        self.open_max = max(self.open_max, int(np.count_nonzero(self.nopen)))
         if self.seen[t]:
             return
         self.seen[t] = True

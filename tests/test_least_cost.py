@@ -156,6 +156,7 @@ def test_memory_is_bounded_by_tiles_not_map():
     assert_same_as_mcp(cost, demand, starts, got)
     # 0.5 MB holds 170 tiles of 16² (12 B a cell); of 256 tiles read, far fewer were held at once
     assert stats["tiles_read"] > 150 and stats["tiles_resident_max"] < 0.6 * stats["tiles_read"]
+    assert 0 < stats["tiles_open_max"] <= stats["tiles_resident_max"]  # the front's need is under what was held
     with pytest.raises(MemoryError, match="search_memory_mb"):
         least_cost_paths(functools.partial(array_reader, cost), cost.shape, demand, starts, 1.0, 16, memory_mb=0.01)
 
@@ -250,6 +251,7 @@ def test_tiles_with_no_open_cell_are_evicted_and_read_again():
     assert got["pocket"] is None
     assert_same_as_mcp(cost, demand, starts, got)
     assert stats["tiles_evicted"] > 0 and stats["tiles_read"] > 256 and stats["tiles_resident_max"] <= 102
+    assert 0 < stats["tiles_open_max"] < 102
 
 
 @pytest.mark.parametrize("seed", range(8))

@@ -263,7 +263,7 @@ class Planning(Section):
     corridor_margin_m: Positive = 100.0
     coarsen: int = Field(default=1, ge=1, le=64, description="planning cell = coarsen × coarsen pixels")
     search_memory_mb: Positive = Field(
-        default=1024.0, description="cost and distance tiles one exact search holds at once (riskflow.least_cost)"
+        default=384.0, description="cost and distance tiles one exact search holds at once (riskflow.least_cost.MEMORY_MB)"
     )
 
 
