@@ -169,6 +169,63 @@ def _pop(hk, hv, n):
         hv[i] = val
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _missing_tile(r, c, H, W, S, TW, slot_of, dr, dc):
+    """The first tile beside cell (r, c) that is not in memory, or -1."""
+    for k in range(8):
+        nr, nc = r + dr[k], c + dc[k]
+        if 0 <= nr < H and 0 <= nc < W:
+            nt = (nr >> S) * TW + (nc >> S)
+            if slot_of[nt] == -1:
+                return nt
+    return -1
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _relax(k, r, c, t, s, lr, lc, inner, g, cu, H, W, S, TW, slot_of, cost_pool, dist_pool, state, nopen, dr, dc, dlen):
+    """Step k from cell (r, c), settled at distance g with cost cu (tile t in slot s at (lr, lc); inner: all its
+    neighbours in that tile): the neighbour's new distance if the step lowered it, now OPEN with step k
+    as its predecessor, else -1 (outside the raster, settled, impassable or no better)."""
+    M = (1 << S) - 1
+    if inner:
+        nt, ns, nlr, nlc = t, s, lr + dr[k], lc + dc[k]
+    else:
+        nr, nc = r + dr[k], c + dc[k]
+        if not (0 <= nr < H and 0 <= nc < W):
+            return -1.0
+        nt = (nr >> S) * TW + (nc >> S)
+        ns, nlr, nlc = slot_of[nt], nr & M, nc & M
+    nst = state[nt, nlr, nlc] & 3
+    if nst == SETTLED or nst == BLOCKED:
+        return -1.0
+    nd = g + dlen[k] * 0.5 * (cu + np.float64(cost_pool[ns, nlr, nlc]))
+    if nst == UNSEEN or nd < dist_pool[ns, nlr, nlc]:
+        nopen[nt] += nst == UNSEEN
+        dist_pool[ns, nlr, nlc] = nd
+        state[nt, nlr, nlc] = (k << 4) | (state[nt, nlr, nlc] & TARGET) | OPEN
+        return nd
+    return -1.0
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _expand_for(g, r, c, tr, tc, live, c_lb, lbt, ub, FS, last):
+    """The first live start (from last on) to which a cell popped at distance g can be on an optimal path, or -1.
+
+    (Module docstring.) lbt: the lower bounds as (blocks, blocks, starts), a block's starts in one
+    cache line; with no starts every cell is expanded (returns last).
+    """
+    if lbt.shape[2] == 0:
+        return last
+    for j in range(tr.size):
+        i = j + last  # the start that kept the last cell first: neighbours share it
+        if i >= tr.size:
+            i -= tr.size
+        if live[i] and g + lbt[r >> FS, c >> FS, i] <= ub[i]:
+            if g + c_lb * _octile(r, c, tr[i], tc[i]) <= ub[i]:
+                return i
+    return -1
+
+
 # _nrt=False: the kernel allocates nothing, so numba's reference counting is not needed; with it,
 # every call of a helper taking arrays (the heap, the heuristic) did 2 atomic operations per array,
 # ≈ 30 % of the kernel's time (perf: NRT_incref / NRT_decref), even when the helper was inlined.
@@ -210,26 +267,17 @@ def _search(H, W, S, TW, slot_of, cost_pool, dist_pool, state, done, nopen, tile
                 _pop(hk, hv, n)
                 _push(hk, hv, n - 1, f, (gen << 48) | (r << 24) | c)
                 continue
-        expand = lbt.shape[2] == 0  # no bounds: expand every cell
-        for j in range(tr.size):  # else only a cell that can be on an optimal path to a live start
-            if expand:
-                break
-            i = (j + ctr[8]) % tr.size  # the start that kept the last cell first: neighbours share it
-            if live[i] and g + lbt[r >> FS, c >> FS, i] <= ub[i]:
-                if g + c_lb * _octile(r, c, tr[i], tc[i]) <= ub[i]:
-                    expand = True
-                    ctr[8] = i
+        i = _expand_for(g, r, c, tr, tc, live, c_lb, lbt, ub, FS, ctr[8])
+        expand = i >= 0
+        if expand:
+            ctr[8] = i
         inner = 0 < lr < M and 0 < lc < M  # all neighbours in this tile
-        if expand and not inner:  # every neighbour's tile must be in memory before this cell is settled
-            for k in range(8):
-                nr, nc = r + dr[k], c + dc[k]
-                if 0 <= nr < H and 0 <= nc < W:
-                    nt = (nr >> S) * TW + (nc >> S)
-                    if slot_of[nt] == -1:
-                        ctr[0] = n
-                        ctr[3] = nt
-                        ctr[9] = t
-                        return NEED_TILE
+        nt = _missing_tile(r, c, H, W, S, TW, slot_of, dr, dc) if expand and not inner else -1
+        if nt >= 0:  # every neighbour's tile must be in memory before this cell is settled
+            ctr[0] = n
+            ctr[3] = nt
+            ctr[9] = t
+            return NEED_TILE
         if n + 8 > hk.size:
             ctr[0] = n
             return HEAP_FULL
@@ -250,22 +298,10 @@ def _search(H, W, S, TW, slot_of, cost_pool, dist_pool, state, done, nopen, tile
         if not expand:
             ctr[7] += 1
         for k in range(8 if expand else 0):
-            nr, nc = r + dr[k], c + dc[k]
-            if inner:
-                nt, ns, nlr, nlc = t, s, lr + dr[k], lc + dc[k]
-            else:
-                if not (0 <= nr < H and 0 <= nc < W):
-                    continue
-                nt = (nr >> S) * TW + (nc >> S)
-                ns, nlr, nlc = slot_of[nt], nr & M, nc & M
-            nst = state[nt, nlr, nlc] & 3
-            if nst == SETTLED or nst == BLOCKED:
-                continue
-            nd = g + dlen[k] * 0.5 * (cu + np.float64(cost_pool[ns, nlr, nlc]))
-            if nst == UNSEEN or nd < dist_pool[ns, nlr, nlc]:
-                nopen[nt] += nst == UNSEEN
-                dist_pool[ns, nlr, nlc] = nd
-                state[nt, nlr, nlc] = (k << 4) | (state[nt, nlr, nlc] & TARGET) | OPEN
+            nd = _relax(k, r, c, t, s, lr, lc, inner, g, cu, H, W, S, TW, slot_of, cost_pool, dist_pool, state, nopen,
+                        dr, dc, dlen)
+            if nd >= 0:
+                nr, nc = r + dr[k], c + dc[k]
                 _push(hk, hv, n, nd + cost_to_go_bound(nr, nc, tr, tc, cand, ncand, QW, c_lb),
                       (gen << 48) | (nr << 24) | nc)
                 n += 1
@@ -277,25 +313,6 @@ def _search(H, W, S, TW, slot_of, cost_pool, dist_pool, state, done, nopen, tile
             slot_of[t] = -2
     ctr[0] = n
     return FINISHED
-
-
-@numba.njit(cache=True, nogil=True, inline="always")
-def _expand_for(g, r, c, tr, tc, live, c_lb, lbt, ub, FS, last):
-    """The first live start (from last on) to which a cell popped at distance g can be on an optimal path, or -1.
-
-    (Module docstring.) lbt: the lower bounds as (blocks, blocks, starts), a block's starts in one
-    cache line; with no starts every cell is expanded (returns last).
-    """
-    if lbt.shape[2] == 0:
-        return last
-    for j in range(tr.size):
-        i = j + last  # the start that kept the last cell first: neighbours share it
-        if i >= tr.size:
-            i -= tr.size
-        if live[i] and g + lbt[r >> FS, c >> FS, i] <= ub[i]:
-            if g + c_lb * _octile(r, c, tr[i], tc[i]) <= ub[i]:
-                return i
-    return -1
 
 
 @numba.njit(cache=True, nogil=True, _nrt=False)
@@ -343,17 +360,13 @@ def _search_dial(H, W, S, TW, slot_of, cost_pool, dist_pool, state, done, nopen,
         if expand:
             last = i
         inner = 0 < lr < M and 0 < lc < M  # all neighbours in this tile
-        if expand and not inner:  # every neighbour's tile must be in memory before this cell is settled
-            for k in range(8):
-                nr, nc = r + dr[k], c + dc[k]
-                if 0 <= nr < H and 0 <= nc < W:
-                    nt = (nr >> S) * TW + (nc >> S)
-                    if slot_of[nt] == -1:
-                        ctr[0], ctr[10], ctr[11], ctr[12] = n, cur, fh, used
-                        ctr[2], ctr[4], ctr[5], ctr[7], ctr[8] = nlive, settled, pushes, kept, last
-                        ctr[3] = nt
-                        ctr[9] = t
-                        return NEED_TILE
+        nt = _missing_tile(r, c, H, W, S, TW, slot_of, dr, dc) if expand and not inner else -1
+        if nt >= 0:  # every neighbour's tile must be in memory before this cell is settled
+            ctr[0], ctr[10], ctr[11], ctr[12] = n, cur, fh, used
+            ctr[2], ctr[4], ctr[5], ctr[7], ctr[8] = nlive, settled, pushes, kept, last
+            ctr[3] = nt
+            ctr[9] = t
+            return NEED_TILE
         if n + 8 > nval.size:
             ctr[0], ctr[10], ctr[11], ctr[12] = n, cur, fh, used
             ctr[2], ctr[4], ctr[5], ctr[7], ctr[8] = nlive, settled, pushes, kept, last
@@ -375,22 +388,10 @@ def _search_dial(H, W, S, TW, slot_of, cost_pool, dist_pool, state, done, nopen,
         if not expand:
             kept += 1
         for k in range(8 if expand else 0):
-            nr, nc = r + dr[k], c + dc[k]
-            if inner:
-                nt, ns, nlr, nlc = t, s, lr + dr[k], lc + dc[k]
-            else:
-                if not (0 <= nr < H and 0 <= nc < W):
-                    continue
-                nt = (nr >> S) * TW + (nc >> S)
-                ns, nlr, nlc = slot_of[nt], nr & M, nc & M
-            nst = state[nt, nlr, nlc] & 3
-            if nst == SETTLED or nst == BLOCKED:
-                continue
-            nd = g + dlen[k] * 0.5 * (cu + np.float64(cost_pool[ns, nlr, nlc]))
-            if nst == UNSEEN or nd < dist_pool[ns, nlr, nlc]:
-                nopen[nt] += nst == UNSEEN
-                dist_pool[ns, nlr, nlc] = nd
-                state[nt, nlr, nlc] = (k << 4) | (state[nt, nlr, nlc] & TARGET) | OPEN
+            nd = _relax(k, r, c, t, s, lr, lc, inner, g, cu, H, W, S, TW, slot_of, cost_pool, dist_pool, state, nopen,
+                        dr, dc, dlen)
+            if nd >= 0:
+                nr, nc = r + dr[k], c + dc[k]
                 kb = max(np.int64(nd * inv_delta), cur) & NBM  # > cur but for rounding; < cur + NB by NB's size
                 if fh >= 0:
                     node = fh
