@@ -19,6 +19,7 @@ from pydantic import Tag, ValidationError, ValidationInfo, model_validator
 from riskflow.classes import ClassSpec, parse_color
 from riskflow.gdal_paths import is_virtual
 from riskflow.gdal_paths import resolve as resolve_virtual
+from riskflow.least_cost import MEMORY_MB
 
 from .job_sections import ClusterScheduler, RemoteScheduler, Section, _address, _scheduler_kind
 
@@ -263,7 +264,7 @@ class Planning(Section):
     corridor_margin_m: Positive = 100.0
     coarsen: int = Field(default=1, ge=1, le=64, description="planning cell = coarsen × coarsen pixels")
     search_memory_mb: Positive = Field(
-        default=384.0, description="cost and distance tiles one exact search holds at once (riskflow.least_cost.MEMORY_MB)"
+        default=MEMORY_MB, description="cost and distance tiles one exact search holds at once (riskflow.least_cost)"
     )
 
 
