@@ -18,21 +18,32 @@ fails it for every live start. Both bounds come from one pass over the cost tile
   w(A, B) = μ(A)·octile(R·f, o) + f·Σ_{j=1..R} (μ_j(A) − μ(A)) (ring_near). A Dijkstra over those
   edges from the blocks within R of block(t) (where the last, partial segment may start; it is
   charged 0) gives a lower bound per block; the search maxes it with c_lb·octile(x, t).
-- UB (per start): the least-cost path on the grid coarsened by f_ub (riskflow.cost.coarsen;
-  least_cost's bucket search, unpruned), mapped to the fine grid and priced there; +inf where the coarse
-  grid has no path (then nothing is pruned for that start).
+- UB (per start): the cheaper of two real paths' costs, +inf where neither is found (then
+  nothing is pruned for that start). (a) The least-cost path on the grid coarsened by f_ub
+  (riskflow.cost.coarsen, a mean: blocked where any cell is), mapped to the fine grid and priced
+  there. (b) The band path: the exact search on the fine grid restricted to a corridor, the cells
+  within BAND_R coarse cells of (a)'s coarse path or of the least-cost path on the grid min-pooled
+  by f_ub (which follows the cheap cells, such as a road one cell wide, that the mean blurs
+  away). Measured on a 4096² crop of the 16384² demo-class run (10 starts, 5 demands): with (a)
+  alone, 19–26 % above the optimum (medians), the searches settle 78 % (λ = 0) and 88 % (λ = 400)
+  of the map; with (b) 52 % and 65 %, the band search itself ≈ 3–6 % of the map. The bound's
+  slack mattered more than the lower bound's: with the optimum as UB, the ring bound's searches
+  settle 60–68 %; with the exact cost-to-go as LB and (a) as UB, 74 %; with both exact, 3 %.
 """
 
 from __future__ import annotations
 
+import functools
+import os
 import threading
 from collections.abc import Callable, Mapping
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numba
 import numpy as np
 from rasterio.windows import Window
-from scipy.ndimage import minimum_filter
+from scipy.ndimage import maximum_filter, minimum_filter
 from skimage.graph import MCP_Geometric
 
 from riskflow.cost import coarse_to_fine_path, coarsen
@@ -40,6 +51,7 @@ from riskflow.cost import coarse_to_fine_path, coarsen
 RING_R = 3  # μ's neighbourhood radius in blocks
 BLOCK = 16  # the ring bound's block side (cells)
 MARGIN = 1e-9  # relative slack on UB, far above the float rounding of the bounds' sums
+BAND_R = 3  # the band path's corridor half-width in coarse cells: 1 → UB 5–6 % above the optimum, 3 → 2–3 %
 
 
 @dataclass(frozen=True)
@@ -47,26 +59,29 @@ class StartBounds:
     """One cost map's lower bounds toward a fixed set of starts, and the coarse grid for upper bounds.
 
     lb: (blocks down, blocks across, starts) float32, the ring bound in blocks of 2**shift
-    cells (a block's starts side by side: the search reads them together); coarse: the map coarsened by f_ub (for upper_bounds), coarse_min ≤ its finite costs.
+    cells (a block's starts side by side: the search reads them together); coarse and guide: the
+    map coarsened by f_ub, by mean and by minimum (for upper_bounds), coarse_min ≤ their finite costs.
     """
 
     cells: tuple
     lb: np.ndarray
     shift: int
     coarse: np.ndarray
+    guide: np.ndarray
     f_ub: int
     coarse_min: float = 0.0  # ≤ every finite coarse cost (the coarse search's bucket width; 0: a heap)
 
 
 def block_pass(read_block: Callable[[Window], np.ndarray], shape: tuple[int, int], tile: int, f: int, f_ub: int,
                min_cost: float):
-    """(block minima at f, the map coarsened by f_ub) in one read of every tile; tile % f == tile % f_ub == 0.
+    """(block minima at f, the map coarsened by f_ub: mean, minimum) in one read of every tile.
 
-    Refuses, naming the window, a block with NaN or a cost below min_cost (the bounds would not hold).
+    tile % f == tile % f_ub == f % f_ub == 0. Refuses, naming the window, a block with NaN or a
+    cost below min_cost (the bounds would not hold).
     """
     H, W = shape
-    bmin = np.empty((-(-H // f), -(-W // f)))
-    coarse = np.empty((-(-H // f_ub), -(-W // f_ub)))
+    gmin = np.empty((-(-H // f_ub), -(-W // f_ub)))
+    coarse = np.empty_like(gmin)
     for r0 in range(0, H, tile):
         for c0 in range(0, W, tile):
             win = Window(c0, r0, min(tile, W - c0), min(tile, H - r0))
@@ -75,16 +90,20 @@ def block_pass(read_block: Callable[[Window], np.ndarray], shape: tuple[int, int
                 raise ValueError(f"cost map contains NaN in window {win}; impassable cells must be +inf")
             if (a < min_cost).any():
                 raise ValueError(f"cost map has costs below min_cost = {min_cost} in window {win}")
-            h, w = -(-a.shape[0] // f), -(-a.shape[1] // f)
-            pad = np.full((h * f, w * f), np.inf)
+            h, w = -(-a.shape[0] // f_ub), -(-a.shape[1] // f_ub)
+            pad = np.full((h * f_ub, w * f_ub), np.inf)
             pad[: a.shape[0], : a.shape[1]] = a
-            bmin[r0 // f : r0 // f + h, c0 // f : c0 // f + w] = pad.reshape(h, f, w, f).min(axis=(1, 3))
+            gmin[r0 // f_ub : r0 // f_ub + h, c0 // f_ub : c0 // f_ub + w] = pad.reshape(h, f_ub, w, f_ub).min(axis=(1, 3))
             if a.shape[0] % f_ub or a.shape[1] % f_ub:  # an edge tile: coarsen averages the cells it has
                 cc = coarsen(a, f_ub)
             else:  # the same, faster: a mean is +inf where any cell is (costs are never NaN or -inf)
                 cc = a.reshape(a.shape[0] // f_ub, f_ub, a.shape[1] // f_ub, f_ub).mean(axis=(1, 3))
             coarse[r0 // f_ub : r0 // f_ub + cc.shape[0], c0 // f_ub : c0 // f_ub + cc.shape[1]] = cc
-    return bmin, coarse
+    k = f // f_ub
+    h, w = -(-gmin.shape[0] // k), -(-gmin.shape[1] // k)
+    pad = np.full((h * k, w * k), np.inf)
+    pad[: gmin.shape[0], : gmin.shape[1]] = gmin
+    return pad.reshape(h, k, w, k).min(axis=(1, 3)), coarse, gmin
 
 
 def ring_near(bmin: np.ndarray, f: int, R: int):
@@ -172,17 +191,21 @@ def start_bounds(read_block: Callable[[Window], np.ndarray], shape: tuple[int, i
                  tile: int, R: int = RING_R, f: int | None = None) -> StartBounds:
     """The ring lower bounds toward each cell of cells (row, col) and the coarse grid, in one pass over the tiles."""
     f = min(f or BLOCK, tile)
-    f_ub = min(8, tile)
-    bmin, coarse = block_pass(read_block, shape, tile, f, f_ub, c_lb)
+    f_ub = min(8, f)
+    bmin, coarse, guide = block_pass(read_block, shape, tile, f, f_ub, c_lb)
     mu, near = ring_near(bmin, f, R)
     offsets = ring_offsets(f, R)
     lb = np.empty(mu.shape + (len(cells),), np.float32)
-    for i, (r, c) in enumerate(cells):
-        d = ring_bound(mu, near, R, *offsets, r // f, c // f)
+
+    def one(i):  # numba releases the GIL: the starts' bounds in threads
+        d = ring_bound(mu, near, R, *offsets, cells[i][0] // f, cells[i][1] // f)
         d32 = d.astype(np.float32)
         d32[d32 > d] = np.nextafter(d32[d32 > d], np.float32(0))  # float32 rounded down, still a bound
         lb[:, :, i] = d32
-    return StartBounds(tuple(cells), lb, f.bit_length() - 1, coarse, f_ub, float(c_lb) * (1 - 1e-9))
+
+    with ThreadPoolExecutor(min(len(cells), os.cpu_count() or 1) or 1) as pool:
+        list(pool.map(one, range(len(cells))))
+    return StartBounds(tuple(cells), lb, f.bit_length() - 1, coarse, guide, f_ub, float(c_lb) * (1 - 1e-9))
 
 
 def cell_costs(read_block: Callable[[Window], np.ndarray], shape: tuple[int, int], tile: int, rows, cols) -> np.ndarray:
@@ -217,32 +240,58 @@ def _exit(read_block, shape, coarse, f, rc):
     return ((int(rr[k]), int(cc[k])), float(cum[k])) if np.isfinite(cum[k]) else (None, np.inf)
 
 
-def upper_bounds(bounds: StartBounds, read_block: Callable[[Window], np.ndarray], shape: tuple[int, int],
-                 tile: int, demand_rc, coarse_search: Callable) -> np.ndarray:
-    """UB per cell of bounds.cells: a real path's cost to the demand (+inf if none found).
+def in_corridor(read_block: Callable[[Window], np.ndarray], corridor: np.ndarray, f: int, window: Window) -> np.ndarray:
+    """read_block's costs in window, +inf outside corridor (a bool grid of f × f cells): the band search's map."""
+    a = np.array(read_block(window), copy=True)
+    rows = np.arange(window.row_off, window.row_off + a.shape[0]) // f
+    cols = np.arange(window.col_off, window.col_off + a.shape[1]) // f
+    a[~corridor[np.ix_(rows, cols)]] = np.inf
+    return a
 
-    The path: from a point in a coarse cell with an obstacle, the cheapest way (MCP in a window
-    of ±2·f_ub) to a fine cell of a passable coarse cell; between those, the least-cost path on
-    the coarse grid mapped to the fine grid and priced there. coarse_search(cost, demand, starts,
-    min_cost) → {key: path with .rows, .cols or None} finds those coarse paths (least_cost passes
+
+def upper_bounds(bounds: StartBounds, read_block: Callable[[Window], np.ndarray], shape: tuple[int, int],
+                 tile: int, demand_rc, coarse_search: Callable, band_search: Callable) -> np.ndarray:
+    """UB per cell of bounds.cells: the cheaper of two real paths' costs to the demand (+inf if none found).
+
+    The coarse path: from a point in a coarse cell with an obstacle, the cheapest way (MCP in a
+    window of ±2·f_ub) to a fine cell of a passable coarse cell; between those, the least-cost
+    path on the coarse grid mapped to the fine grid and priced there. The band path (module
+    docstring): band_search(read_block=, starts=) → {key: path or None}, least_cost's exact search
+    rooted at the demand, over in_corridor's map. coarse_search(cost, demand, starts, min_cost) →
+    {key: path with .rows, .cols or None} finds the paths on the coarse grids (least_cost passes
     its own search, ≈ 3× faster than MCP here; any path gives a bound).
     """
     f = bounds.f_ub
     ub = np.full(len(bounds.cells), np.inf)
     ed, cost_d = _exit(read_block, shape, bounds.coarse, f, tuple(demand_rc))
-    if ed is None:
-        return ub
-    exits = {i: _exit(read_block, shape, bounds.coarse, f, p) for i, p in enumerate(bounds.cells)}
-    res = coarse_search(bounds.coarse, (ed[0] // f, ed[1] // f),
-                        {i: (e[0] // f, e[1] // f) for i, (e, _) in exits.items() if e is not None}, bounds.coarse_min)
-    fine = {i: coarse_to_fine_path(p.rows, p.cols, f, shape, start_rc=exits[i][0], end_rc=ed)
-            for i, p in res.items() if p is not None}
-    if fine:
-        vals = np.split(cell_costs(read_block, shape, tile, np.concatenate([rc[0] for rc in fine.values()]),
-                                   np.concatenate([rc[1] for rc in fine.values()])),
-                        np.cumsum([rc[0].size for rc in fine.values()])[:-1])
-        for (i, (rows, cols)), v in zip(fine.items(), vals):
-            ub[i] = (path_cost(rows, cols, v) + exits[i][1] + cost_d) * (1 + MARGIN)
+    res = {}
+    if ed is not None:
+        exits = {i: _exit(read_block, shape, bounds.coarse, f, p) for i, p in enumerate(bounds.cells)}
+        res = coarse_search(bounds.coarse, (ed[0] // f, ed[1] // f),
+                            {i: (e[0] // f, e[1] // f) for i, (e, _) in exits.items() if e is not None},
+                            bounds.coarse_min)
+        fine = {i: coarse_to_fine_path(p.rows, p.cols, f, shape, start_rc=exits[i][0], end_rc=ed)
+                for i, p in res.items() if p is not None}
+        if fine:
+            vals = np.split(cell_costs(read_block, shape, tile, np.concatenate([rc[0] for rc in fine.values()]),
+                                       np.concatenate([rc[1] for rc in fine.values()])),
+                            np.cumsum([rc[0].size for rc in fine.values()])[:-1])
+            for (i, (rows, cols)), v in zip(fine.items(), vals):
+                ub[i] = (path_cost(rows, cols, v) + exits[i][1] + cost_d) * (1 + MARGIN)
+    guide = coarse_search(bounds.guide, (demand_rc[0] // f, demand_rc[1] // f),
+                          {i: (p[0] // f, p[1] // f) for i, p in enumerate(bounds.cells)}, bounds.coarse_min)
+    corridor = np.zeros(bounds.guide.shape, bool)
+    corridor[demand_rc[0] // f, demand_rc[1] // f] = True
+    for p in [*guide.values(), *res.values()]:  # the min-pooled grid's paths and the coarse ones
+        if p is not None:
+            corridor[p.rows, p.cols] = True
+    if corridor.sum() > 1:
+        corridor = maximum_filter(corridor, size=2 * BAND_R + 1, mode="constant")
+        band = band_search(read_block=functools.partial(in_corridor, read_block, corridor, f),
+                           starts=dict(enumerate(bounds.cells)))
+        for i, p in band.items():
+            if p is not None:
+                ub[i] = min(ub[i], p.cost * (1 + MARGIN))
     return ub
 
 

@@ -60,13 +60,33 @@ def test_upper_bounds_are_real_paths_or_inf():
     demand = next(tuple(int(v) for v in p) for p in rc if p[1] < 70)
     read = functools.partial(array_reader, cost)
     b = start_bounds(read, cost.shape, cells_of({i: p for i, p in enumerate(starts)}), c_min, 16)
-    ub = upper_bounds(b, read, cost.shape, 16, demand, coarse_paths)
+    band = functools.partial(least_cost_paths, shape=cost.shape, demand_rc=demand, min_cost=c_min, tile=16)
+    ub = upper_bounds(b, read, cost.shape, 16, demand, coarse_paths, band)
     exact = mcp_to_go(cost, demand)
     for t, u in zip(b.cells, ub):
         assert u >= exact[t] * (1 - 1e-12)
         if t[1] > 70:
             assert not np.isfinite(u)
     assert np.isfinite(ub).any()
+
+
+def test_band_path_follows_a_road_the_coarse_grid_blurs_away():
+    """Cost 3 with one-cell roads (cost 1) every 20 rows and columns: the mean-coarsened grid sees no road,
+    so its path prices ≈ 3 a cell; the band path (the corridor around the min-pooled grid's path) rides
+    the roads. Both are real paths: never below the optimum."""
+    cost = np.full((160, 180), 3.0, np.float32)
+    cost[5::20, :] = cost[:, 5::20] = 1.0
+    demand, starts = (5, 5), {"a": (145, 165), "b": (5, 165), "c": (150, 12)}
+    read = functools.partial(array_reader, cost)
+    b = start_bounds(read, cost.shape, cells_of(starts), 1.0, 16)
+    band = functools.partial(least_cost_paths, shape=cost.shape, demand_rc=demand, min_cost=1.0, tile=16)
+    ub = upper_bounds(b, read, cost.shape, 16, demand, coarse_paths, band)
+    never = upper_bounds(b, read, cost.shape, 16, demand, coarse_paths,
+                         lambda read_block, starts: dict.fromkeys(starts))  # the coarse path alone
+    exact = mcp_to_go(cost, demand)
+    for t, u, c in zip(b.cells, ub, never):
+        assert exact[t] * (1 - 1e-12) <= u <= exact[t] * 1.02, (t, u, exact[t])
+        assert c > 1.5 * exact[t]
 
 
 @pytest.mark.parametrize("seed", range(6))
