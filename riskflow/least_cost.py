@@ -523,7 +523,7 @@ def least_cost_paths(
         lbt = bounds.lb if idx == list(range(len(bounds.cells))) else np.ascontiguousarray(bounds.lb[:, :, idx])
         band = functools.partial(least_cost_paths, shape=shape, demand_rc=d, min_cost=min_cost, tile=T,
                                  memory_mb=memory_mb, block=block)
-        ub = upper_bounds(bounds, read_block, shape, T, d, coarse_paths, band)[idx]
+        ub = upper_bounds(bounds, read_block, shape, d, coarse_paths, band)[idx]
     ctr = np.array([1, tiles.nfree, len(cells), -1, 0, 1, 0, 0, 0, -1, 0, -1, 1], np.int64)
     # bucket width δ a little under min_cost ≤ every step's cost, so a step always reaches a later bucket
     inv_delta = 1.0 / (float(min_cost) * (1 - 2.0**-20)) if min_cost > 0 else 0.0

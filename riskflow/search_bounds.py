@@ -18,15 +18,18 @@ fails it for every live start. Both bounds come from one pass over the cost tile
   w(A, B) = μ(A)·octile(R·f, o) + f·Σ_{j=1..R} (μ_j(A) − μ(A)) (ring_near). A Dijkstra over those
   edges from the blocks within R of block(t) (where the last, partial segment may start; it is
   charged 0) gives a lower bound per block; the search maxes it with c_lb·octile(x, t).
-- UB (per start): the cheaper of two real paths' costs, +inf where neither is found (then
-  nothing is pruned for that start). (a) The least-cost path on the grid coarsened by f_ub
-  (riskflow.cost.coarsen, a mean: blocked where any cell is), mapped to the fine grid and priced
-  there. (b) The band path: the exact search on the fine grid restricted to a corridor, the cells
-  within BAND_R coarse cells of (a)'s coarse path or of the least-cost path on the grid min-pooled
-  by f_ub (which follows the cheap cells, such as a road one cell wide, that the mean blurs
-  away). Measured on a 4096² crop of the 16384² demo-class run (10 starts, 5 demands): with (a)
-  alone, 19–26 % above the optimum (medians), the searches settle 78 % (λ = 0) and 88 % (λ = 400)
-  of the map; with (b) 52 % and 65 %, the band search itself ≈ 3–6 % of the map. The bound's
+- UB (per start): the band path's cost, +inf where none is found (then nothing is pruned for that
+  start): the exact search on the fine grid restricted to a corridor, the cells within BAND_R
+  coarse cells of two coarse grids' least-cost paths (coarse cells of f_ub): (a) on the map
+  coarsened by its mean (riskflow.cost.coarsen; blocked where any cell is), from the points moved
+  to a passable coarse cell when theirs is not (a cheapest way within 2·f_ub); (b) on the map
+  min-pooled, which follows the cheap cells, such as a road one cell wide, that the mean blurs
+  away. The corridor holds (a) mapped to the fine grid (riskflow.cost.coarse_to_fine_path: through
+  its coarse cells; the moves within 2 coarse cells of the points' cells, which are (b)'s ends), so
+  the band path is never costlier than (a) priced on the fine grid, the bound used before.
+  Measured on a 4096² crop of the 16384² demo-class run (10 starts, 5 demands): with (a) priced on
+  the fine grid, 19–26 % above the optimum (medians), the searches settle 78 % (λ = 0) and 88 %
+  (λ = 400) of the map; with the band path 52 % and 65 %, the band search itself ≈ 3–6 % of the map. The bound's
   slack mattered more than the lower bound's: with the optimum as UB, the ring bound's searches
   settle 60–68 %; with the exact cost-to-go as LB and (a) as UB, 74 %; with both exact, 3 %.
 """
@@ -46,12 +49,12 @@ from rasterio.windows import Window
 from scipy.ndimage import maximum_filter, minimum_filter
 from skimage.graph import MCP_Geometric
 
-from riskflow.cost import coarse_to_fine_path, coarsen
+from riskflow.cost import coarsen
 
 RING_R = 3  # μ's neighbourhood radius in blocks
 BLOCK = 16  # the ring bound's block side (cells)
 MARGIN = 1e-9  # relative slack on UB, far above the float rounding of the bounds' sums
-BAND_R = 3  # the band path's corridor half-width in coarse cells: 1 → UB 5–6 % above the optimum, 3 → 2–3 %
+BAND_R = 3  # the band path's corridor half-width in coarse cells (≥ 2, module docstring): 1 → UB 5–6 % above the optimum, 3 → 2–3 %
 
 
 @dataclass(frozen=True)
@@ -72,6 +75,14 @@ class StartBounds:
     coarse_min: float = 0.0  # ≤ every finite coarse cost (the coarse search's bucket width; 0: a heap)
 
 
+def block_min(a: np.ndarray, k: int) -> np.ndarray:
+    """The minimum of each k × k block of a (+inf beyond its edge)."""
+    h, w = -(-a.shape[0] // k), -(-a.shape[1] // k)
+    pad = np.full((h * k, w * k), np.inf)
+    pad[: a.shape[0], : a.shape[1]] = a
+    return pad.reshape(h, k, w, k).min(axis=(1, 3))
+
+
 def block_pass(read_block: Callable[[Window], np.ndarray], shape: tuple[int, int], tile: int, f: int, f_ub: int,
                min_cost: float):
     """(block minima at f, the map coarsened by f_ub: mean, minimum) in one read of every tile.
@@ -90,20 +101,14 @@ def block_pass(read_block: Callable[[Window], np.ndarray], shape: tuple[int, int
                 raise ValueError(f"cost map contains NaN in window {win}; impassable cells must be +inf")
             if (a < min_cost).any():
                 raise ValueError(f"cost map has costs below min_cost = {min_cost} in window {win}")
-            h, w = -(-a.shape[0] // f_ub), -(-a.shape[1] // f_ub)
-            pad = np.full((h * f_ub, w * f_ub), np.inf)
-            pad[: a.shape[0], : a.shape[1]] = a
-            gmin[r0 // f_ub : r0 // f_ub + h, c0 // f_ub : c0 // f_ub + w] = pad.reshape(h, f_ub, w, f_ub).min(axis=(1, 3))
+            g = block_min(a, f_ub)
+            gmin[r0 // f_ub : r0 // f_ub + g.shape[0], c0 // f_ub : c0 // f_ub + g.shape[1]] = g
             if a.shape[0] % f_ub or a.shape[1] % f_ub:  # an edge tile: coarsen averages the cells it has
                 cc = coarsen(a, f_ub)
             else:  # the same, faster: a mean is +inf where any cell is (costs are never NaN or -inf)
                 cc = a.reshape(a.shape[0] // f_ub, f_ub, a.shape[1] // f_ub, f_ub).mean(axis=(1, 3))
             coarse[r0 // f_ub : r0 // f_ub + cc.shape[0], c0 // f_ub : c0 // f_ub + cc.shape[1]] = cc
-    k = f // f_ub
-    h, w = -(-gmin.shape[0] // k), -(-gmin.shape[1] // k)
-    pad = np.full((h * k, w * k), np.inf)
-    pad[: gmin.shape[0], : gmin.shape[1]] = gmin
-    return pad.reshape(h, k, w, k).min(axis=(1, 3)), coarse, gmin
+    return block_min(gmin, f // f_ub), coarse, gmin
 
 
 def ring_near(bmin: np.ndarray, f: int, R: int):
@@ -208,28 +213,10 @@ def start_bounds(read_block: Callable[[Window], np.ndarray], shape: tuple[int, i
     return StartBounds(tuple(cells), lb, f.bit_length() - 1, coarse, guide, f_ub, float(c_lb) * (1 - 1e-9))
 
 
-def cell_costs(read_block: Callable[[Window], np.ndarray], shape: tuple[int, int], tile: int, rows, cols) -> np.ndarray:
-    """The costs of fine cells (rows, cols), each tile that holds some read once."""
-    rows, cols = np.asarray(rows, np.int64), np.asarray(cols, np.int64)
-    vals = np.empty(rows.size)
-    tid = (rows // tile) * (-(-shape[1] // tile)) + cols // tile
-    for t in np.unique(tid):
-        r0, c0 = int(rows[tid == t][0] // tile * tile), int(cols[tid == t][0] // tile * tile)
-        a = np.asarray(read_block(Window(c0, r0, min(tile, shape[1] - c0), min(tile, shape[0] - r0))), np.float64)
-        vals[tid == t] = a[rows[tid == t] - r0, cols[tid == t] - c0]
-    return vals
-
-
-def path_cost(rows, cols, vals) -> float:
-    """MCP_Geometric's cost of an 8-connected fine path whose cells cost vals."""
-    step = np.hypot(np.diff(rows), np.diff(cols))
-    return float(np.sum(step * (vals[1:] + vals[:-1]) / 2))
-
-
 def _exit(read_block, shape, coarse, f, rc):
-    """(fine cell in a passable coarse cell, MCP cost from rc to it) within 2·f of rc; rc itself if its cell is passable."""
+    """The fine cell of a passable coarse cell cheapest to reach from rc within 2·f (MCP); rc if its cell is passable."""
     if np.isfinite(coarse[rc[0] // f, rc[1] // f]):
-        return rc, 0.0
+        return rc
     r0, c0 = max(0, rc[0] - 2 * f), max(0, rc[1] - 2 * f)
     win = Window(c0, r0, min(shape[1], rc[1] + 2 * f + 1) - c0, min(shape[0], rc[0] + 2 * f + 1) - r0)
     a = np.asarray(read_block(win), np.float64)
@@ -237,7 +224,7 @@ def _exit(read_block, shape, coarse, f, rc):
     rr, cc = np.mgrid[r0 : r0 + a.shape[0], c0 : c0 + a.shape[1]]
     cum[~np.isfinite(coarse[rr // f, cc // f])] = np.inf
     k = np.unravel_index(np.argmin(cum), cum.shape)
-    return ((int(rr[k]), int(cc[k])), float(cum[k])) if np.isfinite(cum[k]) else (None, np.inf)
+    return (int(rr[k]), int(cc[k])) if np.isfinite(cum[k]) else None
 
 
 def in_corridor(read_block: Callable[[Window], np.ndarray], corridor: np.ndarray, f: int, window: Window) -> np.ndarray:
@@ -250,48 +237,36 @@ def in_corridor(read_block: Callable[[Window], np.ndarray], corridor: np.ndarray
 
 
 def upper_bounds(bounds: StartBounds, read_block: Callable[[Window], np.ndarray], shape: tuple[int, int],
-                 tile: int, demand_rc, coarse_search: Callable, band_search: Callable) -> np.ndarray:
-    """UB per cell of bounds.cells: the cheaper of two real paths' costs to the demand (+inf if none found).
+                 demand_rc, coarse_search: Callable, band_search: Callable) -> np.ndarray:
+    """UB per cell of bounds.cells: the band path's cost to the demand (module docstring; +inf if none found).
 
-    The coarse path: from a point in a coarse cell with an obstacle, the cheapest way (MCP in a
-    window of ±2·f_ub) to a fine cell of a passable coarse cell; between those, the least-cost
-    path on the coarse grid mapped to the fine grid and priced there. The band path (module
-    docstring): band_search(read_block=, starts=) → {key: path or None}, least_cost's exact search
-    rooted at the demand, over in_corridor's map. coarse_search(cost, demand, starts, min_cost) →
-    {key: path with .rows, .cols or None} finds the paths on the coarse grids (least_cost passes
-    its own search, ≈ 3× faster than MCP here; any path gives a bound).
+    coarse_search(cost, demand, starts, min_cost) → {key: path with .rows, .cols or None} finds
+    the paths on the coarse grids; band_search(read_block=, starts=) → {key: path or None} the
+    band paths over in_corridor's map (least_cost passes its own searches: no import circle).
     """
     f = bounds.f_ub
-    ub = np.full(len(bounds.cells), np.inf)
-    ed, cost_d = _exit(read_block, shape, bounds.coarse, f, tuple(demand_rc))
-    res = {}
+    points = dict(enumerate(bounds.cells))
+    paths = list(coarse_search(bounds.guide, (demand_rc[0] // f, demand_rc[1] // f),
+                               {i: (p[0] // f, p[1] // f) for i, p in points.items()}, bounds.coarse_min).values())
+    ed = _exit(read_block, shape, bounds.coarse, f, tuple(demand_rc))
     if ed is not None:
-        exits = {i: _exit(read_block, shape, bounds.coarse, f, p) for i, p in enumerate(bounds.cells)}
-        res = coarse_search(bounds.coarse, (ed[0] // f, ed[1] // f),
-                            {i: (e[0] // f, e[1] // f) for i, (e, _) in exits.items() if e is not None},
-                            bounds.coarse_min)
-        fine = {i: coarse_to_fine_path(p.rows, p.cols, f, shape, start_rc=exits[i][0], end_rc=ed)
-                for i, p in res.items() if p is not None}
-        if fine:
-            vals = np.split(cell_costs(read_block, shape, tile, np.concatenate([rc[0] for rc in fine.values()]),
-                                       np.concatenate([rc[1] for rc in fine.values()])),
-                            np.cumsum([rc[0].size for rc in fine.values()])[:-1])
-            for (i, (rows, cols)), v in zip(fine.items(), vals):
-                ub[i] = (path_cost(rows, cols, v) + exits[i][1] + cost_d) * (1 + MARGIN)
-    guide = coarse_search(bounds.guide, (demand_rc[0] // f, demand_rc[1] // f),
-                          {i: (p[0] // f, p[1] // f) for i, p in enumerate(bounds.cells)}, bounds.coarse_min)
+        exits = {i: _exit(read_block, shape, bounds.coarse, f, p) for i, p in points.items()}
+        paths += coarse_search(bounds.coarse, (ed[0] // f, ed[1] // f),
+                               {i: (e[0] // f, e[1] // f) for i, e in exits.items() if e is not None},
+                               bounds.coarse_min).values()
+    paths = [p for p in paths if p is not None]
+    ub = np.full(len(bounds.cells), np.inf)
+    if not paths:
+        return ub
     corridor = np.zeros(bounds.guide.shape, bool)
     corridor[demand_rc[0] // f, demand_rc[1] // f] = True
-    for p in [*guide.values(), *res.values()]:  # the min-pooled grid's paths and the coarse ones
+    for p in paths:
+        corridor[p.rows, p.cols] = True
+    corridor = maximum_filter(corridor, size=2 * BAND_R + 1, mode="constant")
+    band = band_search(read_block=functools.partial(in_corridor, read_block, corridor, f), starts=points)
+    for i, p in band.items():
         if p is not None:
-            corridor[p.rows, p.cols] = True
-    if corridor.sum() > 1:
-        corridor = maximum_filter(corridor, size=2 * BAND_R + 1, mode="constant")
-        band = band_search(read_block=functools.partial(in_corridor, read_block, corridor, f),
-                           starts=dict(enumerate(bounds.cells)))
-        for i, p in band.items():
-            if p is not None:
-                ub[i] = min(ub[i], p.cost * (1 + MARGIN))
+            ub[i] = p.cost * (1 + MARGIN)
     return ub
 
 

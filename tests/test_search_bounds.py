@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from skimage.graph import MCP_Geometric
 
+from riskflow.cost import coarse_to_fine_path
 from riskflow.least_cost import array_reader, coarse_paths, least_cost_paths, search_demand_exact
 from riskflow.search_bounds import cells_of, start_bounds, upper_bounds
 from test_least_cost import assert_same_as_mcp, risk_field
@@ -61,7 +62,7 @@ def test_upper_bounds_are_real_paths_or_inf():
     read = functools.partial(array_reader, cost)
     b = start_bounds(read, cost.shape, cells_of({i: p for i, p in enumerate(starts)}), c_min, 16)
     band = functools.partial(least_cost_paths, shape=cost.shape, demand_rc=demand, min_cost=c_min, tile=16)
-    ub = upper_bounds(b, read, cost.shape, 16, demand, coarse_paths, band)
+    ub = upper_bounds(b, read, cost.shape, demand, coarse_paths, band)
     exact = mcp_to_go(cost, demand)
     for t, u in zip(b.cells, ub):
         assert u >= exact[t] * (1 - 1e-12)
@@ -80,9 +81,15 @@ def test_band_path_follows_a_road_the_coarse_grid_blurs_away():
     read = functools.partial(array_reader, cost)
     b = start_bounds(read, cost.shape, cells_of(starts), 1.0, 16)
     band = functools.partial(least_cost_paths, shape=cost.shape, demand_rc=demand, min_cost=1.0, tile=16)
-    ub = upper_bounds(b, read, cost.shape, 16, demand, coarse_paths, band)
-    never = upper_bounds(b, read, cost.shape, 16, demand, coarse_paths,
-                         lambda read_block, starts: dict.fromkeys(starts))  # the coarse path alone
+    ub = upper_bounds(b, read, cost.shape, demand, coarse_paths, band)
+    f = b.f_ub  # the mean-coarsened grid's path mapped to the fine grid and priced there (the former bound)
+    coarse = coarse_paths(b.coarse, (demand[0] // f, demand[1] // f), {t: (t[0] // f, t[1] // f) for t in b.cells},
+                          b.coarse_min)
+    never = []
+    for t in b.cells:
+        rows, cols = coarse_to_fine_path(coarse[t].rows, coarse[t].cols, f, cost.shape, start_rc=t, end_rc=demand)
+        v = cost[rows, cols].astype(np.float64)
+        never.append(np.sum(np.hypot(np.diff(rows), np.diff(cols)) * (v[1:] + v[:-1]) / 2))
     exact = mcp_to_go(cost, demand)
     for t, u, c in zip(b.cells, ub, never):
         assert exact[t] * (1 - 1e-12) <= u <= exact[t] * 1.02, (t, u, exact[t])
