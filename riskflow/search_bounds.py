@@ -49,10 +49,11 @@ from rasterio.windows import Window
 from scipy.ndimage import maximum_filter, minimum_filter
 from skimage.graph import MCP_Geometric
 
-from riskflow.cost import coarsen
 
 RING_R = 3  # μ's neighbourhood radius in blocks
-BLOCK = 16  # the ring bound's block side (cells)
+BLOCK = 16  # the ring bound's block side (cells), doubled on maps of more than RING_BLOCKS blocks
+RING_BLOCKS = 1 << 18  # the ring Dijkstra is linear in blocks × starts: 16384² at 16 (2**20 blocks) took 0.8 s a
+# start, at 32 0.2 s, and its searches settled 0.7 % more of the map (λ 400) in the same CPU time
 MARGIN = 1e-9  # relative slack on UB, far above the float rounding of the bounds' sums
 BAND_R = 3  # the band path's corridor half-width in coarse cells (≥ 2, module docstring): 1 → UB 5–6 % above the optimum, 3 → 2–3 %
 
@@ -87,8 +88,9 @@ def block_pass(read_block: Callable[[Window], np.ndarray], shape: tuple[int, int
                min_cost: float):
     """(block minima at f, the map coarsened by f_ub: mean, minimum) in one read of every tile.
 
-    tile % f == tile % f_ub == f % f_ub == 0. Refuses, naming the window, a block with NaN or a
-    cost below min_cost (the bounds would not hold).
+    tile % f == tile % f_ub == f % f_ub == 0. The mean is riskflow.cost.coarsen's (+inf where any
+    cell is; edge blocks average the cells they have). Refuses, naming the window, a block with
+    NaN or a cost below min_cost (the bounds would not hold).
     """
     H, W = shape
     gmin = np.empty((-(-H // f_ub), -(-W // f_ub)))
@@ -96,19 +98,36 @@ def block_pass(read_block: Callable[[Window], np.ndarray], shape: tuple[int, int
     for r0 in range(0, H, tile):
         for c0 in range(0, W, tile):
             win = Window(c0, r0, min(tile, W - c0), min(tile, H - r0))
-            a = np.asarray(read_block(win), np.float64)
-            if np.isnan(a).any():
+            rows = slice(r0 // f_ub, r0 // f_ub + -(-win.height // f_ub))
+            cols = slice(c0 // f_ub, c0 // f_ub + -(-win.width // f_ub))
+            bad = tile_blocks(np.asarray(read_block(win)), f_ub, float(min_cost), gmin[rows, cols], coarse[rows, cols])
+            if bad == 1:
                 raise ValueError(f"cost map contains NaN in window {win}; impassable cells must be +inf")
-            if (a < min_cost).any():
+            if bad == 2:
                 raise ValueError(f"cost map has costs below min_cost = {min_cost} in window {win}")
-            g = block_min(a, f_ub)
-            gmin[r0 // f_ub : r0 // f_ub + g.shape[0], c0 // f_ub : c0 // f_ub + g.shape[1]] = g
-            if a.shape[0] % f_ub or a.shape[1] % f_ub:  # an edge tile: coarsen averages the cells it has
-                cc = coarsen(a, f_ub)
-            else:  # the same, faster: a mean is +inf where any cell is (costs are never NaN or -inf)
-                cc = a.reshape(a.shape[0] // f_ub, f_ub, a.shape[1] // f_ub, f_ub).mean(axis=(1, 3))
-            coarse[r0 // f_ub : r0 // f_ub + cc.shape[0], c0 // f_ub : c0 // f_ub + cc.shape[1]] = cc
     return block_min(gmin, f // f_ub), coarse, gmin
+
+
+@numba.njit(cache=True, nogil=True)
+def tile_blocks(a, k, min_cost, bmin, bmean):
+    """Each k × k block's minimum and mean of tile a into bmin, bmean; 1 if a has NaN, 2 a cost below min_cost, else 0."""
+    h, w = a.shape
+    for br in range(bmin.shape[0]):
+        for bc in range(bmin.shape[1]):
+            m, s, n = np.inf, 0.0, 0
+            for r in range(br * k, min(br * k + k, h)):
+                for c in range(bc * k, min(bc * k + k, w)):
+                    v = np.float64(a[r, c])
+                    if v != v:
+                        return 1
+                    if v < min_cost:
+                        return 2
+                    m = min(m, v)
+                    s += v
+                    n += 1
+            bmin[br, bc] = m
+            bmean[br, bc] = s / n
+    return 0
 
 
 def ring_near(bmin: np.ndarray, f: int, R: int):
@@ -192,10 +211,18 @@ def _sift_down(hk, hv, n, i):
         i = lo
 
 
+def ring_block(shape: tuple[int, int]) -> int:
+    """The ring bound's block side for a map: BLOCK, doubled until the map has at most RING_BLOCKS blocks."""
+    f = BLOCK
+    while -(-shape[0] // f) * -(-shape[1] // f) > RING_BLOCKS:
+        f *= 2
+    return f
+
+
 def start_bounds(read_block: Callable[[Window], np.ndarray], shape: tuple[int, int], cells, c_lb: float,
                  tile: int, R: int = RING_R, f: int | None = None) -> StartBounds:
     """The ring lower bounds toward each cell of cells (row, col) and the coarse grid, in one pass over the tiles."""
-    f = min(f or BLOCK, tile)
+    f = min(f or ring_block(shape), tile)
     f_ub = min(8, f)
     bmin, coarse, guide = block_pass(read_block, shape, tile, f, f_ub, c_lb)
     mu, near = ring_near(bmin, f, R)

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from skimage.graph import MCP_Geometric
 
-from riskflow.cost import coarse_to_fine_path
+from riskflow.cost import coarse_to_fine_path, coarsen
 from riskflow.least_cost import array_reader, coarse_paths, least_cost_paths, search_demand_exact
-from riskflow.search_bounds import cells_of, start_bounds, upper_bounds
+from riskflow.search_bounds import RING_BLOCKS, block_min, block_pass, cells_of, ring_block, start_bounds, upper_bounds
 from test_least_cost import assert_same_as_mcp, risk_field
 from test_planning import gaussian_cost, passable_cells
 
@@ -50,6 +50,34 @@ def test_ring_bound_never_exceeds_the_cost_to_go(lam, R, f):
         ratio.append((lb[far] / exact[far]).max())
     assert tight
     assert min(ratio) > 0.6, ratio  # the check would catch a bound 1.7× too high
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_block_pass_is_coarsen_and_block_min_in_one_read(dtype):
+    rng = np.random.default_rng(3)
+    cost = (1 + 2 * rng.random((83, 70))).astype(dtype)  # edge tiles and edge blocks of every size
+    cost[rng.random(cost.shape) < 0.05] = np.inf
+    read = functools.partial(array_reader, cost)
+    bmin, mean, gmin = block_pass(read, cost.shape, 32, 16, 8, 1.0)
+    np.testing.assert_allclose(mean, coarsen(cost.astype(np.float64), 8), rtol=1e-12)
+    np.testing.assert_array_equal(gmin, block_min(cost.astype(np.float64), 8))
+    np.testing.assert_array_equal(bmin, block_min(cost.astype(np.float64), 16))
+    bad = cost.copy()
+    bad[70, 40] = np.nan
+    with pytest.raises(ValueError, match=r"NaN in window .*row_off=64"):
+        block_pass(functools.partial(array_reader, bad), cost.shape, 32, 16, 8, 1.0)
+    bad[70, 40] = 0.5
+    with pytest.raises(ValueError, match="below min_cost = 1.0"):
+        block_pass(functools.partial(array_reader, bad), cost.shape, 32, 16, 8, 1.0)
+
+
+def test_ring_block_keeps_the_ring_grid_bounded():
+    assert ring_block((4000, 4000)) == ring_block((8192, 8192)) == 16
+    assert ring_block((16384, 16384)) == 32 and ring_block((16385, 100)) == 16
+    for side in (100, 8193, 16384, 40000):  # at most RING_BLOCKS blocks, and f no larger than needed for it
+        f = ring_block((side, side))
+        blocks = lambda f: (-(-side // f)) ** 2  # noqa: E731
+        assert blocks(f) <= RING_BLOCKS and (f == 16 or blocks(f // 2) > RING_BLOCKS)
 
 
 def test_upper_bounds_are_real_paths_or_inf():
