@@ -49,7 +49,6 @@ from rasterio.windows import Window
 from scipy.ndimage import maximum_filter, minimum_filter
 from skimage.graph import MCP_Geometric
 
-
 RING_R = 3  # μ's neighbourhood radius in blocks
 BLOCK = 16  # the ring bound's block side (cells), doubled on maps of more than RING_BLOCKS blocks
 RING_BLOCKS = 1 << 18  # the ring Dijkstra is linear in blocks × starts: 16384² at 16 (2**20 blocks) took 0.8 s a
