@@ -236,27 +236,39 @@ def jitter_colours(pixels: np.ndarray, amount: float, rng: np.random.Generator) 
     return np.clip(x * b, 0, 255)
 
 
-def shift_appearance(pixels: np.ndarray, strength: float, rng: np.random.Generator) -> np.ndarray:
+APPEARANCE_EFFECTS = ("hue", "gain", "gamma", "blur", "noise")
+
+
+def shift_appearance(pixels: np.ndarray, strength: float, rng: np.random.Generator,
+                     effects: Sequence[str] = APPEARANCE_EFFECTS) -> np.ndarray:
     """A random change of sensor and light on (3, h, w) pixels 0..255, all effects scaled by `strength` in [0, 1).
 
-    Hue rotation about the grey axis by U(±90°·s), per-channel gain × U(1 ± s),
-    gamma exp(U(±s)), with probability s a Gaussian blur (σ ≤ 2 px) and
-    Gaussian noise of σ U(0, 12·s) grey levels: the appearance shifts between
-    aerial surveys (camera, season, haze, compression) that labels do not see.
+    Of `effects` (APPEARANCE_EFFECTS, applied and drawn in that order): hue rotation about the
+    grey axis by U(±90°·s), per-channel gain × U(1 ± s), gamma exp(U(±s)), with probability s
+    a Gaussian blur (σ ≤ 2 px), Gaussian noise of σ U(0, 12·s) grey levels: the appearance
+    shifts between aerial surveys (camera, season, haze, compression) that labels do not see.
+    Hue and gains change the colour that tells canopy from dark water (data/dubai/README.md);
+    gamma, blur and noise keep it.
     """
     x = pixels.astype(np.float32) / 255.0
-    angle = rng.uniform(-1, 1) * strength * math.pi / 2
-    axis = np.full(3, 1 / math.sqrt(3))
-    cross = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    rotation = math.cos(angle) * np.eye(3) + math.sin(angle) * cross + (1 - math.cos(angle)) * np.outer(axis, axis)
-    x = np.tensordot(rotation.astype(np.float32), x, axes=1)
-    x = np.clip(x * rng.uniform(1 - strength, 1 + strength, (3, 1, 1)).astype(np.float32), 0, 1)
-    x = x ** np.float32(math.exp(rng.uniform(-strength, strength)))
-    if rng.random() < strength:
+    if "hue" in effects:
+        angle = rng.uniform(-1, 1) * strength * math.pi / 2
+        axis = np.full(3, 1 / math.sqrt(3))
+        cross = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+        rotation = math.cos(angle) * np.eye(3) + math.sin(angle) * cross + (1 - math.cos(angle)) * np.outer(axis, axis)
+        x = np.tensordot(rotation.astype(np.float32), x, axes=1)
+    if "gain" in effects:
+        x = x * rng.uniform(1 - strength, 1 + strength, (3, 1, 1)).astype(np.float32)
+    if "hue" in effects or "gain" in effects:
+        x = np.clip(x, 0, 1)
+    if "gamma" in effects:
+        x = x ** np.float32(math.exp(rng.uniform(-strength, strength)))
+    if "blur" in effects and rng.random() < strength:
         sigma = rng.uniform(0.5, 2.0)
         x = cv2.GaussianBlur(x.transpose(1, 2, 0), (0, 0), sigma).transpose(2, 0, 1)
-    noise = rng.uniform(0, 12 * strength) / 255.0
-    x = x + noise * rng.standard_normal(x.shape, dtype=np.float32)
+    if "noise" in effects:
+        noise = rng.uniform(0, 12 * strength) / 255.0
+        x = x + noise * rng.standard_normal(x.shape, dtype=np.float32)
     return np.clip(x * 255.0, 0, 255)
 
 
@@ -267,8 +279,8 @@ class RandomWindows(Dataset):
     whatever the loader order; images are picked in proportion to their area.
     `scale` (lo, hi) resamples each window by a log-uniform factor (the ground
     resolution differs between and within aerial surveys); `jitter` varies its
-    colours (`jitter_colours`), `appearance` its hue, channel gains, gamma,
-    sharpness and noise (`shift_appearance`). Yields (pixels float32 (3, w, w) 0..255,
+    colours (`jitter_colours`), `appearance` the `appearance_effects` of
+    `shift_appearance` (hue, channel gains, gamma, sharpness, noise). Yields (pixels float32 (3, w, w) 0..255,
     labels int64 (w, w), 255 = ignore).
     """
 
@@ -282,11 +294,15 @@ class RandomWindows(Dataset):
         jitter: float = 0.0,
         scale: tuple[float, float] = (1.0, 1.0),
         appearance: float = 0.0,
+        appearance_effects: Sequence[str] = APPEARANCE_EFFECTS,
     ):
         if not 0 < scale[0] <= scale[1] or not 0 <= jitter < 1 or not 0 <= appearance < 1:
             raise ValueError(
                 f"scale must be 0 < lo ≤ hi and jitter, appearance in [0, 1), got {scale}, {jitter} and {appearance}"
             )
+        unknown = set(appearance_effects) - set(APPEARANCE_EFFECTS)
+        if unknown:
+            raise ValueError(f"unknown appearance effects {sorted(unknown)}; choose from {list(APPEARANCE_EFFECTS)}")
         if not images:
             raise ValueError("no training images")
         self.images = list(images)
@@ -296,6 +312,7 @@ class RandomWindows(Dataset):
         self.augment = augment
         self.jitter = float(jitter)
         self.appearance = float(appearance)
+        self.appearance_effects = tuple(appearance_effects)
         self.scale = (float(scale[0]), float(scale[1]))
         self.epoch = 0
         area = np.array([math.prod(im.shape) for im in self.images], float)
@@ -331,7 +348,7 @@ class RandomWindows(Dataset):
         if self.augment and self.jitter:
             pixels = jitter_colours(pixels, self.jitter, rng)
         if self.augment and self.appearance:
-            pixels = shift_appearance(pixels, self.appearance, rng)
+            pixels = shift_appearance(pixels, self.appearance, rng, self.appearance_effects)
         return (
             torch.from_numpy(np.ascontiguousarray(pixels, dtype=np.float32)),
             torch.from_numpy(np.ascontiguousarray(labels, dtype=np.int64)),

@@ -31,6 +31,7 @@ from riskflow.architectures import DEFAULT_ARCH, build_model
 from riskflow.checkpoint import load_checkpoint, save_checkpoint
 from riskflow.classes import NODATA_LABEL
 from riskflow.datasets import (
+    APPEARANCE_EFFECTS,
     RandomWindows,
     ValidationTiles,
     labelled_images,
@@ -163,6 +164,7 @@ def train(
     jitter: float = 0.0,
     scale: tuple[float, float] = (1.0, 1.0),
     appearance: float = 0.0,
+    appearance_effects: Sequence[str] = APPEARANCE_EFFECTS,
     init=None,
     half: bool = False,
 ) -> dict:
@@ -173,7 +175,7 @@ def train(
     std, set from the training pixels). `pretrained` starts the encoder from
     ImageNet. `log`, if given, receives each epoch's record.
     `max_class_weight` caps the median-frequency weights (None: uncapped, as
-    in SegNet). `jitter`, `scale` and `appearance` are RandomWindows' colour,
+    in SegNet). `jitter`, `scale`, `appearance` and `appearance_effects` are RandomWindows' colour,
     scale and sensor/light augmentation; `init`, a checkpoint of the same architecture, starts the
     network from its weights (a longer schedule in stages; `pretrained` then does nothing); `half` stores the checkpoint in fp16. Returns {"best_epoch",
     "best", "history", "class_weights", "normalisation", "seconds", "stopped_early"}.
@@ -194,7 +196,8 @@ def train(
         "epochs": epochs, "batch_size": batch_size, "window": window, "lr": lr, "seed": seed,
         "windows_per_epoch": windows_per_epoch, "precision": precision, "optimiser": "AdamW",
         "weight_decay": weight_decay, "schedule": "one-cycle cosine", "patience": patience,
-        "augmentation": {"dihedral": True, "jitter": jitter, "scale": list(scale), "appearance": appearance},
+        "augmentation": {"dihedral": True, "jitter": jitter, "scale": list(scale), "appearance": appearance,
+                         "appearance_effects": list(appearance_effects)},
         "loss": f"cross-entropy, {class_weighting} class weights, ignore 255",
         "class_weights": weights.tolist(), "max_class_weight": max_class_weight,
         "init": None if init is None else {"file": Path(init).name, "sha256": file_sha256(init)},
@@ -210,7 +213,7 @@ def train(
     }
     windows = RandomWindows(
         train_images, window, windows_per_epoch, derive_seed(seed, "train", "windows"), jitter=jitter, scale=scale,
-        appearance=appearance,
+        appearance=appearance, appearance_effects=appearance_effects,
     )  # fmt: skip
     tiles = ValidationTiles(val_images)
     class_weight = torch.tensor(weights, dtype=torch.float32, device=device)

@@ -12,6 +12,7 @@ from rasterio.transform import Affine
 
 from riskflow.checkpoint import load_checkpoint
 from riskflow.datasets import (
+    APPEARANCE_EFFECTS,
     GeoTiffPair,
     MaskFolder,
     RandomWindows,
@@ -232,6 +233,40 @@ def test_appearance_shift_changes_hue_and_sharpness_not_labels(tmp_path):
     assert np.ptp([h[1] - h[2] for h in hues]) > 20  # the hue turns both ways, green against blue
     with pytest.raises(ValueError, match="appearance in"):
         RandomWindows([pair], 32, 4, seed=1, appearance=1.0)
+
+
+def test_appearance_effects_without_hue_and_gain_keep_colour(tmp_path):
+    grey = np.full((3, 24, 24), 90, np.uint8)
+    grey[:, :12] = 200
+    for s in range(10):  # gamma and blur act on every channel alike: grey stays grey, brightness and edges change
+        out = shift_appearance(grey, 0.9, np.random.default_rng(s), ("gamma", "blur"))
+        assert np.abs(out - out[0]).max() < 1e-3
+    changed = [np.abs(shift_appearance(grey, 0.9, np.random.default_rng(s), ("gamma", "blur")) - grey).max() for s in range(10)]
+    assert max(changed) > 20
+    tinted = [shift_appearance(grey, 0.9, np.random.default_rng(s), ("gain",)) for s in range(10)]
+    assert max(np.abs(t - t[0]).max() for t in tinted) > 20  # per-channel gains tint it
+    noisy = shift_appearance(grey, 0.9, np.random.default_rng(0), ("noise",))
+    assert 0 < np.abs(noisy - grey).mean() < 12  # σ ≤ 12·s grey levels
+    # all five effects are the default, drawn in the same order as before effects were selectable
+    assert np.array_equal(shift_appearance(grey, 0.5, np.random.default_rng(3)),
+                          shift_appearance(grey, 0.5, np.random.default_rng(3), APPEARANCE_EFFECTS))
+    write_scene(tmp_path, size=64)
+    pair = GeoTiffPair(tmp_path / "image.tif", tmp_path / "labels.tif")
+    with pytest.raises(ValueError, match=r"unknown appearance effects \['sepia'\]"):
+        RandomWindows([pair], 32, 4, seed=1, appearance=0.3, appearance_effects=("gamma", "sepia"))
+
+
+def test_train_job_refuses_an_unknown_appearance_effect(tmp_path):
+    import yaml
+
+    from workflow.job import JobError, load_job
+
+    job = {"name": "t", "classes": [{"name": "a", "color": "#000000", "cost": 1}, {"name": "b", "color": "#ffffff", "cost": 2}],
+           "train": {"data": [{"image": "x.tif", "labels": "y.tif"}], "validation": [{"image": "x.tif", "labels": "y.tif"}],
+                     "appearance": 0.3, "appearance_effects": ["gamma", "sepia"]}}  # fmt: skip
+    (tmp_path / "job.yaml").write_text(yaml.safe_dump(job))
+    with pytest.raises(JobError, match=r"train.appearance_effects.1: input should be 'hue', 'gain', 'gamma'"):
+        load_job(tmp_path / "job.yaml")
 
 
 def test_pretrained_unet_fine_tunes_above_a_frozen_stem_and_stops_early(tmp_path):

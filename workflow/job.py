@@ -356,7 +356,11 @@ class Train(Section):
     patience: int | None = Field(default=None, ge=1, description="stop after this many epochs without a better val mIoU")
     jitter: float = Field(default=0.0, ge=0, lt=1, description="colour jitter amount")
     scale: list[Positive] = Field(default=[1.0, 1.0], min_length=2, max_length=2, description="window zoom range [lo, hi]")
-    appearance: float = Field(default=0.0, ge=0, lt=1, description="hue, channel gain, gamma, blur and noise augmentation strength")
+    appearance: float = Field(default=0.0, ge=0, lt=1, description="sensor and light augmentation strength")
+    appearance_effects: list[Literal["hue", "gain", "gamma", "blur", "noise"]] | None = Field(
+        default=None, min_length=1,
+        description="which of riskflow.datasets.shift_appearance's effects `appearance` applies (default: all)",
+    )
     init: FilePath | None = Field(default=None, description="checkpoint whose weights start the network (same architecture)")
     half: bool = Field(default=False, description="store the checkpoint in fp16")
     members: int = Field(default=1, ge=1, le=8, description="a deep ensemble of this many networks (seeds seed, seed+1, …)")

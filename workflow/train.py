@@ -34,6 +34,7 @@ def _sources(job: Job, entries: list[TrainSource], key: str, job_path: Path) -> 
 
 def train_job(job: Job, job_path: Path, out_dir: Path, *, quiet: bool = False) -> dict:
     """Train on the job's sources; keep the best checkpoint (validation mIoU) as out_dir/model.pt."""
+    from riskflow.datasets import APPEARANCE_EFFECTS
     from riskflow.training import train
 
     t = job.train
@@ -84,6 +85,7 @@ def train_job(job: Job, job_path: Path, out_dir: Path, *, quiet: bool = False) -
             jitter=t.jitter,
             scale=tuple(t.scale),
             appearance=t.appearance,
+            appearance_effects=t.appearance_effects or APPEARANCE_EFFECTS,
             init=t.init,
             half=t.half,
         ))  # fmt: skip
