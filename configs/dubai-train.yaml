@@ -37,5 +37,7 @@ train:
   class_weighting: sqrt_median_frequency
   jitter: 0.2                           # brightness / contrast / saturation
   scale: [0.67, 1.5]                    # ground resolution differs between tiles
+  appearance: 0.3                       # gamma exp(±0.3), blur with p 0.3, noise ≤ 3.6 grey levels: haze, optics, sensor
+  appearance_effects: [gamma, blur, noise]   # not hue or channel gains: they take the colour that tells canopy from water
   half: true                            # fp16 checkpoint
   calibrate: [none, mc_dropout, tta, tta_mc_dropout]   # a temperature per method, fitted on tile 5

@@ -23,9 +23,8 @@ model:
   checkpoint: ../data/dubai/model.pt                 # trained by configs/dubai-train.yaml
   device: auto
 inference: {tile: 512, halo: 32, samples: 8, uncertainty: tta,   # the 8 flips/rotations: best on tile 6 (data/dubai/README.md)
-            adapt: colour, adapt_weight: 0.2,   # mosaic colours a fifth of the way to the training images' (README, issue 17)
-            adapt_reference: {mean: [121.091, 120.456, 122.725],   # tiles 1-4 (model.pt predates
-                              std: [74.287, 74.027, 76.445]}}  # the checkpoint meta input_colour)
+            adapt: colour, adapt_weight: 0.2}   # mosaic colours a fifth of the way to the training images'
+                                                # (README, issue 17; their mean/std: model.pt's meta input_colour)
 classes:                                             # must match configs/dubai-train.yaml
   - {name: land,       color: "#8429f6", cost: 1.5}  # unpaved open ground: drivable, slower than road
   - {name: water,      color: "#e2a929", cost: inf}
