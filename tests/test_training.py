@@ -247,7 +247,7 @@ def test_appearance_effects_without_hue_and_gain_keep_colour(tmp_path):
     assert max(np.abs(t - t[0]).max() for t in tinted) > 20  # per-channel gains tint it
     noisy = shift_appearance(grey, 0.9, np.random.default_rng(0), ("noise",))
     assert 0 < np.abs(noisy - grey).mean() < 12  # σ ≤ 12·s grey levels
-    # all five effects are the default, drawn in the same order as before effects were selectable
+    # all five effects are the default
     assert np.array_equal(shift_appearance(grey, 0.5, np.random.default_rng(3)),
                           shift_appearance(grey, 0.5, np.random.default_rng(3), APPEARANCE_EFFECTS))
     write_scene(tmp_path, size=64)
