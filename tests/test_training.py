@@ -267,6 +267,13 @@ def test_train_job_refuses_an_unknown_appearance_effect(tmp_path):
     (tmp_path / "job.yaml").write_text(yaml.safe_dump(job))
     with pytest.raises(JobError, match=r"train.appearance_effects.1: input should be 'hue', 'gain', 'gamma'"):
         load_job(tmp_path / "job.yaml")
+    # the job's choices are shift_appearance's effects (named twice: job validation does not import torch)
+    from typing import get_args
+
+    from workflow.job import Train
+
+    (choices,) = get_args(get_args(Train.model_fields["appearance_effects"].annotation)[0])
+    assert get_args(choices) == APPEARANCE_EFFECTS
 
 
 def test_pretrained_unet_fine_tunes_above_a_frozen_stem_and_stops_early(tmp_path):
