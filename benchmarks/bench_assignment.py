@@ -44,16 +44,14 @@ from riskflow.assignment import (
     sweep,
     tau_grid,
 )
-from riskflow.assignment.dispatch import heuristic
-from riskflow.assignment.milp import CvarMilp, milp_size
-from riskflow.risk import H
+from riskflow.assignment import CvarMilp, H, heuristic, milp_size
 from riskflow.seeding import numpy_rng
 
 ALPHAS = (0.05, 0.1, 0.3, 1.0)
 
 
 def random_instance(rng, n_vehicles, n_demands, n_paths, n_samples):
-    """The generator of tests/test_assignment.py: lognormal / beta / gamma paths of order 0.5–3, some blocked."""
+    """The generator of tests/assignment/test_assignment.py: lognormal / beta / gamma paths of order 0.5–3, some blocked."""
     K = n_vehicles * n_demands * n_paths
     vehicle = np.repeat(np.arange(n_vehicles), n_demands * n_paths)
     demand = np.tile(np.repeat(np.arange(n_demands), n_paths), n_vehicles)

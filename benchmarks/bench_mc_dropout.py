@@ -1,4 +1,4 @@
-"""MC-dropout throughput: naive T full passes of batch 1 (fp32, nn.Dropout) vs riskflow.mc_dropout.
+"""MC-dropout throughput: naive T full passes of batch 1 (fp32, nn.Dropout) vs riskflow.perception.mc_dropout.
 
 Tiles are 256² (core 192² + halo 32 a side); MP/s counts the core, i.e. mosaic
 area per second; per-tile-pixel numbers count all 256² pixels. Both methods
@@ -28,9 +28,7 @@ import rasterio
 import torch
 from rasterio.windows import Window
 
-from riskflow.checkpoint import load_checkpoint
-from riskflow.mc_dropout import inference_model, mc_dropout, resolve_precision
-from riskflow.model import BayesianSegNet
+from riskflow.perception import BayesianSegNet, inference_model, load_checkpoint, mc_dropout, resolve_precision
 from riskflow.seeding import derive_seed
 
 TILE, HALO = 256, 32

@@ -20,8 +20,7 @@ import cv2
 import numpy as np
 import torch
 
-from riskflow.checkpoint import load_checkpoint
-from riskflow.mc_dropout import inference_model, mc_dropout
+from riskflow.perception import inference_model, load_checkpoint, mc_dropout
 
 IMAGE = Path(__file__).resolve().parents[1] / "data/dubai/images/image_part_001.jpg"
 

@@ -86,7 +86,7 @@ def run_searches(spec: str) -> None:
     """Child: the M·K searches of one size on one scheduler; prints one JSON line."""
     import dask
 
-    from riskflow.least_cost import search_demand_cog
+    from riskflow.planning import search_demand_cog
 
     a = json.loads(spec)
     os.environ.setdefault("GDAL_CACHEMAX", "128")  # what `riskflow` sets (workflow/cli.py)

@@ -1,7 +1,7 @@
 """A finished run's plan-stage searches again, at several planning.search_memory_mb: time, peak RSS, tiles.
 
 Reads the run folder of JOB (its cost COGs and plan/candidates.json's snapped points) and runs the
-stage's M·K exact searches (riskflow.least_cost.search_demand_cog) on dask's threads scheduler
+stage's M·K exact searches (riskflow.planning.least_cost.search_demand_cog) on dask's threads scheduler
 (2 threads, as the stage), once per memory setting, each in a child process so that its peak RSS
 (ru_maxrss) is its own. Asserts that every setting gives the same costs.
 
@@ -28,8 +28,8 @@ def searches(job_path: str, memory_mb: float) -> None:
     import rasterio
 
     from riskflow.classes import class_costs
-    from riskflow.cost import cost_floor
-    from riskflow.least_cost import search_demand_cog
+    from riskflow.planning import cost_floor
+    from riskflow.planning import search_demand_cog
     from workflow.job import load_job
     from workflow.run import cost_map_name
 

@@ -27,16 +27,20 @@ from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 import numpy as np
 from scipy.ndimage import gaussian_filter
 
-from riskflow.cost import coarse_to_fine_path, coarsen
-from riskflow.least_cost import TILE, array_reader, search_demand_exact
-from riskflow.path_samples import path_weights
 from riskflow.planning import (
+    TILE,
+    array_reader,
+    cells_of,
+    coarse_to_fine_path,
+    coarsen,
+    path_weights,
     search_demand,
+    search_demand_exact,
     search_demand_windowed,
     search_demands,
     snap_to_passable,
+    start_bounds,
 )
-from riskflow.search_bounds import cells_of, start_bounds
 
 LAMBDAS = (0.0, 10.0, 50.0)
 COSTS: dict[float, np.ndarray] = {}  # filled before forking workers

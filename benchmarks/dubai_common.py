@@ -7,12 +7,21 @@ from pathlib import Path
 
 import numpy as np
 
-from riskflow.adaptation import adapt_batchnorm, apply_lut, channel_quantiles, colour_lut, grid_windows, moments_lut
-from riskflow.calibration import stored_temperature
-from riskflow.checkpoint import load_checkpoint
+from riskflow.perception import (
+    MaskFolder,
+    MaskImage,
+    adapt_batchnorm,
+    apply_lut,
+    channel_quantiles,
+    colour_lut,
+    grid_windows,
+    inference_model,
+    load_checkpoint,
+    mc_dropout,
+    moments_lut,
+    stored_temperature,
+)
 from riskflow.classes import class_costs, parse_color
-from riskflow.datasets import MaskFolder, MaskImage
-from riskflow.mc_dropout import inference_model, mc_dropout
 from workflow.job import load_job
 
 REPO = Path(__file__).resolve().parents[1]

@@ -5,7 +5,7 @@ well each uncertainty measure flags (a) misclassified pixels and (b) truth-impas
 
 Whole images, no tiling; model, classes, colours, seed and T from configs/dubai.yaml, each method's
 temperature from the checkpoint (fitted on tile 5; `--raw` adds the uncalibrated T = 1 rows).
-Each image is first adapted by the job's inference.adapt, or by each of `--adapt` (riskflow.adaptation:
+Each image is first adapted by the job's inference.adapt, or by each of `--adapt` (riskflow.perception.adaptation:
 AdaBN variants and colour matching, from the image's own pixels or, `--scope tile`, the whole tile's).
 Measures: variance (mean over classes of Var_t P_t), predictive entropy, mutual information,
 1 − confidence and p_impassable (mean probability mass on impassable classes). AUROC (b) is taken
@@ -22,13 +22,11 @@ from pathlib import Path
 import numpy as np
 from dubai_common import ADAPT, DATA, FIGURES, setup
 
-from riskflow.adaptation import grid_windows
+from riskflow.perception import default_passes, grid_windows, stored_temperature
 
-from riskflow.calibration import stored_temperature
 from riskflow.classes import NODATA_LABEL
-from riskflow.evaluation import Scores, auroc
-from riskflow.mc_dropout import default_passes
-from riskflow.figures import fig_class_xent, save_figure
+from riskflow.perception import Scores
+from riskflow.reporting import auroc, fig_class_xent, save_figure
 from riskflow.seeding import derive_seed
 
 MEASURES = ("variance", "entropy", "mutual_info", "1-confidence", "p_impassable")

@@ -8,16 +8,16 @@ For each image of the tile: one MC-dropout inference (whole image, T from config
 with the same seed, S ≫ T passes (the first T identical) for the path efficiencies; then
 `--scenarios` seeded scenarios of 3 vehicles and 2 demands on ground-truth-passable cells of the
 image's largest passable region (≥ `--margin` px from anything impassable, points ≥ `--min-sep` px
-apart). Per cost mode (riskflow.cost) and λ: one search per demand on the cost map inflated by the
+apart). Per cost mode (riskflow.planning.cost) and λ: one search per demand on the cost map inflated by the
 vehicle radius, as the pipeline plans. Per sampling configuration (blocking rule of
-riskflow.blocking, number of samples, or the seed authors' independent pixels): every candidate's
+riskflow.planning.blocking, number of samples, or the seed authors' independent pixels): every candidate's
 P(blocked), whose AUROC against "blocked in ground truth" says whether the samples predict the
 ground, and the assignment (SGA + local search) per α, priced on the ground truth as a share of the
 best ground-truth total efficiency any choice of candidates reaches. Ground-truth pixels without a
 class (unlabeled, black) are priced at the predicted label.
 
 What "blocked in truth" means depends on the rule, so that P(blocked) is scored against the event it
-estimates. For the detour rules (`--rules detour probability_detour`, "detour D m", riskflow.detour)
+estimates. For the detour rules (`--rules detour probability_detour`, "detour D m", riskflow.planning.detour)
 the truth is priced by the same rule: a route is blocked in truth when no detour within D exists on
 the truth labels seen through the footprint rule, and its truth cost (hence the assignment shares)
 is the detour's. For every other rule it is the old definition: the route crosses a truth-impassable
@@ -37,17 +37,41 @@ from dubai_common import DATA, FIGURES, setup
 from scipy import ndimage as ndi
 
 from riskflow.assignment import gamma_auto, sweep, total_efficiency
-from riskflow.blocking import footprint_cost, footprint_obstacles, obstacles, probability_obstacles, sample_levels
+from riskflow.planning import (
+    detour,
+    detour_costs,
+    efficiency,
+    expected_cost,
+    footprint_cost,
+    footprint_obstacles,
+    impassable_probability,
+    independent_sample_costs,
+    inflate_obstacles,
+    merge_candidates,
+    obstacles,
+    path_weights,
+    probability_obstacles,
+    risk_cost,
+    sample_costs,
+    sample_field,
+    sample_frequencies,
+    sample_levels,
+    search_demand,
+    snap_to_passable,
+)
 from riskflow.classes import NODATA_LABEL
-from riskflow.cost import expected_cost, impassable_probability, inflate_obstacles, risk_cost, sample_frequencies
-from riskflow.detour import detour, detour_costs, sample_field
-from riskflow.evaluation import auroc, path_label_costs, surprise, truth_shares
-from riskflow.mc_dropout import default_passes
-from riskflow.path_samples import efficiency, independent_sample_costs, path_weights, sample_costs
-from riskflow.planning import merge_candidates, search_demand, snap_to_passable
-from riskflow.figures import fig_surprise, fig_total_efficiency, save_figure
+from riskflow.reporting import (
+    auroc,
+    fig_surprise,
+    fig_total_efficiency,
+    path_label_costs,
+    save_figure,
+    surprise,
+    truth_shares,
+)
+from riskflow.perception import default_passes
 from riskflow.seeding import derive_seed, numpy_rng
-from riskflow.tie_breaking import break_ties
+from riskflow.assignment import break_ties
 
 VEHICLES, DEMANDS = ("v1", "v2", "v3"), ("d1", "d2")
 SNAP_M = 2.0  # the pipeline's default points.snap_radius_m
@@ -130,7 +154,7 @@ def hash_model(s) -> str:
 
 def cost_maps(s, stats: dict, T: int, lambdas: dict, penalty: float, radius_px: float, plan: str) -> dict[str, dict[float, np.ndarray]]:
     """Per cost mode and λ the planning map: obstacles inflated by the vehicle radius (the pipeline's cost stage),
-    after dropping specks smaller than the vehicle (riskflow.blocking.footprint_cost) when `plan` is footprint."""
+    after dropping specks smaller than the vehicle (riskflow.planning.blocking.footprint_cost) when `plan` is footprint."""
     votes = sample_frequencies(stats["samples"][:T], len(s.names))
     p_imp, p_votes = stats["p_imp"], impassable_probability(votes, s.lut)
     label, var = stats["label"], stats["variance"]
@@ -261,7 +285,7 @@ def blocking_table(cands: list[dict], modes, configs) -> None:
 def assignment_table(rows: list[dict], modes, configs, alphas, shown, tol: float = 0.01) -> dict:
     """Per cost mode, sampling configuration and α: truth efficiency as a share of the best possible, over scenarios.
 
-    The assignment is the solver's with CVaR ties broken (riskflow.tie_breaking, pool: the solver's answers for
+    The assignment is the solver's with CVaR ties broken (riskflow.assignment.tie_breaking, pool: the solver's answers for
     every α); the solver's own pick is shown as its mean share.
 
     Also the paired count of scenarios where α's assignment does better / the same / worse on the truth than

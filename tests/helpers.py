@@ -14,8 +14,7 @@ import rasterio
 import torch
 import yaml
 
-from riskflow.checkpoint import save_checkpoint
-from riskflow.model import BayesianSegNet
+from riskflow.perception import BayesianSegNet, save_checkpoint
 from riskflow.synth import SYNTH_CLASSES, write_scene
 
 # Finite costs for every class, so that an untrained model still leaves every pair reachable.
@@ -23,6 +22,8 @@ TEST_CLASSES = [
     {"name": c.name, "color": "#%02x%02x%02x" % c.color, "cost": 1.0 + (i % 3)} for i, c in enumerate(SYNTH_CLASSES)
 ]
 
+
+REPO = Path(__file__).resolve().parents[1]  # the repository: configs/, data/, docs/
 
 def make_scene(folder: Path, size: int = 256, seed: int = 2, shift: bool = True) -> Path:
     write_scene(folder, size, size, seed, shift=shift)
@@ -87,7 +88,7 @@ def assert_same_raster(a: Path, b: Path) -> None:
         assert np.array_equal(x, y), a.name
 
 
-SCREENSHOTS = Path(__file__).resolve().parents[1] / "outputs" / "test-screenshots"  # kept for people to look at
+SCREENSHOTS = REPO / "outputs" / "test-screenshots"  # kept for people to look at
 
 
 def open_in_chromium(page: Path, screenshot: Path) -> dict:

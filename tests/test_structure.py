@@ -1,5 +1,8 @@
-"""The shape of the code: no import circle among the project's modules, and fingerprints that run folders made
-before the restructuring (issue 12) still match, so such folders rerun with every stage up to date."""
+"""The shape of the code: subpackages that depend one way, each imported through its public face, no import
+circle, no private import across modules, no file over 500 lines; and fingerprints that run folders made before
+the restructurings (issues 12 and 25) still match, so such folders rerun with every stage up to date.
+
+Each rule is a function over the parsed code, and each is also shown to fail on a planted violation."""
 
 from __future__ import annotations
 
@@ -8,7 +11,7 @@ import json
 import os
 from pathlib import Path
 
-from helpers import make_model, make_scene, write_job
+from helpers import REPO, make_model, make_scene, write_job
 
 import riskflow
 from workflow.checks import check_job
@@ -18,12 +21,23 @@ from workflow.progress import Progress
 from workflow.run import NullRecorder, Run
 from workflow.rundir import RunDir
 
-ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("riskflow", "workflow")
+MAX_LINES = 500
+# What each part of riskflow/ may import: the root leaves (classes, seeding, jsonable) import nothing of ours.
+LAYERS = {
+    "root": set(),
+    "raster": {"root"},
+    "synth": {"root", "raster"},
+    "perception": {"root", "raster"},
+    "planning": {"root", "raster"},
+    "assignment": {"root", "raster", "planning"},
+    "reporting": {"root", "raster", "perception", "planning", "assignment"},
+    "recording": {"root", "raster", "perception", "planning", "assignment"},
+}
 
 
 def module_name(path: Path) -> str:
-    parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    parts = list(path.relative_to(REPO).with_suffix("").parts)
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
 
@@ -49,9 +63,67 @@ def project_imports(path: Path, modules: set[str]) -> set[str]:
 
 
 def import_graph() -> dict[str, set[str]]:
-    files = [p for pkg in PACKAGES for p in (ROOT / pkg).rglob("*.py")]
+    files = [p for pkg in PACKAGES for p in (REPO / pkg).rglob("*.py")]
     modules = {module_name(p) for p in files}
     return {module_name(p): project_imports(p, modules) for p in files}
+
+
+def part(module: str) -> str:
+    """The part of the project a module belongs to: a subpackage of riskflow, "root" (its leaves), or "workflow"."""
+    names = module.split(".")
+    if names[0] != "riskflow":
+        return names[0]
+    return names[1] if len(names) > 1 and names[1] in LAYERS else "root"
+
+
+def layer_violations(graph: dict[str, set[str]]) -> list[str]:
+    """Imports that run against the layering: riskflow importing workflow, or a subpackage one it may not."""
+    out = []
+    for m, deps in sorted(graph.items()):
+        if not m.startswith("riskflow"):
+            continue
+        for d in sorted(deps):
+            if part(d) != part(m) and part(d) not in LAYERS[part(m)]:
+                out.append(f"{m} imports {d}")
+    return out
+
+
+def code_files() -> list[Path]:
+    return sorted(p for d in (*PACKAGES, "tests", "benchmarks") for p in (REPO / d).rglob("*.py"))
+
+
+def import_froms(path: str, source: str):
+    """(module, imported name, line) of every `from … import …` in the source of `path`, relative ones resolved."""
+    package = list(Path(path).with_suffix("").parts[:-1])
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.ImportFrom):
+            base = package[: len(package) - node.level + 1] if node.level else []
+            module = ".".join(base + ([node.module] if node.module else []))
+            for a in node.names:
+                yield module, a.name, node.lineno
+
+
+def face_violations(path: str, source: str) -> list[str]:
+    """Imports of a riskflow subpackage's modules from outside it: outside code uses the subpackage's `__all__`."""
+    rel = Path(path).parts
+    own = rel[1] if rel[0] == "riskflow" and len(rel) > 2 else None
+    out = []
+    for module, name, line in import_froms(path, source):
+        names = module.split(".")
+        if names[0] == "riskflow" and len(names) > 2 and names[1] in LAYERS and names[1] != own:
+            out.append(f"{path}:{line} from {module} import {name} (use riskflow.{names[1]})")
+    return out
+
+
+def private_imports(path: str, source: str) -> list[str]:
+    """Names with a leading underscore imported from another module of ours (tests' helpers included)."""
+    ours = (*PACKAGES, "helpers", "conftest") + tuple(p.stem for p in (REPO / "tests").rglob("test_*.py"))
+    return [f"{path}:{line} from {module} import {name}" for module, name, line in import_froms(path, source)
+            if name.startswith("_") and module.split(".")[0] in ours and not name.startswith("__")]
+
+
+def long_files(files: list[Path], limit: int = MAX_LINES) -> list[str]:
+    return [f"{p}: {n} lines" for p in files if (n := len(p.read_text(encoding="utf-8").splitlines())) > limit]
 
 
 def find_circle(graph: dict[str, set[str]]) -> list[str] | None:
@@ -85,6 +157,64 @@ def test_no_import_circle_among_the_projects_modules():
 
 def test_the_circle_finder_finds_a_circle():
     assert find_circle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
+
+
+def test_subpackages_depend_one_way():
+    graph = import_graph()
+    assert "raster" in {part(d) for d in graph["riskflow.perception.checkpoint"]}  # the scan sees the faces' imports
+    assert layer_violations(graph) == []
+
+
+def test_the_layering_check_finds_a_planted_back_arrow():
+    graph = {"riskflow.raster.geo": {"riskflow.planning.cost"}, "riskflow.planning.cost": {"riskflow.raster.geo"},
+             "riskflow.reporting.figures": {"workflow.run"}, "riskflow.planning.paths": {"riskflow.classes"}}
+    assert layer_violations(graph) == ["riskflow.raster.geo imports riskflow.planning.cost",
+                                       "riskflow.reporting.figures imports workflow.run"]
+
+
+def test_every_subpackage_has_a_face():
+    for init in sorted((REPO / "riskflow").glob("*/__init__.py")):
+        name = module_name(init)
+        mod = __import__(name, fromlist=["__all__"])
+        assert (mod.__doc__ or "").strip(), f"{name} has no docstring"
+        assert mod.__all__ and all(hasattr(mod, n) for n in mod.__all__), f"{name}: __all__ missing or broken"
+        modules = {p.stem for p in init.parent.glob("*.py")} - {"__init__"}
+        for m in modules:  # the docstring maps every module
+            assert m in mod.__doc__, f"{name}'s docstring does not say what {m} holds"
+    assert len([p for p in (REPO / "riskflow").glob("*.py")]) <= 6
+
+
+def test_outside_code_imports_only_a_subpackages_public_names():
+    found = [v for p in code_files() for v in face_violations(str(p.relative_to(REPO)), p.read_text(encoding="utf-8"))]
+    assert found == []
+
+
+def test_the_face_check_finds_a_planted_deep_import():
+    src = "from riskflow.planning.cost import risk_cost\nfrom riskflow.planning import risk_cost\n"
+    assert face_violations("workflow/stages/cost.py", src) == [
+        "workflow/stages/cost.py:1 from riskflow.planning.cost import risk_cost (use riskflow.planning)"]
+    assert face_violations("riskflow/planning/blocking.py", src) == []  # inside its own subpackage
+
+
+def test_no_private_import_across_modules():
+    found = [v for p in code_files() for v in private_imports(str(p.relative_to(REPO)), p.read_text(encoding="utf-8"))]
+    assert found == []
+
+
+def test_the_private_import_check_finds_a_planted_one():
+    src = "from .job_sections import _address\nfrom helpers import _scene\nfrom numpy import _core\n"
+    assert private_imports("workflow/job.py", src) == ["workflow/job.py:1 from workflow.job_sections import _address",
+                                                       "workflow/job.py:2 from helpers import _scene"]
+
+
+def test_no_file_over_500_lines():
+    assert long_files(code_files()) == []
+
+
+def test_the_length_check_finds_a_planted_long_file(tmp_path):
+    (tmp_path / "long.py").write_text("x = 1\n" * (MAX_LINES + 1))
+    (tmp_path / "short.py").write_text("x = 1\n" * MAX_LINES)
+    assert long_files(sorted(tmp_path.glob("*.py"))) == [f"{tmp_path / 'long.py'}: {MAX_LINES + 1} lines"]
 
 
 def test_a_stage_module_imports_neither_the_driver_nor_another_stage():

@@ -4,7 +4,7 @@ Stages hand each other files, not memory: plan/candidates.json,
 plan/samples.npz, assignment.json and evaluation.json are parsed here into
 dataclasses once per call site; rasters are read and written window by window
 (memory ∝ the window, not the mosaic) with the creation options of
-riskflow.geotiff.
+riskflow.raster.geotiff.
 """
 
 from __future__ import annotations
@@ -22,14 +22,9 @@ import shapely
 from affine import Affine
 from rasterio.windows import Window, subdivide
 
-from riskflow.atomic import atomic_path, writing
-from riskflow.geo import Grid
-from riskflow.geotiff import cog_options, gtiff_options
-from riskflow.path_samples import path_weights
-from riskflow.geojson import paths_geojson
-from riskflow.route_table import point_row
-from riskflow.summary import format_lambdas
-from riskflow.tiling import thumbnail_factor
+from riskflow.raster import Grid, atomic_path, cog_options, gtiff_options, thumbnail_factor, writing
+from riskflow.planning import path_weights
+from riskflow.reporting import format_lambdas, paths_geojson, point_row
 
 from .rundir import write_json
 
@@ -273,7 +268,7 @@ def paths_feature_collection(grid: Grid, plan: Candidates, job_name: str, rows: 
                              simplify_m: float = 0.0) -> dict:  # fmt: skip
     """The routes, starts and demands as a FeatureCollection: RFC 7946 (WGS84) on a real grid.
 
-    rows (by path id) are each route's flat attributes (riskflow.route_table.route_row); without them a route
+    rows (by path id) are each route's flat attributes (riskflow.reporting.route_table.route_row); without them a route
     has its vehicle, demand and λ. On a nominal grid the routes are in local metres, GeoJSON-shaped but
     deliberately not WGS84, without points.
     """

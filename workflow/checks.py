@@ -22,8 +22,7 @@ from rasterio.enums import ColorInterp
 from rasterio.windows import Window, subdivide
 
 from riskflow.classes import NODATA_LABEL
-from riskflow.gdal_paths import local_file
-from riskflow.geo import GeoError, Grid, points_to_pixels, read_grid
+from riskflow.raster import GeoError, Grid, local_file, points_to_pixels, read_grid
 
 from .job import Job, JobError, require
 from .schedulers import check_reachable, remote_address

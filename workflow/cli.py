@@ -15,8 +15,7 @@ import warnings
 from pathlib import Path
 
 from riskflow import __version__
-from riskflow.atomic import WRITING
-from riskflow.geo import GeoError
+from riskflow.raster import GeoError, WRITING
 
 from .job import JobError, load_job
 
@@ -48,7 +47,7 @@ def _validate(args) -> int:
     check_run_folder(job, _out_dir(job, args))
     parts = [f"{args.job}: ok"]
     if args.deep:  # every data block of the mosaic and the ground truth decodes
-        from riskflow.block_check import check_blocks
+        from riskflow.raster import check_blocks
 
         rasters = [p for p in (job.input.mosaic, job.input.labels) if p is not None] if job.input else []
         parts.append("every block decodes (" + ", ".join(f"{check_blocks(p):,} in {Path(str(p)).name}" for p in rasters) + ")")
@@ -114,8 +113,8 @@ def _train(args) -> int:
 
 
 def _inspect(args) -> int:
-    from riskflow.record_recovery import recover
-    from riskflow.record_summary import format_summary, is_complete, summarize
+    from riskflow.recording import recover
+    from riskflow.recording import format_summary, is_complete, summarize
 
     from riskflow.recording import MCAP_MAGIC
 

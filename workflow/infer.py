@@ -23,11 +23,9 @@ import rasterio.shutil
 from affine import Affine
 from rasterio.windows import Window
 
-from riskflow.atomic import atomic_path, writing
+from riskflow.raster import Tile, atomic_path, cog_options, gtiff_options, thumbnail_slices, writing
 from riskflow.classes import NODATA_LABEL, ClassSpec, colormap
-from riskflow.geotiff import cog_options, gtiff_options
 from riskflow.seeding import derive_seed
-from riskflow.tiling import Tile, thumbnail_slices
 
 from .artefacts import ALL_CORES, GDAL_ENV
 
@@ -85,9 +83,9 @@ def resolve_device(device: str) -> str:
 
 def worker_model(spec: InferSpec):
     """(inference-ready model, its temperature for spec.uncertainty), loaded once per worker process."""
-    from riskflow.calibration import stored_temperature
-    from riskflow.checkpoint import load_checkpoint
-    from riskflow.mc_dropout import inference_model
+    from riskflow.perception import stored_temperature
+    from riskflow.perception import load_checkpoint
+    from riskflow.perception import inference_model
 
     key = (spec.checkpoint, os.path.getmtime(spec.checkpoint), spec.device, spec.precision, spec.uncertainty)
     if key not in _MODELS:
@@ -128,10 +126,10 @@ def colour_table(mosaic: str, scale, height: int, width: int, reference: dict, w
     """inference.adapt: colour — per-band tables that move the mosaic's channel mean and std `weight` of the way to
     the training images' (`reference`, the checkpoint's meta 'input_colour').
 
-    The statistics are those of the valid pixels of riskflow.adaptation.window_grid's windows, fixed by the
+    The statistics are those of the valid pixels of riskflow.perception.adaptation.window_grid's windows, fixed by the
     mosaic's size alone: the same for any tiling, scheduler or worker count, and computed once, by the driver.
     """
-    from riskflow.adaptation import moments_lut, window_grid
+    from riskflow.perception import moments_lut, window_grid
 
     side = min(256, height, width)
     pixels = []
@@ -158,8 +156,8 @@ def infer_tile(spec: InferSpec, tile: Tile, preview: bool = False) -> dict:
     """
     import torch
 
-    from riskflow.adaptation import apply_lut
-    from riskflow.mc_dropout import mc_dropout
+    from riskflow.perception import apply_lut
+    from riskflow.perception import mc_dropout
 
     out = tile_path(spec.tile_dir, tile)
     if out.exists():

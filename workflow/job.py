@@ -17,11 +17,10 @@ from pydantic import AfterValidator, BeforeValidator, Discriminator, Field, Plai
 from pydantic import Tag, ValidationError, ValidationInfo, model_validator
 
 from riskflow.classes import ClassSpec, parse_color
-from riskflow.gdal_paths import is_virtual
-from riskflow.gdal_paths import resolve as resolve_virtual
-from riskflow.least_cost import MEMORY_MB
+from riskflow.raster import is_virtual, resolve as resolve_virtual
+from riskflow.planning import MEMORY_MB
 
-from .job_sections import ClusterScheduler, RemoteScheduler, Section, _address, _scheduler_kind
+from .job_sections import ClusterScheduler, RemoteScheduler, Section, scheduler_address, scheduler_kind
 
 
 class JobError(ValueError):
@@ -264,21 +263,21 @@ class Planning(Section):
     corridor_margin_m: Positive = 100.0
     coarsen: int = Field(default=1, ge=1, le=64, description="planning cell = coarsen × coarsen pixels")
     search_memory_mb: Positive = Field(
-        default=MEMORY_MB, description="cost and distance tiles one exact search holds at once (riskflow.least_cost)"
+        default=MEMORY_MB, description="cost and distance tiles one exact search holds at once (riskflow.planning.least_cost)"
     )
 
 
 class Sampling(Section):
-    """How the candidates' efficiency samples are drawn (riskflow.blocking): the blocking rule and S."""
+    """How the candidates' efficiency samples are drawn (riskflow.planning.blocking): the blocking rule and S."""
     blocking: Literal["any_pixel", "footprint", "probability", "detour", "probability_detour"] = "footprint"
     detour_m: Annotated[float, Field(gt=0, le=1000), AfterValidator(_finite)] = Field(
-        default=5.0, description="blocking detour: how far from the route a blocked sample may re-route (riskflow.detour)"
+        default=5.0, description="blocking detour: how far from the route a blocked sample may re-route (riskflow.planning.detour)"
     )
     passes: int | None = Field(default=None, ge=2, le=10000, description="MC passes S ≥ inference.samples on the routes' tiles")
 
 
 class CostMap(Section):
-    """Which uncertainty the cost maps price (riskflow.cost): variance, p_impassable or expected."""
+    """Which uncertainty the cost maps price (riskflow.planning.cost): variance, p_impassable or expected."""
     mode: Literal["variance", "p_impassable", "expected"] = "variance"
     impassable_penalty: Positive = Field(default=10.0, description="expected mode: cost per unit impassable probability")
 
@@ -359,7 +358,7 @@ class Train(Section):
     appearance: float = Field(default=0.0, ge=0, lt=1, description="sensor and light augmentation strength")
     appearance_effects: list[Literal["hue", "gain", "gamma", "blur", "noise"]] | None = Field(
         default=None, min_length=1,
-        description="which of riskflow.datasets.shift_appearance's effects `appearance` applies (default: all)",
+        description="which of riskflow.perception.datasets.shift_appearance's effects `appearance` applies (default: all)",
     )
     init: FilePath | None = Field(default=None, description="checkpoint whose weights start the network (same architecture)")
     half: bool = Field(default=False, description="store the checkpoint in fp16")
@@ -382,10 +381,10 @@ class Job(Section):
     sampling: Sampling = Sampling()
     cost: CostMap = CostMap()
     scheduler: Annotated[
-        Annotated[Annotated[str, AfterValidator(_address)], Tag("str")]
+        Annotated[Annotated[str, AfterValidator(scheduler_address)], Tag("str")]
         | Annotated[ClusterScheduler, Tag("ClusterScheduler")]
         | Annotated[RemoteScheduler, Tag("RemoteScheduler")],
-        Discriminator(_scheduler_kind),
+        Discriminator(scheduler_kind),
     ] = "threads"
     output: FilePath | None = None
     record: Record = Record()

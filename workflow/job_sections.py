@@ -31,7 +31,7 @@ def _remote(value: str) -> str:
     return value
 
 
-def _scheduler_kind(value: Any) -> str:
+def scheduler_kind(value: Any) -> str:
     """Which form a scheduler entry takes, so that an error names the fields of that form only."""
     if isinstance(value, dict):
         return "ClusterScheduler" if "local_cluster" in value else "RemoteScheduler"
@@ -47,7 +47,7 @@ class RemoteScheduler(Section):
     connect_timeout_s: Annotated[float, Field(gt=0, le=600)] = 5.0
 
 
-def _address(value: str) -> str:
+def scheduler_address(value: str) -> str:
     if value not in ("synchronous", "threads", "processes") and not value.startswith(("tcp://", "tls://")):
         raise ValueError(
             "must be synchronous, threads, processes, a tcp://host:port address, {address: ..., connect_timeout_s: ...} "

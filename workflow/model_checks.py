@@ -16,7 +16,7 @@ from pathlib import Path
 
 import torch
 
-from riskflow.checkpoint import CheckpointError, load_checkpoint
+from riskflow.perception import CheckpointError, load_checkpoint
 
 from .job import Job, JobError
 

@@ -18,8 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from riskflow import __version__
-from riskflow.foxglove_layout import write_layout
-from riskflow.recording import SKIPPED, Recorder
+from riskflow.recording import Recorder, SKIPPED, write_layout
 
 from .checks import Checked, check_job, check_run_folder
 from .infer import ASSEMBLE

@@ -5,7 +5,7 @@ seed derive_seed(seed, "infer", row, col), pass t's dropout masks from
 (seed, "dropout", t) — but with S passes, so its first T passes are samples.tif's
 and the result depends on neither the scheduler nor the worker count. A tile
 counts as crossed when a route cell lies within the blocking rule's margin
-(riskflow.blocking.window_margin) of it, so every cell the rule looks at was
+(riskflow.planning.blocking.window_margin) of it, so every cell the rule looks at was
 resampled. Tiles are durable files under plan/passes/ (a resumed run keeps them).
 """
 
@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 from rasterio.windows import Window
 
-from riskflow.tiling import Tile, tile_grid
+from riskflow.raster import Tile, tile_grid
 
 from . import infer as infer_mod
 

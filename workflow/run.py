@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from riskflow.geo import Grid
+from riskflow.raster import Grid
 from riskflow.recording import Recorder
 
 from .checks import Checked

@@ -15,8 +15,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from riskflow.atomic import atomic_path
-from riskflow.gdal_paths import is_virtual, local_file
+from riskflow.raster import atomic_path, is_virtual, local_file
 from riskflow.jsonable import jsonable
 
 

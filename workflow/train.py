@@ -14,7 +14,7 @@ from .rundir import write_json
 
 
 def _sources(job: Job, entries: list[TrainSource], key: str, job_path: Path) -> list:
-    from riskflow.datasets import GeoTiffPair, MaskFolder
+    from riskflow.perception import GeoTiffPair, MaskFolder
 
     names = [c.name for c in job.classes]
     out = []
@@ -34,13 +34,13 @@ def _sources(job: Job, entries: list[TrainSource], key: str, job_path: Path) -> 
 
 def train_job(job: Job, job_path: Path, out_dir: Path, *, quiet: bool = False) -> dict:
     """Train on the job's sources; keep the best checkpoint (validation mIoU) as out_dir/model.pt."""
-    from riskflow.datasets import APPEARANCE_EFFECTS
-    from riskflow.training import train
+    from riskflow.perception import APPEARANCE_EFFECTS
+    from riskflow.perception import train
 
     t = job.train
     if t.arch.pretrained:  # before any data is read: the weights package is there and its tensors fit
-        from riskflow.efficient_unet import EfficientUNet
-        from riskflow.efficientnet import EncoderWeightsError, imagenet_encoder_state
+        from riskflow.perception import EfficientUNet
+        from riskflow.perception import EncoderWeightsError, imagenet_encoder_state
 
         if t.arch.name != "efficientnet_lite0_unet":
             raise JobError(f"{job_path}: train.arch.pretrained: only efficientnet_lite0_unet has ImageNet weights")
@@ -93,7 +93,7 @@ def train_job(job: Job, job_path: Path, out_dir: Path, *, quiet: bool = False) -
         [out_dir / f"member{i}.pt" for i in range(t.members)], out_dir / "model.pt", runs, half=t.half
     )  # fmt: skip
     if t.calibrate:
-        from riskflow.calibration import calibrate_checkpoint
+        from riskflow.perception import calibrate_checkpoint
 
         metrics["temperature"] = calibrate_checkpoint(
             out_dir / "model.pt", val_sources, t.calibrate, samples=job.inference.samples if job.inference else 20,
@@ -106,8 +106,8 @@ def train_job(job: Job, job_path: Path, out_dir: Path, *, quiet: bool = False) -
 
 def combine_members(paths: list[Path], out: Path, runs: list[dict], *, half: bool) -> dict:
     """The members' checkpoints as one deep-ensemble checkpoint at `out` (members' files removed); its metrics."""
-    from riskflow.checkpoint import load_checkpoint, save_checkpoint
-    from riskflow.ensemble import ensemble_of
+    from riskflow.perception import load_checkpoint, save_checkpoint
+    from riskflow.perception import ensemble_of
 
     loaded = [load_checkpoint(p) for p in paths]
     meta = {k: v for k, v in loaded[0][1].items() if k not in ("arch", "metrics", "temperature")}

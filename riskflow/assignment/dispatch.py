@@ -24,7 +24,7 @@ from riskflow.assignment.local_search import improve
 from riskflow.assignment.milp import MILP_LIMIT, CvarMilp, milp_size
 from riskflow.assignment.problem import Assignment, Problem, Rounds
 from riskflow.assignment.sequential_greedy import GreedyRuns
-from riskflow.risk import check_alpha, exact_cvar
+from riskflow.assignment.risk import check_alpha, exact_cvar
 
 Solver = Literal["default", "heuristic", "sga", "exact"]
 TIME_LIMIT = 10.0  # seconds of MILP per α in the default solver

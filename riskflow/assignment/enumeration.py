@@ -11,7 +11,7 @@ import math
 import numpy as np
 
 from riskflow.assignment.problem import CHUNK, Assignment, Problem, Rounds
-from riskflow.risk import check_alpha
+from riskflow.assignment.risk import check_alpha
 
 ENUMERATION_LIMIT = 100_000_000  # assignments × samples the default solver enumerates (≈ 5 s CPU here)
 

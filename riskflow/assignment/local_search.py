@@ -19,7 +19,7 @@ import itertools
 import numpy as np
 
 from riskflow.assignment.problem import CHUNK, Assignment, Problem
-from riskflow.risk import check_alpha, cvar
+from riskflow.assignment.risk import check_alpha, cvar
 
 NEIGHBOURHOOD_BUDGET = 20_000_000  # samples of f one pair- or triple-move scan may evaluate
 

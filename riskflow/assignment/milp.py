@@ -22,7 +22,7 @@ import scipy.sparse as sp
 from scipy.optimize import Bounds, LinearConstraint, milp
 
 from riskflow.assignment.problem import Assignment, Problem, Rounds
-from riskflow.risk import check_alpha
+from riskflow.assignment.risk import check_alpha
 
 MILP_LIMIT = 200_000  # variables (≈ K·S) the MILP is built for
 MIP_REL_GAP = 1e-9  # HiGHS stops when (incumbent − bound) / incumbent is below this: "optimal"

@@ -21,7 +21,7 @@ from typing import Literal
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from riskflow.risk import check_alpha, exact_cvar, value_at_risk
+from riskflow.assignment.risk import check_alpha, exact_cvar, value_at_risk
 
 Rounds = Literal["vehicles", "demands"]
 CHUNK = 1 << 20  # float64 elements per temporary block

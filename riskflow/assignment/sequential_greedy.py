@@ -12,7 +12,7 @@ from typing import Literal
 import numpy as np
 
 from riskflow.assignment.problem import CHUNK, Assignment, Problem, Rounds, gamma_auto
-from riskflow.risk import check_alpha
+from riskflow.assignment.risk import check_alpha
 
 MAX_TAUS = 100_000  # τ grid points of the SGA
 

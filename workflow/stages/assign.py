@@ -1,6 +1,6 @@
 """The assign stage: per α, the assignment of vehicles to demands that maximises CVaR_α of the total efficiency.
 
-Ties are broken after the solver (riskflow.tie_breaking): among the solver's answers for
+Ties are broken after the solver (riskflow.assignment.tie_breaking): among the solver's answers for
 every α and α = 1, those within rounding of the best CVaR_α are ranked by the mean, then by
 P(blocked); so when every assignment has CVaR_α 0, the choice is no longer arbitrary.
 """
@@ -14,9 +14,8 @@ from dataclasses import asdict, replace
 import numpy as np
 
 from riskflow.assignment import gamma_auto, sweep, tail_warning, total_efficiency
-from riskflow.colours import route_colours
-from riskflow.risk import value_at_risk
-from riskflow.tie_breaking import break_ties
+from riskflow.reporting import route_colours
+from riskflow.assignment import break_ties, value_at_risk
 
 from ..artefacts import (
     AlphaAssignment,

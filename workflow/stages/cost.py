@@ -2,10 +2,10 @@
 
 cost.mode variance is the paper's C(label) + λ·Var; p_impassable uses p_impassable.tif (the
 inference's mean impassable probability mass) where the job has impassable classes, expected the
-share of the T MC samples whose label is each class (samples.tif), see riskflow.cost.
+share of the T MC samples whose label is each class (samples.tif), see riskflow.planning.cost.
 Under sampling.blocking footprint (or probability), impassable specks smaller than the vehicle are
 dropped from the map before inflation, as the per-sample rule drops them
-(riskflow.blocking.footprint_cost), so planner and samples agree on what blocks.
+(riskflow.planning.blocking.footprint_cost), so planner and samples agree on what blocks.
 
 Impassable cells hold +inf, declared as the rasters' nodata value: the planner reads +inf as a wall as it
 always did, while GDAL statistics (gdalinfo -stats) and GIS colour stretches skip those cells and stay finite.
@@ -20,9 +20,18 @@ import numpy as np
 import rasterio
 from rasterio.windows import Window
 
-from riskflow.blocking import footprint_area, footprint_cost, window_margin
+from riskflow.planning import (
+    cost_block,
+    expected_cost,
+    footprint_area,
+    footprint_cost,
+    impassable_probability,
+    inflate_obstacles,
+    risk_cost,
+    sample_frequencies,
+    window_margin,
+)
 from riskflow.classes import class_costs
-from riskflow.cost import cost_block, expected_cost, impassable_probability, inflate_obstacles, risk_cost, sample_frequencies
 
 from ..artefacts import decimated, write_float_cog
 from ..run import Run, Stage, cost_map_name, grid_tags

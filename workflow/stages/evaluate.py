@@ -1,7 +1,7 @@
 """The evaluate stage: perception, paths and assignments scored against ground-truth labels.
 
 Under sampling.blocking detour (or probability_detour) the ground truth is priced by the same rule as the samples
-(riskflow.detour): a candidate is blocked in truth when no detour within sampling.detour_m exists
+(riskflow.planning.detour): a candidate is blocked in truth when no detour within sampling.detour_m exists
 on the truth labels, and its truth cost is the detour's; "crosses_impassable" keeps the plain
 definition (a cell of the route is truth-impassable) and the blocking score reports both.
 """
@@ -14,12 +14,12 @@ import numpy as np
 import rasterio
 from rasterio.windows import Window
 
-from riskflow.checkpoint import load_checkpoint
+from riskflow.perception import load_checkpoint
 from riskflow.classes import class_costs
 from riskflow.assignment import sweep
-from riskflow.blocking import footprint_obstacles, window_margin
-from riskflow.detour import detour, route_window, sample_field
-from riskflow.evaluation import Scores, auroc, path_label_costs, surprise
+from riskflow.planning import detour, footprint_obstacles, route_window, sample_field, window_margin
+from riskflow.perception import Scores
+from riskflow.reporting import auroc, path_label_costs, surprise
 
 from ..artefacts import (
     Evaluation,

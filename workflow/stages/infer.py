@@ -14,10 +14,9 @@ import zipfile
 
 import numpy as np
 
-from riskflow.atomic import atomic_path
+from riskflow.raster import atomic_path, thumbnail_factor, tile_grid
 from riskflow.classes import palette
-from riskflow.label_styles import write_label_styles
-from riskflow.tiling import thumbnail_factor, tile_grid
+from riskflow.reporting import write_label_styles
 
 from .. import infer as infer_mod
 from ..artefacts import decimated
@@ -58,7 +57,7 @@ def infer_spec(run: Run, samples: int, tile_dir, with_labels: bool) -> infer_mod
     device = infer_mod.resolve_device(job.model.device)
     lut = None
     if job.inference.adapt == "colour":
-        from riskflow.checkpoint import load_checkpoint
+        from riskflow.perception import load_checkpoint
 
         reference = job.inference.colour_reference(load_checkpoint(job.model.checkpoint)[1])
         lut = infer_mod.colour_table(str(run.mosaic), run.checked.scale, grid.height, grid.width, reference, job.inference.adapt_weight)

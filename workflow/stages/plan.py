@@ -8,12 +8,10 @@ import numpy as np
 import rasterio
 from rasterio.windows import Window
 
-from riskflow.candidates import search_candidates
+from riskflow.planning import cost_floor, merge_candidates, search_candidates, snap_to_passable
 from riskflow.classes import class_costs
-from riskflow.colours import lambda_colours
-from riskflow.cost import cost_floor
-from riskflow.geo import GeoError
-from riskflow.planning import merge_candidates, snap_to_passable
+from riskflow.reporting import lambda_colours
+from riskflow.raster import GeoError
 
 from ..artefacts import (
     CandidatePath,

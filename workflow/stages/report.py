@@ -17,24 +17,28 @@ from matplotlib import colormaps
 from pydantic import ValidationError
 from rasterio.windows import Window
 
-from riskflow.caveats import no_route_causes
-from riskflow.classes import palette
-from riskflow.colours import hex_colour, lambda_colours, route_colours
-from riskflow.figures import (
+from riskflow.reporting import (
+    data_uri,
     fig_class_xent,
     fig_demand_efficiency,
     fig_paths,
     fig_surprise,
     fig_total_efficiency,
     fig_variance,
+    hex_colour,
+    lambda_colours,
+    map_html,
+    no_route_causes,
+    route_colours,
+    route_groups,
+    route_row,
     save_figure,
+    summary_markdown,
+    write_layers,
 )
-from riskflow.geo import Grid, read_grid
-from riskflow.geopackage import write_layers
-from riskflow.risk import cvar
-from riskflow.route_table import route_row
-from riskflow.summary import summary_markdown
-from riskflow.web_map import data_uri, map_html, route_groups
+from riskflow.classes import palette
+from riskflow.raster import Grid, read_grid
+from riskflow.assignment import cvar
 
 from ..artefacts import (
     Assignments,
@@ -158,7 +162,7 @@ def leaflet_positions(grid: Grid, xy: np.ndarray) -> list:
 
 
 def write_map(run: Run, plan: Candidates, rows: dict[str, dict]) -> str:
-    """map.html: mosaic, labels and variance as image layers, routes per λ and per α, popups (riskflow.web_map)."""
+    """map.html: mosaic, labels and variance as image layers, routes per λ and per α, popups (riskflow.reporting.web_map)."""
     job, grid = run.job, run.grid
     rgb = np.moveaxis(decimated(run.dir.file("mosaic_preview.tif"), MAP_PX, band=None)[0], 0, -1)
     labels = decimated(run.dir.file("label.tif"), MAP_PX)[0]

@@ -1,7 +1,7 @@
 """The sample stage: each candidate path's cost and efficiency under every MC sample (sample s = MC pass s everywhere).
 
-A route is blocked in a sample by the job's rule (sampling.blocking, riskflow.blocking; rules detour
-and probability_detour re-route a blocked sample within sampling.detour_m of the route, riskflow.detour). With
+A route is blocked in a sample by the job's rule (sampling.blocking, riskflow.planning.blocking; rules detour
+and probability_detour re-route a blocked sample within sampling.detour_m of the route, riskflow.planning.detour). With
 sampling.passes S above the inference's T, the tiles the routes cross are rerun with S passes
 (workflow.resample), the first T of them samples.tif's; otherwise samples.tif is the sample.
 """
@@ -14,12 +14,23 @@ import numpy as np
 import rasterio
 from rasterio.windows import Window
 
-from riskflow.blocking import blocked_at, footprint_obstacles, probability_obstacles, sample_levels, window_margin
+from riskflow.planning import (
+    blocked_at,
+    detour_costs,
+    efficiency,
+    footprint_obstacles,
+    impassable_probability,
+    independent_sample_costs,
+    p_blocked,
+    probability_obstacles,
+    sample_costs,
+    sample_field,
+    sample_frequencies,
+    sample_levels,
+    window_margin,
+)
 from riskflow.classes import class_costs
-from riskflow.cost import impassable_probability, sample_frequencies
-from riskflow.detour import detour_costs, sample_field
-from riskflow.path_samples import efficiency, independent_sample_costs, p_blocked, sample_costs
-from riskflow.risk import cvar
+from riskflow.assignment import cvar
 from riskflow.seeding import numpy_rng
 
 from ..artefacts import PathSamples, labels_at, load_candidates, load_samples, path_matrix, write_samples
@@ -64,7 +75,7 @@ def p_impassable_reader(run: Run):
 def detour_window(read, lut: np.ndarray, radius_px: float, read_p_impassable=None, levels=None):
     """cost_window(window, samples) → (k, h, w) costs of those samples, +inf where blocked by the footprint rule
     (or, given read_p_impassable and levels, the probability rule), the rule seen with its margin around the
-    window (riskflow.detour.detour_costs)."""
+    window (riskflow.planning.detour.detour_costs)."""
     m = window_margin(radius_px)
 
     def cost_window(win: Window, idx: np.ndarray) -> np.ndarray:

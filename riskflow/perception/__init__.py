@@ -1,0 +1,44 @@
+"""Step 1 of the method: a Bayesian segmentation network's label and uncertainty per pixel.
+
+segnet: the paper's MC-dropout Bayesian SegNet; efficientnet and efficient_unet: a U-Net on an
+ImageNet-pretrained EfficientNet-Lite0 encoder; networks: the one registry of every network a checkpoint
+may hold, deep ensembles included; checkpoint: saving and loading them; mc_dropout: T stochastic passes
+(MC dropout, test-time augmentation, ensemble members) reduced to per-pixel statistics; calibration:
+temperature scaling; adaptation: label-free adaptation to the mosaic (colour moments, AdaBN); datasets:
+labelled training images and their windows; training: fitting a network; scores: IoU, calibration and
+cross-entropy against ground truth.
+
+Names load lazily (scikit-image's lazy_loader), so importing this package does not import torch until a
+name is used.
+"""
+
+import lazy_loader
+
+__getattr__, __dir__, __all__ = lazy_loader.attach(
+    __name__,
+    submod_attrs={
+        'adaptation': [
+            'adapt_batchnorm', 'apply_lut', 'channel_quantiles', 'colour_lut', 'grid_windows', 'moments_lut',
+            'window_grid'
+        ],
+        'calibration': ['calibrate_checkpoint', 'fit_temperature', 'stored_temperature'],
+        'checkpoint': ['CheckpointError', 'load_checkpoint', 'save_checkpoint'],
+        'datasets': [
+            'APPEARANCE_EFFECTS', 'GeoTiffPair', 'MaskFolder', 'MaskImage', 'RandomWindows', 'ValidationTiles',
+            'decode_color_mask', 'labelled_images', 'pixel_statistics', 'shift_appearance', 'split_by_image'
+        ],
+        'efficient_unet': ['EfficientUNet'],
+        'efficientnet': [
+            'EfficientNetLite0', 'EncoderWeightsError', 'imagenet_encoder_state', 'imagenet_weights_path',
+            'map_encoder_keys', 'same_padding'
+        ],
+        'mc_dropout': [
+            'VIEWS', 'default_passes', 'deterministic_predict', 'first_argmax', 'inference_model', 'mc_dropout',
+            'resolve_precision', 'sample_generators', 'unview', 'view'
+        ],
+        'networks': ['DeepEnsemble', 'ensemble_of'],
+        'scores': ['Scores'],
+        'segnet': ['BayesianSegNet', 'Features'],
+        'training': ['file_sha256', 'median_frequency_weights', 'segmentation_metrics', 'train'],
+    },
+)

@@ -1,0 +1,22 @@
+"""Rasters and their geometry: what every stage that reads or writes a raster shares.
+
+geo: a mosaic's grid (CRS, transform, ground pixel size) and points in its CRS, lon/lat or pixels;
+gdal_paths: GDAL virtual paths kept as written; tiling: the core + halo tile grid; downsampling:
+NaN-aware block means for previews; geotiff: the GeoTIFF/COG creation options; block_check: every
+data block decodes (`validate --deep`); atomic: outputs written under a temporary name, then renamed.
+"""
+
+import lazy_loader
+
+__getattr__, __dir__, __all__ = lazy_loader.attach(
+    __name__,
+    submod_attrs={
+        'atomic': ['WRITING', 'atomic_path', 'writing'],
+        'block_check': ['check_blocks'],
+        'downsampling': ['block_mean', 'block_nanmean'],
+        'gdal_paths': ['is_virtual', 'local_file', 'resolve'],
+        'geo': ['GeoError', 'Grid', 'points_to_pixels', 'read_grid'],
+        'geotiff': ['cog_options', 'gtiff_options'],
+        'tiling': ['Tile', 'thumbnail_factor', 'thumbnail_slices', 'tile_grid'],
+    },
+)
