@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from riskflow import __version__
+from riskflow.raster import atomic_path
 from riskflow.recording import Recorder, SKIPPED, write_layout
 
 from .checks import Checked, check_job, check_run_folder
@@ -32,6 +33,7 @@ from .schedulers import Scheduler
 from .stages import NAMES, STAGES
 
 INFER_RASTERS = ("label.tif", "variance.tif", "samples.tif")  # what `riskflow plan` alone starts from
+LOG_TIMES = "record/log_times/{stage}.npy"  # the log times of a stage's messages when it ran, reused when a rerun skips it
 
 
 def planned_stages(job: Job, command: str) -> list[Stage]:
@@ -124,6 +126,12 @@ def run_stage(run: Run, stage: Stage, rerun: bool) -> None:
     name, fp, run_dir, progress, rec = stage.name, run.fps[stage.name], run.dir, run.progress, run.rec
     skipped = not rerun and run_dir.is_done(name, fp)
     run.ran[name] = "skipped" if skipped else "ran"
+    times_path = run_dir.file(LOG_TIMES.format(stage=name))
+    if skipped:  # republished with the times it had when it ran: a rerun's record keeps the run's timeline
+        rec.segment(np.load(times_path) if times_path.exists() else ())
+    else:
+        times_path.unlink(missing_ok=True)  # never another run's times for this run's messages
+        rec.segment()
     if skipped:
         progress.event(event="skip", stage=name)
         progress.say(f"{name}: up to date, skipped")
@@ -152,7 +160,18 @@ def run_stage(run: Run, stage: Stage, rerun: bool) -> None:
         progress.say(f"{name}: done in {seconds:.1f} s")
     if run.job.record.mcap:
         stage.record(run)
+    times = rec.end_segment()
     rec.flush()
+    if times and not skipped:
+        write_log_times(times_path, times)
+
+
+def write_log_times(path: Path, times: list[int]) -> None:
+    """A stage's message log times (int64 ns, in order), written atomically."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as f:
+            np.save(f, np.asarray(times, dtype=np.int64))
 
 
 def remove_scratch(folder: Path, tries: int = 5) -> None:

@@ -23,6 +23,11 @@ FrameTransform is published: with a single frame and no transforms, the 3D panel
 uses that frame as its display frame, and a world→map transform would bring the
 large CRS offsets back. The origin is recorded as metadata "riskflow.map_frame".
 
+Log times: every message is stamped with the wall clock when it is written, except where the driver
+replays a stage a rerun skipped: :meth:`Recorder.segment` hands the log times a stage's messages had when
+it ran (kept in the run folder) to the messages it republishes, in order, so a rerun's record keeps the
+run's timeline; :meth:`Recorder.end_segment` returns the times of the messages written since.
+
 Grids side by side: the first Grid topic (the label map, under the routes) sits where the raster is;
 each further Grid topic is shifted east by GRID_SPACING raster widths, so all of them show at once in a
 3D panel instead of overlapping (metadata "riskflow.grid_offsets" lists each topic's shift in metres).
@@ -36,6 +41,7 @@ import os
 import signal
 import threading
 import time
+from collections import deque
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -87,7 +93,8 @@ class Recorder:
     """One MCAP recording: Foxglove messages on named topics, closed atomically.
 
     Thread-safe; use as a context manager. Every message gets ``log_time`` =
-    wall-clock ns (strictly increasing within the recorder).
+    wall-clock ns (strictly increasing within the recorder), or the next of the times given to
+    :meth:`segment`.
     """
 
     def __init__(
@@ -103,6 +110,8 @@ class Recorder:
         self.origin: tuple[float, float] | None = None
         self._lock = threading.RLock()
         self._last_ns = 0
+        self._times: list[int] = []  # the log times of the messages since segment()
+        self._given: deque[int] = deque()  # log times handed to segment() not used yet
         self._channels: dict[str, tuple[str, Any]] = {}
         self._grid_offsets: dict[str, float] = {}
         self._previous_sigterm: Any = None
@@ -159,12 +168,26 @@ class Recorder:
         self.close()
         raise SystemExit(128 + signum)
 
+    def segment(self, times: Sequence[int] = ()) -> None:
+        """Start a segment (one stage's messages): its messages take ``times`` in order while they
+        last (the times they had when the stage ran), then the clock again."""
+        with self._lock:
+            self._times = []
+            self._given = deque(int(t) for t in times)
+
+    def end_segment(self) -> list[int]:
+        """The log times of the messages written since :meth:`segment`, in order; unused given times are dropped."""
+        with self._lock:
+            times, self._times, self._given = self._times, [], deque()
+            return times
+
     # --- file-level records ---------------------------------------------------------------------
 
     def attachment(self, name: str, data: bytes, media_type: str) -> None:
         """Attach a file (config, manifest, GeoJSON) to the recording."""
         with self._lock:
-            t = self._now()
+            self._open()
+            t = time.time_ns()  # an attachment is not a message: it neither takes a given time nor moves the clock
             self._open().attach(log_time=t, create_time=t, name=name, media_type=media_type, data=bytes(data))
 
     def metadata(self, name: str, values: Mapping[str, str]) -> None:
@@ -366,8 +389,13 @@ class Recorder:
 
     def _now(self) -> int:
         self._open()
-        self._last_ns = max(time.time_ns(), self._last_ns + 1)
-        return self._last_ns
+        if self._given:
+            t = self._given.popleft()
+            self._last_ns = max(t, self._last_ns)
+        else:
+            t = self._last_ns = max(time.time_ns(), self._last_ns + 1)
+        self._times.append(t)
+        return t
 
     def _channel(self, topic: str, kind: str, make: Any) -> Any:
         known = self._channels.get(topic)

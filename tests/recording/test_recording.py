@@ -21,7 +21,8 @@ from mcap.reader import make_reader
 from mcap.stream_reader import StreamReader
 from mcap_protobuf.decoder import DecoderFactory
 
-from riskflow import downsampling, recording
+import riskflow.raster.downsampling as downsampling
+from riskflow import recording
 from riskflow.raster import block_nanmean
 from riskflow.recording import Recorder, format_summary, is_complete, recover, summarize
 
@@ -241,6 +242,29 @@ def test_two_recorders_do_not_cross_talk(tmp_path: Path) -> None:
     ma, mb = _decode_all(tmp_path / "a.mcap"), _decode_all(tmp_path / "b.mcap")
     assert [m.message for _, m in ma["/log"]] == ["to a"] and "/only_b" not in ma
     assert [m.message for _, m in mb["/log"]] == ["to b"] and mb["/only_b"][0][1] == {"k": 1}
+
+
+def test_a_segment_takes_the_given_log_times_then_the_clock(tmp_path: Path) -> None:
+    """segment(times) stamps the next messages (of any kind) with the given times, in order, and returns to the
+    wall clock when they run out; end_segment returns every time used, and a Log's own timestamp matches it."""
+    given = [1_000_000_000_000, 1_000_000_500_000, 1_000_002_000_000]
+    with Recorder(tmp_path / "r.mcap") as rec:
+        rec.segment()
+        rec.log("a", "info", "first")
+        rec.json("/j", {"k": 1}, "J")
+        ran = rec.end_segment()
+        rec.segment(given)
+        rec.log("a", "info", "again")
+        rec.json("/j", {"k": 2}, "J")
+        rec.image("/img", np.zeros((4, 4, 3), np.uint8))
+        t0 = time.time_ns()
+        rec.log("a", "info", "past the given times")
+        replayed = rec.end_segment()
+    assert len(ran) == 2 and ran[0] < ran[1]
+    assert replayed[:3] == given and replayed[3] >= t0
+    logs = _decode_all(tmp_path / "r.mcap")["/log"]
+    assert sorted(t for t, _ in logs) == sorted([ran[0], given[0], replayed[3]])
+    assert [m.timestamp.seconds * 10**9 + m.timestamp.nanos for _, m in logs] == [t for t, _ in logs]
 
 
 def test_bad_inputs_raise(tmp_path: Path) -> None:

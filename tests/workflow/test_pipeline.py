@@ -111,6 +111,28 @@ def test_rerun_skips_every_stage_and_keeps_the_record(case, capsys):
         assert f"{before[stage]['seconds']:.3f}" in line and "skipped (up to date)" in line
 
 
+def _log_times(path):
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        return [(c.topic, m.log_time) for _, c, m in make_reader(f).iter_messages(log_time_order=False)]
+
+
+def test_no_op_rerun_keeps_every_message_log_time(case, capsys):
+    """A rerun that skips every stage rebuilds run.mcap on the run's timeline: the same topics with the
+    same log times, message by message, spanning the run's real duration (inspect's time line)."""
+    root, job = case
+    assert main(["run", str(job), "--quiet"]) == 0  # whatever an earlier test changed is recomputed (and timed) here
+    ran = _log_times(root / "out/run.mcap")
+    assert main(["run", str(job), "--quiet"]) == 0
+    again = _log_times(root / "out/run.mcap")
+    assert len(again) == len(ran) > 50
+    assert again == ran
+    assert main(["inspect", str(root / "out/run.mcap")]) == 0
+    span = float(next(ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("time")).split("(")[1].split()[0])
+    assert span == pytest.approx((max(t for _, t in ran) - min(t for _, t in ran)) / 1e9, abs=1e-3)
+
+
 def test_changed_setting_reruns_from_that_stage(case, tmp_path):
     root, _ = case
     job = write_job(root, "job_alpha.yaml", assignment={"alphas": [0.1, 0.5, 1.0]})
