@@ -224,6 +224,19 @@ def test_a_stage_module_imports_neither_the_driver_nor_another_stage():
         assert not graph[m] & (stages | {"workflow.pipeline", "workflow.cli"}), m
 
 
+def stage_importers(graph: dict[str, set[str]]) -> list[str]:
+    """Modules of workflow/ outside stages/ that import a stage module, other than the drivers (pipeline, cli)."""
+    return [f"{m} imports {d}" for m, deps in sorted(graph.items()) for d in sorted(deps)
+            if m.startswith("workflow.") and not m.startswith("workflow.stages") and m not in ("workflow.pipeline", "workflow.cli")
+            and d.startswith("workflow.stages.")]
+
+
+def test_only_the_drivers_import_a_stage():
+    assert stage_importers(import_graph()) == []
+    assert stage_importers({"workflow.resample": {"workflow.stages.infer", "workflow.infer"}}) == [
+        "workflow.resample imports workflow.stages.infer"]
+
+
 def test_fingerprints_change_only_when_a_stage_changes_on_purpose(tmp_path):
     """tests/data/fingerprints.json holds every stage's fingerprint for this job, input-file hashes pinned.
 

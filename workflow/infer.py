@@ -10,6 +10,7 @@ peak memory depends on the tile size and worker count, never on the mosaic.
 
 from __future__ import annotations
 
+import math
 import os
 import shutil
 import time
@@ -23,11 +24,12 @@ import rasterio.shutil
 from affine import Affine
 from rasterio.windows import Window
 
-from riskflow.raster import Tile, atomic_path, cog_options, gtiff_options, thumbnail_slices, writing
+from riskflow.raster import Tile, atomic_path, cog_options, gtiff_options, thumbnail_factor, thumbnail_slices, writing
 from riskflow.classes import NODATA_LABEL, ClassSpec, colormap
 from riskflow.seeding import derive_seed
 
 from .artefacts import ALL_CORES, GDAL_ENV
+from .run import Run, section
 
 # name -> (dtype, nodata, overview resampling)
 RASTERS = {
@@ -41,6 +43,7 @@ RASTERS = {
     "nll": ("float32", np.nan, "average"),
 }
 ASSEMBLE = ".assemble"  # the stitching's work folder in the run folder: never reused, removed at the start of a run
+PREVIEW_PX = 64  # a side of the tile thumbnails on /infer/tile_preview
 MOSAIC_PREVIEW_PX = 2048  # longer side of mosaic_preview.tif, enough for the record and the figures
 
 
@@ -292,3 +295,62 @@ def assemble(
             on_step()
     shutil.rmtree(work, ignore_errors=True)
     return written
+
+
+def impassable_classes(job) -> tuple[int, ...]:
+    """Label values of the classes of infinite cost: their mean probability mass is p_impassable.tif."""
+    return tuple(i for i, c in enumerate(job.class_specs) if not math.isfinite(c.cost))
+
+
+def inference_settings(run: Run) -> tuple:
+    """What the inference's results depend on: the infer stage's fingerprint settings, and the key of the passes the
+    sample stage reruns (workflow.resample)."""
+    job = run.job
+    inference = section(job.inference)
+    if job.inference.adapt == "none":  # as before the adapt keys existed: those run folders stay up to date
+        del inference["adapt"], inference["adapt_weight"], inference["adapt_reference"]
+    return (
+        run.input_hash(run.mosaic),
+        run.input_hash(run.labels),
+        run.input_hash(job.model.checkpoint),
+        inference,
+        job.seed,
+        [c.name for c in job.classes],
+        resolve_device(job.model.device),
+        job.model.precision,
+        section(job.input.nominal_grid),
+        run.checked.scale,
+        impassable_classes(job),  # what p_impassable.tif sums
+    )
+
+
+def infer_spec(run: Run, samples: int, tile_dir, with_labels: bool) -> InferSpec:
+    """What a tile task of this run needs for `samples` MC passes into tile_dir (the sample stage reruns tiles with it)."""
+    job, grid = run.job, run.grid
+    device = resolve_device(job.model.device)
+    lut = None
+    if job.inference.adapt == "colour":
+        from riskflow.perception import load_checkpoint
+
+        reference = job.inference.colour_reference(load_checkpoint(job.model.checkpoint)[1])
+        lut = colour_table(str(run.mosaic), run.checked.scale, grid.height, grid.width, reference, job.inference.adapt_weight)
+    return InferSpec(
+        mosaic=str(run.mosaic),
+        labels=str(run.labels) if run.labels and with_labels else None,
+        checkpoint=str(job.model.checkpoint),
+        class_names=tuple(c.name for c in job.classes),
+        samples=samples,
+        chunk=samples if device == "cuda" else job.inference.chunk,
+        seed=job.seed,
+        device=device,
+        precision=job.model.precision,
+        tile_dir=str(tile_dir),
+        height=grid.height,
+        width=grid.width,
+        preview_px=PREVIEW_PX,
+        thumb_factor=thumbnail_factor(grid.height, grid.width, MOSAIC_PREVIEW_PX),
+        scale=run.checked.scale,
+        uncertainty=job.inference.uncertainty,
+        impassable=impassable_classes(job),
+        colour_lut=lut,
+    )

@@ -20,6 +20,7 @@ from rasterio.windows import Window
 from riskflow.raster import Tile, tile_grid
 
 from . import infer as infer_mod
+from .rundir import fingerprint
 
 PASSES = "plan/passes"
 
@@ -40,22 +41,18 @@ def crossed_tiles(tiles: list[Tile], pixels: np.ndarray, shape: tuple[int, int],
 
 def resample(run, pixels: np.ndarray, passes: int, margin: int) -> tuple[Path, list[Tile], int]:
     """Run `passes` MC passes on the tiles within `margin` of the route pixels; returns (folder, tiles, tiles computed)."""
-    from .stages.infer import infer_spec
-
     job, grid = run.job, run.grid
     tiles = tile_grid(grid.height, grid.width, job.inference.tile, job.inference.halo)
     crossed = crossed_tiles(tiles, pixels, grid.shape, job.inference.tile, margin)
     folder = run.dir.file(PASSES)
     stamp = folder / "FINGERPRINT"
-    # what the passes depend on: the inference (model, mosaic, tiles, seed) and S
-    infer_fp = run.fps.get("infer") or (run.dir.manifest["stages"].get("infer") or {}).get("fingerprint") or run.fps["cost"]
-    key = f"{infer_fp} passes={passes}"
+    key = fingerprint("passes", infer_mod.inference_settings(run), passes)  # what the passes depend on: the inference and S
     if stamp.exists() and stamp.read_text() != key:
         for p in folder.glob("*.npz"):
             p.unlink()
     folder.mkdir(parents=True, exist_ok=True)
     stamp.write_text(key)
-    spec = infer_spec(run, passes, folder, with_labels=False)
+    spec = infer_mod.infer_spec(run, passes, folder, with_labels=False)
     todo = [t for t in crossed if not infer_mod.tile_path(folder, t).exists()]
     run.progress.start("sample", len(crossed), unit="tile", done=len(crossed) - len(todo))
     run.sched.map(infer_mod.infer_tile, [(spec, t, False) for t in todo], on_done=lambda i, r: run.progress.advance(), name="resample-tile")

@@ -8,24 +8,22 @@ COGs exist.
 from __future__ import annotations
 
 import json
-import math
 import time
 import zipfile
 
 import numpy as np
 
-from riskflow.raster import atomic_path, thumbnail_factor, tile_grid
+from riskflow.raster import atomic_path, tile_grid
 from riskflow.classes import palette
 from riskflow.reporting import write_label_styles
 
 from .. import infer as infer_mod
 from ..artefacts import decimated
 from ..memory import release_free_heap
-from ..run import Run, Stage, grid_tags, section
+from ..run import Run, Stage, grid_tags
 from ..rundir import write_text
 
 TILES = "tiles"
-PREVIEW_PX = 64  # a side of the tile thumbnails on /infer/tile_preview
 TILE_RECORD = "record/infer_tiles.npz"  # what the stage published per tile, republished when a rerun skips it
 
 
@@ -37,7 +35,7 @@ def publish_tile(run: Run, pal: np.ndarray, result: dict, preview: np.ndarray | 
     """One finished tile on /infer/tiles, and its label thumbnail on /infer/tile_preview when it has one."""
     run.rec.json("/infer/tiles", result, "riskflow.TileDone")
     if preview is not None:
-        run.rec.image("/infer/tile_preview", pal[preview][..., :3], max_px=PREVIEW_PX, fmt="png")
+        run.rec.image("/infer/tile_preview", pal[preview][..., :3], max_px=infer_mod.PREVIEW_PX, fmt="png")
 
 
 def write_tile_record(run: Run, results: list[dict]) -> None:
@@ -51,37 +49,6 @@ def write_tile_record(run: Run, results: list[dict]) -> None:
             np.savez(f, results=np.array(meta), **arrays)
 
 
-def infer_spec(run: Run, samples: int, tile_dir, with_labels: bool) -> infer_mod.InferSpec:
-    """What a tile task of this run needs for `samples` MC passes into tile_dir (the sample stage reruns tiles with it)."""
-    job, grid = run.job, run.grid
-    device = infer_mod.resolve_device(job.model.device)
-    lut = None
-    if job.inference.adapt == "colour":
-        from riskflow.perception import load_checkpoint
-
-        reference = job.inference.colour_reference(load_checkpoint(job.model.checkpoint)[1])
-        lut = infer_mod.colour_table(str(run.mosaic), run.checked.scale, grid.height, grid.width, reference, job.inference.adapt_weight)
-    return infer_mod.InferSpec(
-        mosaic=str(run.mosaic),
-        labels=str(run.labels) if run.labels and with_labels else None,
-        checkpoint=str(job.model.checkpoint),
-        class_names=tuple(c.name for c in job.classes),
-        samples=samples,
-        chunk=samples if device == "cuda" else job.inference.chunk,
-        seed=job.seed,
-        device=device,
-        precision=job.model.precision,
-        tile_dir=str(tile_dir),
-        height=grid.height,
-        width=grid.width,
-        preview_px=PREVIEW_PX,
-        thumb_factor=thumbnail_factor(grid.height, grid.width, infer_mod.MOSAIC_PREVIEW_PX),
-        scale=run.checked.scale,
-        uncertainty=job.inference.uncertainty,
-        impassable=impassable_classes(job),
-        colour_lut=lut,
-    )
-
 
 def run(run: Run) -> tuple[list[str], dict]:
     job, grid = run.job, run.grid
@@ -94,7 +61,7 @@ def run(run: Run) -> tuple[list[str], dict]:
         if stale or not zipfile.is_zipfile(p):
             p.unlink()
     write_text(stamp, run.fps["infer"])
-    spec = infer_spec(run, inf.samples, tile_dir, with_labels=True)
+    spec = infer_mod.infer_spec(run, inf.samples, tile_dir, with_labels=True)
     device = spec.device
     done = [t for t in tiles if infer_mod.tile_path(tile_dir, t).exists()]
     todo = [t for t in tiles if not infer_mod.tile_path(tile_dir, t).exists()]
@@ -152,31 +119,6 @@ def run(run: Run) -> tuple[list[str], dict]:
     }
 
 
-def impassable_classes(job) -> tuple[int, ...]:
-    """Label values of the classes of infinite cost: their mean probability mass is p_impassable.tif."""
-    return tuple(i for i, c in enumerate(job.class_specs) if not math.isfinite(c.cost))
-
-
-def settings(run: Run) -> tuple:
-    job = run.job
-    inference = section(job.inference)
-    if job.inference.adapt == "none":  # as before the adapt keys existed: those run folders stay up to date
-        del inference["adapt"], inference["adapt_weight"], inference["adapt_reference"]
-    return (
-        run.input_hash(run.mosaic),
-        run.input_hash(run.labels),
-        run.input_hash(job.model.checkpoint),
-        inference,
-        job.seed,
-        [c.name for c in job.classes],
-        infer_mod.resolve_device(job.model.device),
-        job.model.precision,
-        section(job.input.nominal_grid),
-        run.checked.scale,
-        impassable_classes(job),  # what p_impassable.tif sums
-    )
-
-
 def record(run: Run) -> None:
     rec, job, max_px = run.rec, run.job, run.job.record.preview_max_px
     rgb = decimated(run.dir.file("mosaic_preview.tif"), max_px, band=None)[0]
@@ -209,4 +151,4 @@ def replay(run: Run) -> None:
     run.progress.finish()
 
 
-STAGE = Stage("infer", run, settings, commands=frozenset({"run", "infer"}), record=record, replay=replay, scratch=TILES)
+STAGE = Stage("infer", run, infer_mod.inference_settings, commands=frozenset({"run", "infer"}), record=record, replay=replay, scratch=TILES)
