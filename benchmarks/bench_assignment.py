@@ -33,40 +33,25 @@ import numpy as np
 
 from riskflow.assignment import (
     MILP_LIMIT,
+    CvarMilp,
     GreedyRuns,
+    H,
     Problem,
     enumerate_optima,
     exact_bruteforce,
     exact_milp,
     gamma_auto,
+    heuristic,
+    milp_size,
+    random_instance,
     sga,
     solve,
     sweep,
     tau_grid,
 )
-from riskflow.assignment import CvarMilp, H, heuristic, milp_size
 from riskflow.seeding import numpy_rng
 
 ALPHAS = (0.05, 0.1, 0.3, 1.0)
-
-
-def random_instance(rng, n_vehicles, n_demands, n_paths, n_samples):
-    """The generator of tests/assignment/test_assignment.py: lognormal / beta / gamma paths of order 0.5–3, some blocked."""
-    K = n_vehicles * n_demands * n_paths
-    vehicle = np.repeat(np.arange(n_vehicles), n_demands * n_paths)
-    demand = np.tile(np.repeat(np.arange(n_demands), n_paths), n_vehicles)
-    scale = rng.uniform(0.5, 3.0, K)
-    E = np.empty((K, n_samples))
-    for k, family in enumerate(rng.integers(0, 3, K)):
-        if family == 0:
-            E[k] = scale[k] * rng.lognormal(0, rng.uniform(0.05, 0.6), n_samples)
-        elif family == 1:
-            E[k] = scale[k] * 2 * rng.beta(*rng.uniform(1, 6, 2), n_samples)
-        else:
-            shape = rng.uniform(2, 30)
-            E[k] = scale[k] * rng.gamma(shape, 1 / shape, n_samples)
-    E[rng.random((K, n_samples)) < rng.choice([0, 0.02, 0.1], K)[:, None]] = 0
-    return E, vehicle, demand
 
 
 def loop_sga(E, vehicle, demand, n_demands, alpha, taus, n_picks):

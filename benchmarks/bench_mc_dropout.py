@@ -28,7 +28,13 @@ import rasterio
 import torch
 from rasterio.windows import Window
 
-from riskflow.perception import BayesianSegNet, inference_model, load_checkpoint, mc_dropout, resolve_precision
+from riskflow.perception import (
+    BayesianSegNet,
+    inference_model,
+    load_checkpoint,
+    mc_dropout,
+    resolve_precision,
+)
 from riskflow.seeding import derive_seed
 
 TILE, HALO = 256, 32

@@ -28,8 +28,7 @@ def searches(job_path: str, memory_mb: float) -> None:
     import rasterio
 
     from riskflow.classes import class_costs
-    from riskflow.planning import cost_floor
-    from riskflow.planning import search_demand_cog
+    from riskflow.planning import cost_floor, search_demand_cog
     from workflow.job import load_job
     from workflow.run import cost_map_name
 

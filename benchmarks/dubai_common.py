@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from riskflow.classes import class_costs, parse_color
 from riskflow.perception import (
     MaskFolder,
     MaskImage,
@@ -21,7 +22,6 @@ from riskflow.perception import (
     moments_lut,
     stored_temperature,
 )
-from riskflow.classes import class_costs, parse_color
 from workflow.job import load_job
 
 REPO = Path(__file__).resolve().parents[1]

@@ -22,10 +22,8 @@ from pathlib import Path
 import numpy as np
 from dubai_common import ADAPT, DATA, FIGURES, setup
 
-from riskflow.perception import default_passes, grid_windows, stored_temperature
-
 from riskflow.classes import NODATA_LABEL
-from riskflow.perception import Scores
+from riskflow.perception import Scores, default_passes, grid_windows, stored_temperature
 from riskflow.reporting import auroc, fig_class_xent, save_figure
 from riskflow.seeding import derive_seed
 

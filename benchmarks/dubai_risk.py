@@ -36,7 +36,9 @@ import numpy as np
 from dubai_common import DATA, FIGURES, setup
 from scipy import ndimage as ndi
 
-from riskflow.assignment import gamma_auto, sweep, total_efficiency
+from riskflow.assignment import break_ties, gamma_auto, sweep, total_efficiency
+from riskflow.classes import NODATA_LABEL
+from riskflow.perception import default_passes
 from riskflow.planning import (
     detour,
     detour_costs,
@@ -59,7 +61,6 @@ from riskflow.planning import (
     search_demand,
     snap_to_passable,
 )
-from riskflow.classes import NODATA_LABEL
 from riskflow.reporting import (
     auroc,
     fig_surprise,
@@ -69,9 +70,7 @@ from riskflow.reporting import (
     surprise,
     truth_shares,
 )
-from riskflow.perception import default_passes
 from riskflow.seeding import derive_seed, numpy_rng
-from riskflow.assignment import break_ties
 
 VEHICLES, DEMANDS = ("v1", "v2", "v3"), ("d1", "d2")
 SNAP_M = 2.0  # the pipeline's default points.snap_radius_m

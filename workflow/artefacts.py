@@ -22,8 +22,15 @@ import shapely
 from affine import Affine
 from rasterio.windows import Window, subdivide
 
-from riskflow.raster import Grid, atomic_path, cog_options, gtiff_options, thumbnail_factor, writing
 from riskflow.planning import path_weights
+from riskflow.raster import (
+    Grid,
+    atomic_path,
+    cog_options,
+    gtiff_options,
+    thumbnail_factor,
+    writing,
+)
 from riskflow.reporting import format_lambdas, paths_geojson, point_row
 
 from .rundir import write_json
@@ -32,6 +39,12 @@ BLOCK = 1024  # pixels a side of the windows that whole-raster stages work throu
 GDAL_ENV = {"GDAL_CACHEMAX": 128, "GDAL_NUM_THREADS": 1}  # per task; the driver's own writes compress on every core
 ALL_CORES = {"num_threads": "ALL_CPUS"}  # stitching and cost maps run in the driver, which is idle otherwise
 
+# The run folder's files, each named once here (README, "The run folder"): what every stage reads and writes.
+LABEL = "label.tif"
+VARIANCE = "variance.tif"
+SAMPLES_TIF = "samples.tif"
+P_IMPASSABLE = "p_impassable.tif"
+MOSAIC_PREVIEW = "mosaic_preview.tif"
 CANDIDATES = "plan/candidates.json"
 SAMPLES = "plan/samples.npz"
 ASSIGNMENT = "assignment.json"

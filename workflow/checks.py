@@ -116,25 +116,25 @@ def _point_names(job: Job, path) -> None:
 
 def _truth_walls(job: Job, labels: Path, grid: Grid, points: dict[str, dict[str, tuple[int, int]]]) -> None:
     """A point on impassable ground truth needs a passable truth cell within points.snap_radius_m."""
-    from riskflow.planning import snap_to_passable
+    from riskflow.planning import snap_in_raster
 
     specs = job.class_specs
     impassable = np.zeros(256, bool)  # unlabelled truth (255) says nothing
     impassable[: len(specs)] = [math.isinf(c.cost) for c in specs]
     radius_px = job.points.snap_radius_m / grid.pixel_size
-    k = math.ceil(radius_px) + 1
     with rasterio.open(labels) as ds:
+        def read(win: Window) -> np.ndarray:
+            return np.where(impassable[ds.read(1, window=win, boundless=True, fill_value=NODATA_LABEL)], np.inf, 1.0)
+
         for what, pts in points.items():
             for name, (r, c) in pts.items():
-                block = ds.read(1, window=Window(c - k, r - k, 2 * k + 1, 2 * k + 1), boundless=True, fill_value=NODATA_LABEL)
-                if not impassable[block[k, k]]:
-                    continue
                 try:
-                    snap_to_passable(np.where(impassable[block], np.inf, 1.0), (k, k), radius_px, name=name)
+                    snap_in_raster(read, (r, c), radius_px, name=name)
                 except ValueError:
+                    label = ds.read(1, window=Window(c, r, 1, 1))[0, 0]
                     raise GeoError(
                         f"{what} {name!r} at pixel (row {r}, col {c}) is on impassable ground-truth class "
-                        f"{specs[block[k, k]].name!r} in {labels} with no passable cell within points.snap_radius_m = "
+                        f"{specs[label].name!r} in {labels} with no passable cell within points.snap_radius_m = "
                         f"{job.points.snap_radius_m:g} m; move the point or raise points.snap_radius_m"
                     ) from None
 
@@ -195,7 +195,13 @@ def check_assignment_samples(job: Job, path, efficiency, vehicle, demand) -> Non
 
     JobError naming assignment.gamma or assignment.delta; what riskflow.assignment would refuse later.
     """
-    from riskflow.assignment import MAX_TAUS, Problem, check_gamma, gamma_auto, tau_count
+    from riskflow.assignment import (
+        MAX_TAUS,
+        Problem,
+        check_gamma,
+        gamma_auto,
+        tau_count,
+    )
 
     a = job.assignment
     p = Problem(efficiency, vehicle, demand, len(job.points.vehicles), len(job.points.demands), a.rounds)

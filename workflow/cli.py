@@ -15,7 +15,7 @@ import warnings
 from pathlib import Path
 
 from riskflow import __version__
-from riskflow.raster import GeoError, WRITING
+from riskflow.raster import WRITING, GeoError
 
 from .job import JobError, load_job
 
@@ -113,10 +113,13 @@ def _train(args) -> int:
 
 
 def _inspect(args) -> int:
-    from riskflow.recording import recover
-    from riskflow.recording import format_summary, is_complete, summarize
-
-    from riskflow.recording import MCAP_MAGIC
+    from riskflow.recording import (
+        MCAP_MAGIC,
+        format_summary,
+        is_complete,
+        recover,
+        summarize,
+    )
 
     path = Path(args.mcap)
     if not path.exists():

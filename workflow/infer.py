@@ -24,11 +24,19 @@ import rasterio.shutil
 from affine import Affine
 from rasterio.windows import Window
 
-from riskflow.raster import Tile, atomic_path, cog_options, gtiff_options, thumbnail_factor, thumbnail_slices, writing
 from riskflow.classes import NODATA_LABEL, ClassSpec, colormap
+from riskflow.raster import (
+    Tile,
+    atomic_path,
+    cog_options,
+    gtiff_options,
+    thumbnail_factor,
+    thumbnail_slices,
+    writing,
+)
 from riskflow.seeding import derive_seed
 
-from .artefacts import ALL_CORES, GDAL_ENV
+from .artefacts import ALL_CORES, GDAL_ENV, MOSAIC_PREVIEW
 from .run import Run, section
 
 # name -> (dtype, nodata, overview resampling)
@@ -86,9 +94,7 @@ def resolve_device(device: str) -> str:
 
 def worker_model(spec: InferSpec):
     """(inference-ready model, its temperature for spec.uncertainty), loaded once per worker process."""
-    from riskflow.perception import stored_temperature
-    from riskflow.perception import load_checkpoint
-    from riskflow.perception import inference_model
+    from riskflow.perception import inference_model, load_checkpoint, stored_temperature
 
     key = (spec.checkpoint, os.path.getmtime(spec.checkpoint), spec.device, spec.precision, spec.uncertainty)
     if key not in _MODELS:
@@ -159,8 +165,7 @@ def infer_tile(spec: InferSpec, tile: Tile, preview: bool = False) -> dict:
     """
     import torch
 
-    from riskflow.perception import apply_lut
-    from riskflow.perception import mc_dropout
+    from riskflow.perception import apply_lut, mc_dropout
 
     out = tile_path(spec.tile_dir, tile)
     if out.exists():
@@ -278,15 +283,15 @@ def assemble(
             for d in dsts.values():
                 d.close()
         with rasterio.open(
-            work / "mosaic_preview.tif", "w", width=thumb.shape[2], height=thumb.shape[1], count=3, crs=grid_crs,
+            work / MOSAIC_PREVIEW, "w", width=thumb.shape[2], height=thumb.shape[1], count=3, crs=grid_crs,
             transform=grid_transform * Affine.scale(f), photometric="RGB", **gtiff_options("uint8"),
         ) as d:
             d.write(thumb)
             d.update_tags(**tags, riskflow_raster="mosaic_preview", riskflow_decimation=str(f))
-        with atomic_path(out_dir / "mosaic_preview.tif") as tmp:  # a COG like every raster of the run folder
-            rasterio.shutil.copy(work / "mosaic_preview.tif", tmp, **cog_options("average"))
+        with atomic_path(out_dir / MOSAIC_PREVIEW) as tmp:  # a COG like every raster of the run folder
+            rasterio.shutil.copy(work / MOSAIC_PREVIEW, tmp, **cog_options("average"))
         on_step()
-        written = ["mosaic_preview.tif"]
+        written = [MOSAIC_PREVIEW]
         for n in names:
             final = out_dir / f"{n}.tif"
             with atomic_path(final) as tmp:

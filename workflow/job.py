@@ -13,14 +13,30 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import yaml
-from pydantic import AfterValidator, BeforeValidator, Discriminator, Field, PlainSerializer
-from pydantic import Tag, ValidationError, ValidationInfo, model_validator
+from pydantic import (
+    AfterValidator,
+    BeforeValidator,
+    Discriminator,
+    Field,
+    PlainSerializer,
+    Tag,
+    ValidationError,
+    ValidationInfo,
+    model_validator,
+)
 
 from riskflow.classes import ClassSpec, parse_color
-from riskflow.raster import is_virtual, resolve as resolve_virtual
 from riskflow.planning import MEMORY_MB
+from riskflow.raster import is_virtual
+from riskflow.raster import resolve as resolve_virtual
 
-from .job_sections import ClusterScheduler, RemoteScheduler, Section, scheduler_address, scheduler_kind
+from .job_sections import (
+    ClusterScheduler,
+    RemoteScheduler,
+    Section,
+    scheduler_address,
+    scheduler_kind,
+)
 
 
 class JobError(ValueError):

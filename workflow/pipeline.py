@@ -18,8 +18,9 @@ from pathlib import Path
 import numpy as np
 
 from riskflow import __version__
-from riskflow.recording import Recorder, SKIPPED, write_layout
+from riskflow.recording import SKIPPED, Recorder, write_layout
 
+from .artefacts import LABEL, SAMPLES_TIF, VARIANCE
 from .checks import Checked, check_job, check_run_folder
 from .infer import ASSEMBLE
 from .job import Job, JobError
@@ -31,7 +32,7 @@ from .rundir import RunDir, fingerprint
 from .schedulers import Scheduler
 from .stages import NAMES, STAGES
 
-INFER_RASTERS = ("label.tif", "variance.tif", "samples.tif")  # what `riskflow plan` alone starts from
+INFER_RASTERS = (LABEL, VARIANCE, SAMPLES_TIF)  # what `riskflow plan` alone starts from
 
 
 def planned_stages(job: Job, command: str) -> list[Stage]:

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from riskflow.planning import BlockingRule
 from riskflow.raster import Grid
 from riskflow.recording import Recorder
 
@@ -22,6 +23,7 @@ from .job import Job
 from .progress import Progress
 from .rundir import RunDir, input_hash
 from .schedulers import Scheduler
+
 
 class NullRecorder:
     """Stands in for the recorder when the job turns MCAP off (or a report is regenerated): every call does nothing."""
@@ -62,6 +64,16 @@ class Run:
     @property
     def grid(self) -> Grid:
         return self.checked.grid
+
+    @property
+    def radius_px(self) -> float:
+        """The vehicle's radius (planning.vehicle_radius_m) in cells of the mosaic."""
+        return self.job.planning.vehicle_radius_m / self.grid.pixel_size
+
+    @property
+    def blocking(self) -> BlockingRule:
+        """The job's blocking rule (sampling.blocking) for this vehicle on this grid."""
+        return BlockingRule(self.job.sampling.blocking, self.radius_px, self.job.sampling.detour_m / self.grid.pixel_size)
 
     def input_hash(self, path: Path | str | None) -> str | None:
         """The hash of an input file (or GDAL virtual path), computed once per run (None for no file)."""

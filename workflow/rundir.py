@@ -15,8 +15,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from riskflow.raster import atomic_path, is_virtual, local_file
 from riskflow.jsonable import jsonable
+from riskflow.raster import atomic_path, is_virtual, local_file
 
 
 def write_text(path: Path, text: str) -> None:

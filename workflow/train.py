@@ -34,13 +34,15 @@ def _sources(job: Job, entries: list[TrainSource], key: str, job_path: Path) -> 
 
 def train_job(job: Job, job_path: Path, out_dir: Path, *, quiet: bool = False) -> dict:
     """Train on the job's sources; keep the best checkpoint (validation mIoU) as out_dir/model.pt."""
-    from riskflow.perception import APPEARANCE_EFFECTS
-    from riskflow.perception import train
+    from riskflow.perception import APPEARANCE_EFFECTS, train
 
     t = job.train
     if t.arch.pretrained:  # before any data is read: the weights package is there and its tensors fit
-        from riskflow.perception import EfficientUNet
-        from riskflow.perception import EncoderWeightsError, imagenet_encoder_state
+        from riskflow.perception import (
+            EfficientUNet,
+            EncoderWeightsError,
+            imagenet_encoder_state,
+        )
 
         if t.arch.name != "efficientnet_lite0_unet":
             raise JobError(f"{job_path}: train.arch.pretrained: only efficientnet_lite0_unet has ImageNet weights")
@@ -106,8 +108,7 @@ def train_job(job: Job, job_path: Path, out_dir: Path, *, quiet: bool = False) -
 
 def combine_members(paths: list[Path], out: Path, runs: list[dict], *, half: bool) -> dict:
     """The members' checkpoints as one deep-ensemble checkpoint at `out` (members' files removed); its metrics."""
-    from riskflow.perception import load_checkpoint, save_checkpoint
-    from riskflow.perception import ensemble_of
+    from riskflow.perception import ensemble_of, load_checkpoint, save_checkpoint
 
     loaded = [load_checkpoint(p) for p in paths]
     meta = {k: v for k, v in loaded[0][1].items() if k not in ("arch", "metrics", "temperature")}

@@ -23,8 +23,8 @@ from riskflow.assignment.enumeration import ENUMERATION_LIMIT, enumerate_optima
 from riskflow.assignment.local_search import improve
 from riskflow.assignment.milp import MILP_LIMIT, CvarMilp, milp_size
 from riskflow.assignment.problem import Assignment, Problem, Rounds
-from riskflow.assignment.sequential_greedy import GreedyRuns
 from riskflow.assignment.risk import check_alpha, exact_cvar
+from riskflow.assignment.sequential_greedy import GreedyRuns
 
 Solver = Literal["default", "heuristic", "sga", "exact"]
 TIME_LIMIT = 10.0  # seconds of MILP per α in the default solver

@@ -18,7 +18,15 @@ import torch
 from scipy.optimize import minimize_scalar
 
 from riskflow.classes import NODATA_LABEL
-from riskflow.perception.mc_dropout import default_passes, inference_model, model_input, pass_logits
+from riskflow.perception.checkpoint import load_checkpoint, save_checkpoint
+from riskflow.perception.datasets import labelled_images
+from riskflow.perception.mc_dropout import (
+    default_passes,
+    inference_model,
+    model_input,
+    pass_logits,
+)
+from riskflow.seeding import derive_seed
 
 LOG_T_BOUNDS = (math.log(0.05), math.log(20.0))
 
@@ -80,10 +88,6 @@ def calibrate_checkpoint(
     half: bool = False,
 ) -> dict[str, float]:
     """Fit a temperature per method on the validation images and store them in the checkpoint at `path`."""
-    from riskflow.perception.checkpoint import load_checkpoint, save_checkpoint
-    from riskflow.perception.datasets import labelled_images
-    from riskflow.seeding import derive_seed
-
     model, meta = load_checkpoint(path)
     prepared = inference_model(model, device, precision)
     images = labelled_images(val_sources)

@@ -19,8 +19,8 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from riskflow.raster import atomic_path
 from riskflow.perception.networks import DEFAULT_ARCH, arch_name, build_model
+from riskflow.raster import atomic_path
 
 FORMAT = "riskflow-checkpoint"
 VERSION = 1

@@ -25,7 +25,11 @@ import torch.nn.functional as F
 from torch import nn
 from torch.nn.utils.fusion import fuse_conv_bn_eval
 
-from riskflow.perception.efficientnet import LEVEL_ENDS, EfficientNetLite0, imagenet_encoder_state
+from riskflow.perception.efficientnet import (
+    LEVEL_ENDS,
+    EfficientNetLite0,
+    imagenet_encoder_state,
+)
 from riskflow.perception.segnet import Span, checked_arch, dropout_mask
 
 ARCH_NAME = "efficientnet_lite0_unet"

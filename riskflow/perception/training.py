@@ -27,9 +27,8 @@ import torch.nn.functional as F
 from torch.utils.data import DataLoader
 from tqdm.auto import tqdm
 
-from riskflow.perception.networks import DEFAULT_ARCH, build_model
-from riskflow.perception.checkpoint import load_checkpoint, save_checkpoint
 from riskflow.classes import NODATA_LABEL
+from riskflow.perception.checkpoint import load_checkpoint, save_checkpoint
 from riskflow.perception.datasets import (
     APPEARANCE_EFFECTS,
     RandomWindows,
@@ -37,8 +36,9 @@ from riskflow.perception.datasets import (
     labelled_images,
     pixel_statistics,
 )
-from riskflow.perception.scores import Scores
 from riskflow.perception.mc_dropout import resolve_precision
+from riskflow.perception.networks import DEFAULT_ARCH, build_model
+from riskflow.perception.scores import Scores
 from riskflow.seeding import derive_seed
 
 CLASS_WEIGHTINGS = ("median_frequency", "sqrt_median_frequency", "none")

@@ -14,13 +14,13 @@ __getattr__, __dir__, __all__ = lazy_loader.attach(
     __name__,
     submod_attrs={
         'blocking': [
-            'blocked_at', 'footprint_area', 'footprint_cost', 'footprint_obstacles', 'obstacles',
+            'BlockingRule', 'DETOURS', 'blocked_at', 'footprint_area', 'footprint_cost', 'footprint_obstacles', 'obstacles',
             'probability_obstacles', 'sample_levels', 'window_margin'
         ],
         'candidates': ['search_candidates'],
         'cost': [
             'coarse_to_fine_path', 'coarsen', 'cost_block', 'cost_floor', 'expected_cost', 'impassable_probability',
-            'inflate_obstacles', 'polyline', 'risk_cost', 'sample_frequencies'
+            'inflate_obstacles', 'mode_cost', 'polyline', 'risk_cost', 'sample_frequencies'
         ],
         'detour': ['detour', 'detour_costs', 'route_window', 'sample_field'],
         'least_cost': [
@@ -31,7 +31,7 @@ __getattr__, __dir__, __all__ = lazy_loader.attach(
         'path_samples': ['efficiency', 'independent_sample_costs', 'p_blocked', 'path_weights', 'sample_costs'],
         'paths': [
             'PathResult', 'corridor_window', 'merge_candidates', 'search_demand', 'search_demand_windowed',
-            'search_demands', 'snap_to_passable'
+            'search_demands', 'snap_in_raster', 'snap_to_passable'
         ],
         'search_bounds': [
             'RING_BLOCKS', 'block_min', 'block_pass', 'cells_of', 'ring_block', 'start_bounds', 'upper_bounds'

@@ -22,32 +22,31 @@ The rules (job key ``sampling.blocking``):
   ground truth must then be priced by the same rule (no detour on the truth labels = blocked),
   or P(blocked) is scored against a different event than the one it estimates.
 
-Design notes (data/dubai/README.md, issue 13): which rule predicts the ground is decided by the
-perception's errors, not by the rule. Flicker (specks, one-pass puddles) is what footprint and
-detour remove; what keeps AUROC of P(blocked) near 0.73 on the test tile is confident misses (a
-truly cut route that no pass blocks) and predicted obstacles fatter than the true ones (a detour
-the ground has and the samples lack), which no per-sample rule can undo. The probability rule's
-levels reach those misses on the validation tile but block every route at low levels on the test
-tile (CVaR ties), so the default stays ``footprint``.
+How each rule fares on real imagery, and why the default is ``footprint``: data/dubai/README.md.
 
-Both see a window of the raster; :func:`window_margin` is the halo around a route's
-cells that makes the answer there the same as on the whole raster.
+`BlockingRule` is the job's rule with the vehicle's size in cells: the one object the cost map, the
+samples and the evaluation ask what the rule does. The rules see a window of the raster;
+:func:`window_margin` is the halo around a route's cells that makes the answer there the same as on
+the whole raster.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Literal
 
 import cv2
 import numpy as np
 from rasterio.windows import Window
 
-from riskflow.planning.cost import inflate_mask
+from riskflow.planning.cost import inflate_mask, inflate_obstacles
 
 Blocking = Literal["any_pixel", "footprint", "probability"]
 RULES: tuple[str, ...] = ("any_pixel", "footprint", "probability")
+DETOURS = {"detour": "footprint", "probability_detour": "probability"}  # rule → the rule whose obstacles it detours
 
 
 def footprint_area(radius_px: float) -> float:
@@ -188,3 +187,46 @@ def blocked_at(
     if labels is None:
         raise ValueError("blocked_at needs at least one pixel")
     return labels, blocked
+
+
+@dataclass(frozen=True)
+class BlockingRule:
+    """The job's `sampling.blocking` rule for a vehicle of `radius_px` cells (detour rules re-route within `detour_px`)."""
+
+    name: str
+    radius_px: float
+    detour_px: float = 0.0
+
+    def __post_init__(self):
+        if self.name not in (*RULES, *DETOURS):
+            raise ValueError(f"blocking rule must be one of {', '.join((*RULES, *DETOURS))}, got {self.name!r}")
+
+    @property
+    def obstacles(self) -> Blocking:
+        """The per-sample obstacle rule (a detour rule's obstacles are its base rule's)."""
+        return DETOURS.get(self.name, self.name)
+
+    @property
+    def detours(self) -> bool:
+        return self.name in DETOURS
+
+    @property
+    def uses_probability(self) -> bool:
+        """Obstacles from p_impassable and each sample's level, not from the sample's labels."""
+        return self.obstacles == "probability"
+
+    @property
+    def footprint(self) -> bool:
+        """Specks smaller than the vehicle are dropped (every rule but any_pixel), on the map as in the samples."""
+        return self.name != "any_pixel"
+
+    def margin(self) -> int:
+        """Cells around a route that the rule looks at: its footprint's halo, plus the detours' corridor."""
+        m = window_margin(self.radius_px) if self.footprint else 0
+        return m + (int(math.ceil(self.detour_px)) + 2 if self.detours else 0)
+
+    def map_finish(self) -> tuple[Callable[[np.ndarray], np.ndarray], int]:
+        """(finish, halo) for a cost map: obstacles inflated by the radius, after dropping specks where the rule does."""
+        if self.footprint:
+            return functools.partial(footprint_cost, radius_px=self.radius_px), window_margin(self.radius_px)
+        return functools.partial(inflate_obstacles, radius_px=self.radius_px), int(math.ceil(self.radius_px)) + 1

@@ -99,6 +99,25 @@ def impassable_probability(probabilities: np.ndarray, class_cost_lut: np.ndarray
     p = np.asarray(probabilities, dtype=np.float32)
     walls = ~np.isfinite(np.asarray(class_cost_lut, dtype=np.float64)[: p.shape[0]])
     return p[walls].sum(axis=0, dtype=np.float32)
+def mode_cost(mode: str, read: Callable[[str], np.ndarray | None], class_cost_lut: np.ndarray, num_classes: int,
+              lam: float, impassable_penalty: float) -> np.ndarray:
+    """The cells' cost in `mode` (the module notes) at λ, before inflation, from the inference's rasters of one window.
+
+    read(name) → that window of "label" (H, W), "variance" (H, W), "samples" (T, H, W) or "p_impassable" (H, W;
+    None where the inference wrote none: the share of impassable samples then stands in for it).
+    """
+    variance = read("variance")
+    if mode == "variance":
+        return risk_cost(read("label"), variance, class_cost_lut, lam)
+    if mode not in ("p_impassable", "expected"):
+        raise ValueError(f"cost mode must be variance, p_impassable or expected, got {mode!r}")
+    p = sample_frequencies(read("samples"), num_classes)
+    if mode == "p_impassable":
+        p_imp = read("p_impassable")
+        return risk_cost(read("label"), impassable_probability(p, class_cost_lut) if p_imp is None else p_imp, class_cost_lut, lam)
+    return expected_cost(p, variance, class_cost_lut, impassable_penalty, lam)
+
+
 def cost_floor(class_cost_lut: np.ndarray) -> float:
     """The smallest finite class cost: no cell of C(label) + λ·Var (λ, Var ≥ 0) costs less; 0 if none is finite.
 

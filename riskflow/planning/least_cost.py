@@ -30,9 +30,8 @@ g* grows by ≥ min_cost a step; in A* order by the consistent h — and expande
 still live), and t is popped with its optimal cost. The order itself is the plain
 search's: pruning only withholds pushes. A skipped cell's g may be too high for cells
 behind it, but those lie on no optimal path to a live start, and any g is a real path's
-cost, so no start's cost can come out low. Measured at 4000² with the bench_planning
-fields, both orders settle the same cells to 1 % with these bounds; the buckets cost ≈ half
-the heap's CPU time per settled cell (no log-factor sifts, no h per push).
+cost, so no start's cost can come out low. The buckets are the default because they need no
+log-factor sifts and no h per push (both orders' measurements: benchmarks/README.md, planning).
 
 Memory: the raster is cut into tile × tile blocks; a block's costs and tentative distances
 are read when the search first reaches it and dropped once all its cells are settled or
@@ -67,14 +66,20 @@ from riskflow.planning.least_cost_kernels import (
     traceback,
 )
 from riskflow.planning.paths import RC, PathResult, check_point
-from riskflow.planning.search_bounds import StartBounds, cells_of, cog_bounds, start_bounds, upper_bounds
+from riskflow.planning.search_bounds import (
+    StartBounds,
+    cells_of,
+    cog_bounds,
+    start_bounds,
+    upper_bounds,
+)
 from riskflow.planning.search_tiles import BLOCKED, OPEN, TARGET, Tiles
 
 TILE = 512  # the cost COGs' block size: a tile is one block read
-ARRAY_TILE = 256  # the tile over in-memory arrays: ≈ 1.2× faster than 512² tiles at 4000² (more of the front in cache)
+ARRAY_TILE = 256  # the tile over in-memory arrays: more of the front in cache (benchmarks/README.md, planning)
 QUEUE0 = 1 << 16  # the queue's first size (entries; doubled when full)
 MAX_BUCKETS = 1 << 20  # the most buckets in the ring; a wider cost range is searched with the heap
-MEMORY_MB = 384  # a search's tile pool: 16384², 10 spread starts: the front held ≤ 176 256² tiles (140 MB); 1024 took 1.3 GB more RSS, no faster
+MEMORY_MB = 384  # a search's tile pool: room for the front of a 16384² search (benchmarks/README.md, scale)
 
 def _ring_size(c_max: float, inv_delta: float) -> int:
     """Buckets enough that a step (≤ √2·c_max) from the current bucket never wraps around the ring: a power of two."""

@@ -10,6 +10,7 @@ top-level and picklable: MCP holds the GIL, so parallelise them with processes.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -18,7 +19,6 @@ import numpy as np
 from affine import Affine
 from rasterio.windows import Window
 from skimage.graph import MCP_Geometric
-
 
 RC = tuple[int, int]
 
@@ -244,3 +244,16 @@ def snap_to_passable(
         raise ValueError(f"point {name!r} at (row, col) {(r, c)} has no passable cell within {radius_px} px")
     i = np.flatnonzero(ok)[np.argmin(d2[ok])]  # nonzero is row-major: first minimum = smallest (row, col)
     return (int(rr[i] + r0), int(cc[i] + c0)), float(np.sqrt(d2[i]))
+
+
+def snap_in_raster(
+    read: Callable[[Window], np.ndarray], rc: RC, radius_px: float, name: str = "point"
+) -> tuple[tuple[int, int], float]:
+    """snap_to_passable on a raster read window by window: read(window) → its boundless (h, w) costs (+inf impassable).
+
+    Reads only the window of the snap radius around rc; returns ((row, col) in the raster, distance moved in pixels).
+    """
+    r, c = rc
+    k = int(math.ceil(radius_px)) + 1
+    (rr, cc), moved = snap_to_passable(read(Window(c - k, r - k, 2 * k + 1, 2 * k + 1)), (k, k), radius_px, name=name)
+    return (r + rr - k, c + cc - k), moved

@@ -47,8 +47,8 @@ from foxglove import channels as fch
 from foxglove import messages as fm
 from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 
-from riskflow.raster import block_nanmean, thumbnail_factor
 from riskflow.jsonable import jsonable
+from riskflow.raster import block_nanmean, thumbnail_factor
 
 if TYPE_CHECKING:
     from affine import Affine

@@ -11,8 +11,8 @@ from __future__ import annotations
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
-from riskflow.raster import atomic_path
 from riskflow.classes import ClassSpec
+from riskflow.raster import atomic_path
 
 
 def category_names_xml(classes: list[ClassSpec]) -> str:

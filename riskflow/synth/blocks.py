@@ -9,7 +9,30 @@ import numpy as np
 
 from riskflow.seeding import derive_seed, numpy_rng
 from riskflow.synth.drawing import Blob, Building, Car, Person, Rect, Tree, value_noise
-from riskflow.synth.style import ASPHALT, BARE, BARE_C, CARS, CLOTHES, CONCRETE, FENCE, GRASS, GRASS_C, JITTER, PAINT, POND_C, POOL_C, ROAD, ROOFS_FLAT, ROOFS_PITCHED, RUBBLE, RUBBLE_C, SIDEWALK, SPACING, TREE_C, WATER
+from riskflow.synth.style import (
+    ASPHALT,
+    BARE,
+    BARE_C,
+    CARS,
+    CLOTHES,
+    CONCRETE,
+    FENCE,
+    GRASS,
+    GRASS_C,
+    JITTER,
+    PAINT,
+    POND_C,
+    POOL_C,
+    ROAD,
+    ROOFS_FLAT,
+    ROOFS_PITCHED,
+    RUBBLE,
+    RUBBLE_C,
+    SIDEWALK,
+    SPACING,
+    TREE_C,
+    WATER,
+)
 
 
 def vary(rng: np.random.Generator, colour, amount: float) -> tuple:

@@ -11,7 +11,6 @@ import numpy as np
 from riskflow.classes import NODATA_LABEL
 from riskflow.synth.style import BUILDING, CAR, PERSON, SHADOW_PX_PER_M, SUN, TREE
 
-
 _M1 = np.uint64(0x9E3779B97F4A7C15)
 _M2 = np.uint64(0xBF58476D1CE4E5B9)
 _M3 = np.uint64(0x94D049BB133111EB)

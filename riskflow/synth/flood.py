@@ -9,7 +9,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from riskflow.seeding import numpy_rng
-from riskflow.synth.blocks import Street, city_block, new_salt, overlaps, street_line, vary
+from riskflow.synth.blocks import (
+    Street,
+    city_block,
+    new_salt,
+    overlaps,
+    street_line,
+    vary,
+)
 from riskflow.synth.drawing import Canvas, value_noise
 from riskflow.synth.style import FLOODABLE, SPACING
 

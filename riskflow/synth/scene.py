@@ -39,11 +39,24 @@ from rasterio.windows import Window
 from riskflow.classes import NODATA_LABEL, colormap
 from riskflow.raster import gtiff_options
 from riskflow.seeding import derive_seed
-from riskflow.synth.drawing import Canvas, bits_to_unit, pixel_hash, rgb_array, value_noise
+from riskflow.synth.drawing import (
+    Canvas,
+    bits_to_unit,
+    pixel_hash,
+    rgb_array,
+    value_noise,
+)
 from riskflow.synth.flood import Flood, flood_depth, make_flood
 from riskflow.synth.streets import scene_layers
-from riskflow.synth.style import FLOODABLE, FLOOD_APPEARANCE, SHADOW_TINT, SYNTH_CLASSES, TEX, TINT, WATER
-
+from riskflow.synth.style import (
+    FLOOD_APPEARANCE,
+    FLOODABLE,
+    SHADOW_TINT,
+    SYNTH_CLASSES,
+    TEX,
+    TINT,
+    WATER,
+)
 
 # --- rendering ------------------------------------------------------------------------------
 

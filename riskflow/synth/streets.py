@@ -2,11 +2,30 @@
 
 from __future__ import annotations
 
-
 from riskflow.seeding import numpy_rng
-from riskflow.synth.blocks import Layers, Street, city_block, make_tree, overlaps, pick, street_line, vary
+from riskflow.synth.blocks import (
+    Layers,
+    Street,
+    city_block,
+    make_tree,
+    overlaps,
+    pick,
+    street_line,
+    vary,
+)
 from riskflow.synth.drawing import Car, Person, Rect
-from riskflow.synth.style import CARS, CLOTHES, GRASS, MARGIN, PAINT, POLE, ROAD, SIDEWALK, SPACING, WATER
+from riskflow.synth.style import (
+    CARS,
+    CLOTHES,
+    GRASS,
+    MARGIN,
+    PAINT,
+    POLE,
+    ROAD,
+    SIDEWALK,
+    SPACING,
+    WATER,
+)
 
 
 def _segment(seed: int, axis: str, k: int, m: int, st: Street, a0: int, a1: int) -> tuple[list, list]:

@@ -8,7 +8,6 @@ import numpy as np
 
 from riskflow.classes import ClassSpec
 
-
 INF = math.inf
 
 SYNTH_CLASSES: list[ClassSpec] = [

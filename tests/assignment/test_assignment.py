@@ -11,12 +11,16 @@ from hypothesis import strategies as st
 
 from riskflow.assignment import (
     CvarMilp,
+    H,
     Problem,
     curvature,
+    cvar,
     exact_bruteforce,
+    exact_cvar,
     exact_milp,
     gamma_auto,
     local_search,
+    random_instance,
     sga,
     sga_bound,
     solve,
@@ -24,29 +28,9 @@ from riskflow.assignment import (
     tail_warning,
     tau_grid,
     total_efficiency,
+    value_at_risk,
 )
-from riskflow.assignment import H, cvar, exact_cvar, value_at_risk
 from riskflow.seeding import numpy_rng
-
-
-def random_instance(rng, n_vehicles, n_demands, n_paths, n_samples):
-    """Candidates for every (vehicle, demand, path); per-path lognormal / beta / gamma efficiencies of
-    order 0.5–3, some paths blocked in 2% or 10% of the samples."""
-    K = n_vehicles * n_demands * n_paths
-    vehicle = np.repeat(np.arange(n_vehicles), n_demands * n_paths)
-    demand = np.tile(np.repeat(np.arange(n_demands), n_paths), n_vehicles)
-    scale = rng.uniform(0.5, 3.0, K)
-    E = np.empty((K, n_samples))
-    for k, family in enumerate(rng.integers(0, 3, K)):
-        if family == 0:
-            E[k] = scale[k] * rng.lognormal(0, rng.uniform(0.05, 0.6), n_samples)
-        elif family == 1:
-            E[k] = scale[k] * 2 * rng.beta(*rng.uniform(1, 6, 2), n_samples)
-        else:
-            shape = rng.uniform(2, 30)
-            E[k] = scale[k] * rng.gamma(shape, 1 / shape, n_samples)
-    E[rng.random((K, n_samples)) < rng.choice([0, 0.02, 0.1], K)[:, None]] = 0
-    return E, vehicle, demand
 
 
 def small_instances(n, stage, discrete=False):

@@ -2,15 +2,12 @@
 
 from __future__ import annotations
 
-from helpers import REPO
-
-from pathlib import Path
-
 import cv2
 import numpy as np
 import pytest
 import torch
 import yaml
+from helpers import REPO
 
 from riskflow.perception import (
     CheckpointError,

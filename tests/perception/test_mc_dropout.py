@@ -7,8 +7,8 @@ import pytest
 import torch
 
 from riskflow.perception import (
-    BayesianSegNet,
     VIEWS,
+    BayesianSegNet,
     deterministic_predict,
     first_argmax,
     inference_model,

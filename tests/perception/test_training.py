@@ -280,8 +280,11 @@ def test_train_job_refuses_an_unknown_appearance_effect(tmp_path):
 
 
 def test_pretrained_unet_fine_tunes_above_a_frozen_stem_and_stops_early(tmp_path):
-    from riskflow.perception import EfficientUNet
-    from riskflow.perception import EfficientNetLite0, imagenet_encoder_state
+    from riskflow.perception import (
+        EfficientNetLite0,
+        EfficientUNet,
+        imagenet_encoder_state,
+    )
 
     write_scene(tmp_path, size=128)
     regions = GeoTiffPair(tmp_path / "image.tif", tmp_path / "labels.tif").regions(1, 2)

@@ -3,8 +3,14 @@
 import numpy as np
 import pytest
 
-from riskflow.planning import footprint_obstacles, obstacles, path_weights, sample_costs, window_margin
 from riskflow.classes import ClassSpec, class_costs
+from riskflow.planning import (
+    footprint_obstacles,
+    obstacles,
+    path_weights,
+    sample_costs,
+    window_margin,
+)
 
 ROAD, WATER = 0, 1
 LUT = class_costs([ClassSpec("road", (0, 0, 0), 1.0), ClassSpec("water", (0, 0, 0), np.inf)])

@@ -4,7 +4,13 @@ import numpy as np
 import pytest
 
 from riskflow.classes import ClassSpec, class_costs
-from riskflow.planning import coarse_to_fine_path, coarsen, inflate_obstacles, risk_cost, search_demand
+from riskflow.planning import (
+    coarse_to_fine_path,
+    coarsen,
+    inflate_obstacles,
+    risk_cost,
+    search_demand,
+)
 
 LUT = class_costs(
     [
@@ -124,7 +130,11 @@ def test_coarse_to_fine_straight_through_full_cells():
 
 
 def test_expected_cost_prices_impassable_probability_by_the_penalty():
-    from riskflow.planning import expected_cost, impassable_probability, sample_frequencies
+    from riskflow.planning import (
+        expected_cost,
+        impassable_probability,
+        sample_frequencies,
+    )
 
     lut = class_costs([ClassSpec("road", (0, 0, 0), 1.0), ClassSpec("land", (0, 0, 0), 2.0), ClassSpec("water", (0, 0, 0), np.inf)])
     samples = np.array([[[0, 0, 2]], [[0, 1, 2]], [[0, 1, 0]], [[0, 2, 255]]], np.uint8)  # (T=4, 1, 3)

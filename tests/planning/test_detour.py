@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from rasterio.windows import Window
 
+from riskflow.classes import ClassSpec, class_costs
 from riskflow.planning import (
     PathResult,
     detour,
@@ -15,7 +16,6 @@ from riskflow.planning import (
     sample_costs,
     sample_field,
 )
-from riskflow.classes import ClassSpec, class_costs
 
 ROAD, WATER, MUD = 0, 1, 2
 LUT = class_costs([ClassSpec("road", (0, 0, 0), 1.0), ClassSpec("water", (0, 0, 0), np.inf), ClassSpec("mud", (0, 0, 0), 3.0)])

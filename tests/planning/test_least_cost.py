@@ -8,6 +8,12 @@ import pytest
 import rasterio
 from rasterio.transform import from_origin
 from skimage.graph import MCP_Geometric
+from test_planning import (
+    assert_valid_path,
+    gaussian_cost,
+    passable_cells,
+    reference_costs,
+)
 
 from riskflow.planning import (
     HS,
@@ -22,7 +28,6 @@ from riskflow.planning import (
     search_demand_cog,
     search_demand_exact,
 )
-from test_planning import assert_valid_path, gaussian_cost, passable_cells, reference_costs
 
 
 def assert_same_as_mcp(cost, demand, starts, got):

@@ -5,7 +5,14 @@ import pytest
 
 import riskflow.planning.path_samples as ps
 from riskflow.classes import ClassSpec, class_costs
-from riskflow.planning import efficiency, independent_sample_costs, p_blocked, path_weights, sample_costs, search_demand
+from riskflow.planning import (
+    efficiency,
+    independent_sample_costs,
+    p_blocked,
+    path_weights,
+    sample_costs,
+    search_demand,
+)
 
 LUT = class_costs(
     [ClassSpec("road", (0, 0, 0), 1.0), ClassSpec("tree", (0, 0, 0), 2.0), ClassSpec("car", (0, 0, 0), np.inf)]

@@ -5,6 +5,8 @@ import functools
 import numpy as np
 import pytest
 from skimage.graph import MCP_Geometric
+from test_least_cost import assert_same_as_mcp, risk_field
+from test_planning import gaussian_cost, passable_cells
 
 from riskflow.planning import (
     RING_BLOCKS,
@@ -21,8 +23,6 @@ from riskflow.planning import (
     start_bounds,
     upper_bounds,
 )
-from test_least_cost import assert_same_as_mcp, risk_field
-from test_planning import gaussian_cost, passable_cells
 
 
 def smooth_risk_field(rng, shape, lam):

@@ -3,7 +3,6 @@ grown by the halo, thumbnails assemble into the decimated raster."""
 
 from __future__ import annotations
 
-
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from helpers import REPO
-
 import json
 import os
 import signal
@@ -17,6 +15,7 @@ import cv2
 import numpy as np
 import pytest
 from affine import Affine
+from helpers import REPO
 from mcap.reader import make_reader
 from mcap.stream_reader import StreamReader
 from mcap_protobuf.decoder import DecoderFactory

@@ -14,6 +14,7 @@ from helpers import TEST_CLASSES
 
 from riskflow.perception import BayesianSegNet, save_checkpoint
 from riskflow.synth import SYNTH_CLASSES
+
 SIZE = 128
 POINTS = {"frame": "pixel", "vehicles": {"v1": [5, 5], "v2": [5, 120], "v3": [120, 5]},
           "demands": {"d1": [120, 120], "d2": [64, 64]}}

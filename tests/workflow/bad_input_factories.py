@@ -10,7 +10,15 @@ import numpy as np
 import pytest
 import rasterio
 import torch
-from bad_input_case import JOB, POINTS, SIZE, Case, impassable_classes, rare_class, walled_truth
+from bad_input_case import (
+    JOB,
+    POINTS,
+    SIZE,
+    Case,
+    impassable_classes,
+    rare_class,
+    walled_truth,
+)
 from rasterio.transform import Affine
 
 from riskflow.perception import BayesianSegNet, EfficientUNet

@@ -21,7 +21,7 @@ import pytest
 import torch
 from bad_input_case import POINTS, SIZE, Case, impassable_classes, rare_class
 from bad_input_factories import FACTORIES, checkpoint_runs_code, yaml_billion_laughs
-from helpers import REPO, make_model, make_scene, read_all
+from helpers import REPO, read_all
 from rasterio.transform import Affine
 
 from workflow.cli import main
@@ -44,12 +44,9 @@ ROWS = read_table()
 
 
 @pytest.fixture(scope="module")
-def base(tmp_path_factory):
+def base(inputs):
     """A real 128² scene (RGB mosaic and ground truth, UTM 33N, 0.5 m) and an untrained model."""
-    root = tmp_path_factory.mktemp("bad")
-    make_scene(root / "scene", size=SIZE)
-    make_model(root / "model.pt")
-    return root
+    return inputs(SIZE, "bad")
 
 
 def _pattern(message: str, paths: dict[str, Path]) -> re.Pattern:

@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 import rasterio
 import yaml
-
 from helpers import REPO, SCREENSHOTS, open_in_chromium
 
 from riskflow.classes import parse_color

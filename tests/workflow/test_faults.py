@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import assert_same_raster, make_model, make_scene, read_all, write_job
+from helpers import assert_same_raster, read_all, write_job
 
 from riskflow.recording import is_complete, summarize
 from workflow.cli import main
@@ -46,11 +46,9 @@ TILES = 16  # a 128² scene in 32² tiles
 
 
 @pytest.fixture(scope="module")
-def root(tmp_path_factory):
+def root(inputs):
     """A 128² scene, an untrained model and an uninterrupted run into `baseline/`."""
-    root = tmp_path_factory.mktemp("faults")
-    make_scene(root / "scene", size=128)
-    make_model(root / "model.pt")
+    root = inputs(128, "faults")
     assert main(["run", str(write_job(root, "baseline.yaml", output="baseline", **SETTINGS)), "--quiet"]) == 0
     return root
 

@@ -10,7 +10,12 @@ import sys
 import numpy as np
 import pytest
 import rasterio
-from helpers import SCREENSHOTS, assert_same_raster, make_model, make_scene, open_in_chromium, write_job
+from helpers import (
+    SCREENSHOTS,
+    assert_same_raster,
+    open_in_chromium,
+    write_job,
+)
 
 from riskflow.reporting import check_geojson
 from workflow.cli import main
@@ -19,10 +24,8 @@ RASTERS = ["label.tif", "variance.tif", "samples.tif", "entropy.tif", "mutual_in
 
 
 @pytest.fixture(scope="module")
-def case(tmp_path_factory):
-    root = tmp_path_factory.mktemp("run")
-    make_scene(root / "scene")
-    make_model(root / "model.pt")
+def case(inputs):
+    root = inputs(name="run")
     job = write_job(root)
     assert main(["run", str(job), "--quiet"]) == 0
     return root, job

@@ -29,10 +29,8 @@ def test_crossed_tiles_are_those_within_the_margin():
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory):
-    root = tmp_path_factory.mktemp("resample")
-    make_scene(root / "scene")
-    make_model(root / "model.pt")
+def runs(inputs):
+    root = inputs(name="resample")
     out = {}
     for scheduler in ("threads", "processes"):
         job = write_job(

@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 import pytest
-from helpers import assert_same_raster, make_model, make_scene, write_job
+from helpers import assert_same_raster, write_job
 
 from workflow.cli import main
 
@@ -21,10 +21,8 @@ SMALL_TILES = {"tile": 32, "halo": 16, "samples": 4, "chunk": 2}
 
 
 @pytest.fixture(scope="module")
-def base(tmp_path_factory):
-    root = tmp_path_factory.mktemp("resume")
-    make_scene(root / "scene")
-    make_model(root / "model.pt")
+def base(inputs):
+    root = inputs(name="resume")
     job = write_job(root, "job.yaml", inference=SMALL_TILES, output="uninterrupted")
     assert main(["run", str(job), "--quiet"]) == 0
     return root

@@ -16,7 +16,14 @@ import socket
 from pathlib import Path
 
 import pytest
-from helpers import REPO, TEST_CLASSES, assert_same_raster, make_model, make_scene, write_job
+from helpers import (
+    REPO,
+    TEST_CLASSES,
+    assert_same_raster,
+    make_model,
+    make_scene,
+    write_job,
+)
 
 from workflow.cli import main
 from workflow.filenames import MAX_SLUG, slug

@@ -8,7 +8,12 @@ import rasterio
 from helpers import make_model, make_scene, write_job
 
 from riskflow.classes import class_costs
-from workflow.artefacts import PathSamples, load_assignment, load_candidates, write_samples
+from workflow.artefacts import (
+    PathSamples,
+    load_assignment,
+    load_candidates,
+    write_samples,
+)
 from workflow.checks import check_job
 from workflow.job import load_job
 from workflow.progress import Progress

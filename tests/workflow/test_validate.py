@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-from helpers import REPO
-
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from helpers import REPO
 
 DEMO = REPO / "configs" / "demo.yaml"
 

@@ -13,9 +13,15 @@ from dataclasses import asdict, replace
 
 import numpy as np
 
-from riskflow.assignment import gamma_auto, sweep, tail_warning, total_efficiency
+from riskflow.assignment import (
+    break_ties,
+    gamma_auto,
+    sweep,
+    tail_warning,
+    total_efficiency,
+    value_at_risk,
+)
 from riskflow.reporting import route_colours
-from riskflow.assignment import break_ties, value_at_risk
 
 from ..artefacts import (
     AlphaAssignment,

@@ -13,27 +13,14 @@ always did, while GDAL statistics (gdalinfo -stats) and GIS colour stretches ski
 
 from __future__ import annotations
 
-import functools
-import math
-
 import numpy as np
 import rasterio
 from rasterio.windows import Window
 
-from riskflow.planning import (
-    cost_block,
-    expected_cost,
-    footprint_area,
-    footprint_cost,
-    impassable_probability,
-    inflate_obstacles,
-    risk_cost,
-    sample_frequencies,
-    window_margin,
-)
 from riskflow.classes import class_costs
+from riskflow.planning import cost_block, footprint_area, mode_cost
 
-from ..artefacts import decimated, write_float_cog
+from ..artefacts import P_IMPASSABLE, decimated, write_float_cog
 from ..run import Run, Stage, cost_map_name, grid_tags
 
 # GDAL's statistics and QGIS's stretch skip nodata, so an impassable cell (+inf, as the planner reads it) is the nodata value.
@@ -47,32 +34,27 @@ def read(run: Run, name: str, win: Window, fill) -> np.ndarray:
 
 
 def pricer(run: Run, lam: float):
-    """price(window) → the cell costs of the job's cost mode at λ, before inflation."""
+    """price(window) → the cell costs of the job's cost mode at λ, before inflation (riskflow.planning.mode_cost)."""
     job = run.job
     lut = class_costs(job.class_specs)
-    mode, n = job.cost.mode, len(job.class_specs)
+    own_p = run.dir.file(P_IMPASSABLE).exists()
+    fills = {"label": 255, "variance": np.nan, "samples": 255, "p_impassable": np.nan}
 
     def price(win: Window) -> np.ndarray:
-        var = read(run, "variance.tif", win, np.nan)[0]
-        if mode == "variance":
-            return risk_cost(read(run, "label.tif", win, 255)[0], var, lut, lam)
-        p = sample_frequencies(read(run, "samples.tif", win, 255), n)
-        if mode == "p_impassable":
-            own = run.dir.file("p_impassable.tif")
-            p_imp = read(run, "p_impassable.tif", win, np.nan)[0] if own.exists() else impassable_probability(p, lut)
-            return risk_cost(read(run, "label.tif", win, 255)[0], p_imp, lut, lam)
-        return expected_cost(p, var, lut, job.cost.impassable_penalty, lam)
+        def raster(name: str) -> np.ndarray | None:
+            if name == "p_impassable" and not own_p:
+                return None
+            a = read(run, f"{name}.tif", win, fills[name])
+            return a if name == "samples" else a[0]
+
+        return mode_cost(job.cost.mode, raster, lut, len(job.class_specs), lam, job.cost.impassable_penalty)
 
     return price
 
 
 def run(run: Run) -> tuple[list[str], dict]:
     job, grid = run.job, run.grid
-    radius_px = job.planning.vehicle_radius_m / grid.pixel_size
-    if job.sampling.blocking != "any_pixel":  # footprint, and probability (which blocks by the footprint rule)
-        finish, halo = functools.partial(footprint_cost, radius_px=radius_px), window_margin(radius_px)
-    else:
-        finish, halo = functools.partial(inflate_obstacles, radius_px=radius_px), int(math.ceil(radius_px)) + 1
+    finish, halo = run.blocking.map_finish()
     outs = []
     for lam in job.planning.lambdas:
         name = cost_map_name(lam)
@@ -80,7 +62,7 @@ def run(run: Run) -> tuple[list[str], dict]:
         write_float_cog(run.dir.file(name), grid, lambda win, price=price: cost_block(price, win, grid.shape, finish, halo),
                         nodata=np.inf, tags={**grid_tags(grid), "riskflow_raster": f"cost_lambda_{lam:g}", "riskflow_impassable": IMPASSABLE})  # fmt: skip
         outs.append(name)
-    return outs, {"lambdas": job.planning.lambdas, "vehicle_radius_px": radius_px, "mode": job.cost.mode}
+    return outs, {"lambdas": job.planning.lambdas, "vehicle_radius_px": run.radius_px, "mode": job.cost.mode}
 
 
 def settings(run: Run) -> tuple:
@@ -91,7 +73,7 @@ def settings(run: Run) -> tuple:
     out = ([c.cost for c in job.class_specs], p.lambdas, p.vehicle_radius_m)
     if job.cost.mode != "variance":
         out += (job.cost.mode, job.cost.impassable_penalty if job.cost.mode == "expected" else None)
-    if job.sampling.blocking != "any_pixel" and footprint_area(p.vehicle_radius_m / run.grid.pixel_size) > 1:
+    if run.blocking.footprint and footprint_area(run.radius_px) > 1:
         out += ("footprint specks dropped",)
     return out
 

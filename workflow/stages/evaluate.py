@@ -14,14 +14,20 @@ import numpy as np
 import rasterio
 from rasterio.windows import Window
 
-from riskflow.perception import load_checkpoint
-from riskflow.classes import class_costs
 from riskflow.assignment import sweep
-from riskflow.planning import detour, footprint_obstacles, route_window, sample_field, window_margin
-from riskflow.perception import Scores
+from riskflow.classes import class_costs
+from riskflow.perception import Scores, load_checkpoint
+from riskflow.planning import (
+    detour,
+    footprint_obstacles,
+    route_window,
+    sample_field,
+    window_margin,
+)
 from riskflow.reporting import auroc, path_label_costs, surprise
 
 from ..artefacts import (
+    LABEL,
     Evaluation,
     blocks,
     labels_at,
@@ -47,7 +53,7 @@ def evaluate(run: Run) -> Evaluation:
     names = [c.name for c in job.class_specs]
     scores = Scores(len(names))
     with (
-        rasterio.open(run.dir.file("label.tif")) as pred_ds,
+        rasterio.open(run.dir.file(LABEL)) as pred_ds,
         rasterio.open(run.labels) as truth_ds,
         rasterio.open(run.dir.file("confidence.tif")) as conf_ds,
         rasterio.open(run.dir.file("nll.tif")) as nll_ds,
@@ -63,13 +69,13 @@ def evaluate(run: Run) -> Evaluation:
     truth_eff = np.zeros(0)
     if cands:
         W, pixels = path_matrix(grid, cands)
-        predicted = labels_at(run.dir.file("label.tif"), pixels, grid.width)[0]
+        predicted = labels_at(run.dir.file(LABEL), pixels, grid.width)[0]
         truth_labels = labels_at(run.labels, pixels, grid.width)[0]
         # Unlabelled truth (255) says nothing about the ground: price it as predicted, not as a wall.
         truth_labels = np.where(truth_labels == 255, predicted, truth_labels)
         truth = path_label_costs(W, truth_labels, lut, grid.pixel_size)
         pred = path_label_costs(W, predicted, lut, grid.pixel_size)
-        driven = truth_detours(run, cands, lut) if job.sampling.blocking in ("detour", "probability_detour") else truth
+        driven = truth_detours(run, cands, lut) if run.blocking.detours else truth
         with np.errstate(divide="ignore"):
             truth_eff = np.where(np.isfinite(driven), 1000.0 / driven, 0.0)
         s = surprise(truth, pred)
@@ -103,11 +109,11 @@ def evaluate(run: Run) -> Evaluation:
 def truth_detours(run: Run, cands, lut: np.ndarray) -> np.ndarray:
     """(P,) truth cost in metres of each candidate by the detour rule: the footprint rule on the truth labels
     (unlabelled cells as predicted), a blocked route re-routed within sampling.detour_m; +inf if none exists."""
-    job, grid = run.job, run.grid
-    r_px, d_px = job.planning.vehicle_radius_m / grid.pixel_size, job.sampling.detour_m / grid.pixel_size
+    grid = run.grid
+    r_px, d_px = run.radius_px, run.blocking.detour_px
     m, fill = window_margin(r_px), int(np.argmin(lut))
     out = np.empty(len(cands))
-    with rasterio.open(run.labels) as truth_ds, rasterio.open(run.dir.file("label.tif")) as pred_ds:
+    with rasterio.open(run.labels) as truth_ds, rasterio.open(run.dir.file(LABEL)) as pred_ds:
         for i, c in enumerate(cands):
             rows, cols = np.asarray(c.rows, np.int64), np.asarray(c.cols, np.int64)
             w = route_window(rows, cols, int(np.ceil(d_px)) + 2, grid.shape)

@@ -13,12 +13,12 @@ import zipfile
 
 import numpy as np
 
-from riskflow.raster import atomic_path, tile_grid
 from riskflow.classes import palette
+from riskflow.raster import atomic_path, tile_grid
 from riskflow.reporting import write_label_styles
 
 from .. import infer as infer_mod
-from ..artefacts import decimated
+from ..artefacts import LABEL, MOSAIC_PREVIEW, decimated
 from ..memory import release_free_heap
 from ..run import Run, Stage, grid_tags
 from ..rundir import write_text
@@ -107,7 +107,7 @@ def run(run: Run) -> tuple[list[str], dict]:
         on_step=run.progress.advance,
     )
     run.progress.finish()
-    names += [p.name for p in write_label_styles(run.dir.file("label.tif"), job.class_specs)]
+    names += [p.name for p in write_label_styles(run.dir.file(LABEL), job.class_specs)]
     return names, {
         "tiles": len(tiles),
         "tiles_computed": len(todo),
@@ -121,9 +121,9 @@ def run(run: Run) -> tuple[list[str], dict]:
 
 def record(run: Run) -> None:
     rec, job, max_px = run.rec, run.job, run.job.record.preview_max_px
-    rgb = decimated(run.dir.file("mosaic_preview.tif"), max_px, band=None)[0]
+    rgb = decimated(run.dir.file(MOSAIC_PREVIEW), max_px, band=None)[0]
     rec.image("/input/mosaic", np.moveaxis(rgb, 0, -1), max_px=max_px)
-    labels, t = decimated(run.dir.file("label.tif"), max_px)
+    labels, t = decimated(run.dir.file(LABEL), max_px)
     rec.label_grid("/maps/label", labels, palette(job.class_specs), t, max_px=max_px)
     run.progress.start("record maps", 3, unit="raster")
     for name in ("variance", "entropy", "mutual_info"):

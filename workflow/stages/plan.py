@@ -2,16 +2,19 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import rasterio
 from rasterio.windows import Window
 
-from riskflow.planning import cost_floor, merge_candidates, search_candidates, snap_to_passable
 from riskflow.classes import class_costs
-from riskflow.reporting import lambda_colours
+from riskflow.planning import (
+    cost_floor,
+    merge_candidates,
+    search_candidates,
+    snap_in_raster,
+)
 from riskflow.raster import GeoError
+from riskflow.reporting import lambda_colours
 
 from ..artefacts import (
     CandidatePath,
@@ -29,19 +32,19 @@ def snapped_points(run: Run) -> tuple[dict[str, dict[str, tuple[int, int]]], dic
     radius_px = job.points.snap_radius_m / grid.pixel_size
     snapped: dict[str, dict] = {}
     points: dict[str, dict[str, tuple[int, int]]] = {"vehicles": {}, "demands": {}}
-    k = int(math.ceil(radius_px)) + 1
     with rasterio.open(run.dir.file(cost_map_name(job.planning.lambdas[0]))) as ds:
+        def read(win: Window) -> np.ndarray:
+            return ds.read(1, window=win, boundless=True, fill_value=np.inf)
+
         for kind, pts in (("vehicles", run.checked.vehicles), ("demands", run.checked.demands)):
             for name, (r, c) in pts.items():
-                block = ds.read(1, window=Window(c - k, r - k, 2 * k + 1, 2 * k + 1), boundless=True, fill_value=np.inf)
                 try:
-                    (rr, cc), moved = snap_to_passable(block, (k, k), radius_px, name=name)
+                    points[kind][name], moved = snap_in_raster(read, (r, c), radius_px, name=name)
                 except ValueError:
                     raise GeoError(
                         f"{kind[:-1]} {name!r} at pixel (row {r}, col {c}) is on an impassable cell with no "
                         f"passable cell within points.snap_radius_m = {job.points.snap_radius_m} m"
                     ) from None
-                points[kind][name] = (r + rr - k, c + cc - k)
                 if moved:
                     snapped[name] = {"from": [r, c], "to": list(points[kind][name]), "moved_m": moved * grid.pixel_size}
     return points, snapped

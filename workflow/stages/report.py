@@ -17,6 +17,9 @@ from matplotlib import colormaps
 from pydantic import ValidationError
 from rasterio.windows import Window
 
+from riskflow.assignment import cvar
+from riskflow.classes import palette
+from riskflow.raster import Grid, read_grid
 from riskflow.reporting import (
     data_uri,
     fig_class_xent,
@@ -36,11 +39,11 @@ from riskflow.reporting import (
     summary_markdown,
     write_layers,
 )
-from riskflow.classes import palette
-from riskflow.raster import Grid, read_grid
-from riskflow.assignment import cvar
 
 from ..artefacts import (
+    LABEL,
+    MOSAIC_PREVIEW,
+    VARIANCE,
     Assignments,
     Candidates,
     Evaluation,
@@ -95,7 +98,7 @@ def snapped_classes(run: Run, plan: Candidates) -> dict[str, str]:
     """The predicted class each snapped point stood on before it was moved."""
     names = [c.name for c in run.job.class_specs]
     out = {}
-    with rasterio.open(run.dir.file("label.tif")) as ds:
+    with rasterio.open(run.dir.file(LABEL)) as ds:
         for name, s in plan.snapped.items():
             r, c = s["from"]
             v = int(ds.read(1, window=Window(c, r, 1, 1), boundless=True, fill_value=255)[0, 0])
@@ -105,7 +108,7 @@ def snapped_classes(run: Run, plan: Candidates) -> dict[str, str]:
 
 def map_inputs(run: Run, plan: Candidates, assignment: Assignments):
     """The mosaic preview, its extent, and the paths and points in map coordinates, as the map figures take them."""
-    rgb = np.moveaxis(decimated(run.dir.file("mosaic_preview.tif"), FIG_PX, band=None)[0], 0, -1)
+    rgb = np.moveaxis(decimated(run.dir.file(MOSAIC_PREVIEW), FIG_PX, band=None)[0], 0, -1)
     left, bottom, right, top = run.grid.bounds()
     assigned = assignment.alphas_by_path()
     colours = route_colours(assignment.assigned_paths())
@@ -164,9 +167,9 @@ def leaflet_positions(grid: Grid, xy: np.ndarray) -> list:
 def write_map(run: Run, plan: Candidates, rows: dict[str, dict]) -> str:
     """map.html: mosaic, labels and variance as image layers, routes per λ and per α, popups (riskflow.reporting.web_map)."""
     job, grid = run.job, run.grid
-    rgb = np.moveaxis(decimated(run.dir.file("mosaic_preview.tif"), MAP_PX, band=None)[0], 0, -1)
-    labels = decimated(run.dir.file("label.tif"), MAP_PX)[0]
-    var = decimated(run.dir.file("variance.tif"), MAP_PX // 2)[0]  # noisy: a PNG of it is large
+    rgb = np.moveaxis(decimated(run.dir.file(MOSAIC_PREVIEW), MAP_PX, band=None)[0], 0, -1)
+    labels = decimated(run.dir.file(LABEL), MAP_PX)[0]
+    var = decimated(run.dir.file(VARIANCE), MAP_PX // 2)[0]  # noisy: a PNG of it is large
     finite = var[np.isfinite(var)]
     scaled = np.nan_to_num(var / (np.percentile(finite, 99.5) if finite.size and finite.max() > 0 else 1.0), nan=0.0)
     heat = (colormaps["magma"](np.clip(scaled, 0, 1)) * 255).astype(np.uint8)
@@ -215,7 +218,7 @@ def write_report(run: Run) -> list[str]:
     nominal = " (NOMINAL grid, not a real location)" if run.grid.nominal else ""
     save(fig_paths(rgb, extent, paths, points, job.planning.lambdas, f"{job.name}: candidate paths by λ{nominal}"),
          "paths.png", "Candidate paths over the mosaic, thin in their λ's colour; assigned routes thick, each in its own colour")
-    var, _ = decimated(run.dir.file("variance.tif"), FIG_PX)
+    var, _ = decimated(run.dir.file(VARIANCE), FIG_PX)
     save(fig_variance(var, extent, paths, points), "variance.png", "Perception uncertainty (variance) with the paths (paper Fig. 3)")
 
     assigned = assignment.paths_by_alpha()
@@ -329,7 +332,7 @@ def report_locked(rd: RunDir) -> list[Path]:
     except ValidationError as e:
         raise ValueError(f"{rd.manifest_path}: job: {_first_error(e)}") from None
     ng = job.input.nominal_grid
-    label = rd.file("label.tif")
+    label = rd.file(LABEL)
     if not label.exists():
         raise FileNotFoundError(f"{label}: file not found (the run folder is incomplete)")
     run = Run(job, Path(rd.manifest["job_file"]), rd, None, Progress(rd.file("run.log"), quiet=True), NullRecorder())

@@ -14,6 +14,8 @@ import numpy as np
 import rasterio
 from rasterio.windows import Window
 
+from riskflow.assignment import cvar
+from riskflow.classes import class_costs
 from riskflow.planning import (
     blocked_at,
     detour_costs,
@@ -29,23 +31,27 @@ from riskflow.planning import (
     sample_levels,
     window_margin,
 )
-from riskflow.classes import class_costs
-from riskflow.assignment import cvar
 from riskflow.seeding import numpy_rng
 
-from ..artefacts import PathSamples, labels_at, load_candidates, load_samples, path_matrix, write_samples
+from ..artefacts import (
+    P_IMPASSABLE,
+    SAMPLES_TIF,
+    PathSamples,
+    labels_at,
+    load_candidates,
+    load_samples,
+    path_matrix,
+    write_samples,
+)
 from ..resample import PassWindows, resample
 from ..run import Run, Stage
-
-
-DETOURS = {"detour": "footprint", "probability_detour": "probability"}  # rule → the rule whose obstacles it detours
 
 
 def samples_tif_reader(run: Run, fill: int):
     """read(window) → (T, h, w) labels of samples.tif, `fill` outside the raster."""
 
     def read(win: Window) -> np.ndarray:
-        with rasterio.open(run.dir.file("samples.tif")) as ds:
+        with rasterio.open(run.dir.file(SAMPLES_TIF)) as ds:
             return ds.read(window=win, boundless=True, fill_value=fill)
 
     return read
@@ -56,13 +62,13 @@ def p_impassable_reader(run: Run):
     share of the T samples (samples.tif) whose label is impassable; 0 outside the raster."""
     lut = class_costs(run.job.class_specs)
     n = len(run.job.class_specs)
-    own = run.dir.file("p_impassable.tif")
+    own = run.dir.file(P_IMPASSABLE)
 
     def read(win: Window) -> np.ndarray:
         if own.exists():
             with rasterio.open(own) as ds:
                 return ds.read(1, window=win, boundless=True, fill_value=0.0)
-        with rasterio.open(run.dir.file("samples.tif")) as ds:
+        with rasterio.open(run.dir.file(SAMPLES_TIF)) as ds:
             p = impassable_probability(sample_frequencies(ds.read(window=win, boundless=True, fill_value=255), n), lut)
         rows = np.arange(win.row_off, win.row_off + win.height)
         cols = np.arange(win.col_off, win.col_off + win.width)
@@ -101,34 +107,30 @@ def run(run: Run) -> tuple[list[str], dict]:
     if not cands:
         costs = np.zeros((0, S))
     elif job.planning.path_sampling == "independent":
-        at = labels_at(run.dir.file("samples.tif"), pixels, grid.width)
+        at = labels_at(run.dir.file(SAMPLES_TIF), pixels, grid.width)
         rng = numpy_rng(job.seed, "sample", "independent")
         costs = independent_sample_costs(W, at, lut, grid.pixel_size, job.planning.independent_samples, rng)
         info["blocking"] = "any_pixel (independent pixels)"
     else:
-        radius_px = job.planning.vehicle_radius_m / grid.pixel_size
+        rule, radius_px = run.blocking, run.radius_px
         fill = int(np.argmin(lut))  # the cheapest class: outside the raster is no obstacle
         read = samples_tif_reader(run, fill)
         if S > T:
             t0 = time.perf_counter()
-            margin = window_margin(radius_px) if job.sampling.blocking != "any_pixel" else 0
-            if job.sampling.blocking in DETOURS:  # the detours' corridors reach D beyond the routes
-                margin += int(np.ceil(job.sampling.detour_m / grid.pixel_size)) + 2
-            folder, tiles, computed = resample(run, pixels, S, margin)
+            folder, tiles, computed = resample(run, pixels, S, rule.margin())
             read = PassWindows(folder, tiles, S, fill).read
             info.update(resampled_tiles=len(tiles), resample_seconds=round(time.perf_counter() - t0, 2), tiles_computed=computed)
         extra = {}
-        if job.sampling.blocking in ("probability", "probability_detour"):
+        if rule.uses_probability:
             levels = sample_levels(S, numpy_rng(job.seed, "sample", "levels"))
             extra = {"read_p_impassable": p_impassable_reader(run), "levels": levels}
-            info["p_impassable"] = "p_impassable.tif" if run.dir.file("p_impassable.tif").exists() else "samples.tif votes"
-        rule = DETOURS.get(job.sampling.blocking, job.sampling.blocking)
-        labels, blocked = blocked_at(read, pixels, grid.shape, lut, radius_px, rule, block=job.inference.tile, **extra)
+            info["p_impassable"] = P_IMPASSABLE if run.dir.file(P_IMPASSABLE).exists() else f"{SAMPLES_TIF} votes"
+        labels, blocked = blocked_at(read, pixels, grid.shape, lut, radius_px, rule.obstacles, block=job.inference.tile, **extra)
         costs = sample_costs(W, labels, lut, grid.pixel_size, blocked)
-        if job.sampling.blocking in DETOURS:
+        if rule.detours:
             t0, searched = time.perf_counter(), int(np.isinf(costs).sum())
-            costs = detour_costs(costs, cands, detour_window(read, lut, radius_px, **extra), grid.shape,
-                                 job.sampling.detour_m / grid.pixel_size, grid.pixel_size)
+            costs = detour_costs(costs, cands, detour_window(read, lut, radius_px, **extra), grid.shape, rule.detour_px,
+                                 grid.pixel_size)
             info.update(detour_m=job.sampling.detour_m, detour_searches=searched, detour_seconds=round(time.perf_counter() - t0, 2))
     out = write_samples(run.dir.path, PathSamples(costs, efficiency(costs), p_blocked(costs) if len(cands) else np.zeros(0)))
     return [out], {**info, "samples": int(costs.shape[1])}
@@ -142,7 +144,7 @@ def settings(run: Run) -> tuple:
     out = (p.path_sampling, p.independent_samples, job.seed)
     if p.path_sampling == "joint" and (job.sampling.blocking == "probability" or (job.sampling.blocking == "footprint" and p.vehicle_radius_m > 0)):
         out += (job.sampling.blocking,)
-    if p.path_sampling == "joint" and job.sampling.blocking in DETOURS:
+    if p.path_sampling == "joint" and run.blocking.detours:
         out += (job.sampling.blocking, job.sampling.detour_m)
     if (job.sampling.passes or job.inference.samples) > job.inference.samples:
         out += (job.sampling.passes,)

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import rasterio
 
-from riskflow.raster import atomic_path, gtiff_options
 from riskflow.classes import NODATA_LABEL, colormap, parse_color
 from riskflow.perception import decode_color_mask
+from riskflow.raster import atomic_path, gtiff_options
 
 from ..artefacts import blocks
 from ..run import Run, Stage, grid_tags
