@@ -1,6 +1,6 @@
 """Step 2 of the method: risk-aware cost maps and exact least-cost candidate paths, and their MC samples.
 
-cost: C(label) + λ·Var and the other cost modes, obstacle inflation, coarse grids; paths: the candidate-path
+cost: C(label) + λ·Var and the other cost modes, obstacle inflation, coarse grids, impassable cells as stored (NaN) and read (+inf); paths: the candidate-path
 record and skimage's MCP search (the reference), point snapping; least_cost: the exact search (Dijkstra with
 a bucket queue) over cost tiles read on demand, its numba kernels in least_cost_kernels, with search_bounds (its provable lower and upper bounds) and
 search_tiles (its resident tiles); candidates: one (demand, λ)'s candidate paths from the cost COG; blocking:
@@ -20,7 +20,7 @@ __getattr__, __dir__, __all__ = lazy_loader.attach(
         'candidates': ['search_candidates'],
         'cost': [
             'coarse_to_fine_path', 'coarsen', 'cost_block', 'cost_floor', 'expected_cost', 'impassable_probability',
-            'inflate_obstacles', 'mode_cost', 'polyline', 'risk_cost', 'sample_frequencies'
+            'inflate_obstacles', 'mode_cost', 'polyline', 'read_cost', 'risk_cost', 'sample_frequencies', 'stored_cost'
         ],
         'detour': ['detour', 'detour_costs', 'route_window', 'sample_field'],
         'least_cost': [

@@ -14,7 +14,7 @@ import numpy as np
 import rasterio
 from rasterio.windows import Window
 
-from riskflow.planning.cost import coarse_to_fine_path, coarsen
+from riskflow.planning.cost import coarse_to_fine_path, coarsen, read_cost
 from riskflow.planning.least_cost import search_demand_cog
 from riskflow.planning.paths import PathResult, search_demand_windowed
 
@@ -33,7 +33,7 @@ def search_candidates(cost_path: str, shape: tuple[int, int], demand_rc, starts:
     def read_coarse(win: Window) -> np.ndarray:
         fine = Window(win.col_off * f, win.row_off * f, win.width * f, win.height * f)
         with rasterio.open(cost_path) as ds:
-            a = ds.read(1, window=fine, boundless=True, fill_value=np.inf).astype(np.float64)
+            a = read_cost(ds.read(1, window=fine, boundless=True, fill_value=np.inf)).astype(np.float64)
         return coarsen(a, f)
 
     cd = (demand_rc[0] // f, demand_rc[1] // f)

@@ -10,8 +10,13 @@ Modes (job key ``cost.mode``), each one cost map per λ:
   finite penalty per unit probability for an impassable one (expected_cost): no wall but
   nodata, so a route may cross ground the network is unsure is water, at a price.
 
-Impassable cells are +inf, never NaN (NaN walls crash skimage 0.26's MCP). Costs
+Impassable cells are +inf in memory, never NaN (NaN walls crash skimage 0.26's MCP). Costs
 are per pixel; a step a→b costs |d|·(c_a + c_b)/2 (see riskflow.planning.paths).
+
+On disk (the cost COGs) impassable cells are NaN with nodata NaN (stored_cost), the float rasters'
+convention that GDAL, rasterio and QGIS 3.22 all skip: QGIS compares |value − nodata|, NaN for a
+nodata of +inf, so a +inf nodata left every cost map's mean at inf there. read_cost turns NaN back
+into +inf, and leaves the +inf of cost maps written before so, which therefore still plan.
 """
 
 from __future__ import annotations
@@ -116,6 +121,19 @@ def mode_cost(mode: str, read: Callable[[str], np.ndarray | None], class_cost_lu
         p_imp = read("p_impassable")
         return risk_cost(read("label"), impassable_probability(p, class_cost_lut) if p_imp is None else p_imp, class_cost_lut, lam)
     return expected_cost(p, variance, class_cost_lut, impassable_penalty, lam)
+
+
+def stored_cost(cost: np.ndarray) -> np.ndarray:
+    """A cost block as the cost maps store it: float32, impassable (+inf) cells NaN, the rasters' nodata."""
+    out = np.asarray(cost, dtype=np.float32).copy()
+    out[np.isposinf(out)] = np.nan
+    return out
+
+
+def read_cost(stored: np.ndarray) -> np.ndarray:
+    """A block read from a cost map as the planner takes it: NaN (nodata, impassable) cells +inf, in place."""
+    stored[np.isnan(stored)] = np.inf
+    return stored
 
 
 def cost_floor(class_cost_lut: np.ndarray) -> float:

@@ -51,6 +51,7 @@ import numpy as np
 import rasterio
 from rasterio.windows import Window
 
+from riskflow.planning.cost import read_cost
 from riskflow.planning.least_cost_kernels import (
     DC,
     DLEN,
@@ -265,8 +266,8 @@ def coarse_paths(cost: np.ndarray, demand_rc: RC, starts: Mapping, min_cost: flo
 
 
 def read_cog_block(ds: rasterio.DatasetReader, window: Window) -> np.ndarray:
-    """Band 1 of an open raster in a window (a cost COG's tile-aligned block)."""
-    return ds.read(1, window=window)
+    """Band 1 of an open cost raster in a window (a cost COG's tile-aligned block), impassable cells +inf (read_cost)."""
+    return read_cost(ds.read(1, window=window))
 
 
 def search_demand_cog(

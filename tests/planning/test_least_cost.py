@@ -27,6 +27,7 @@ from riskflow.planning import (
     search_demand,
     search_demand_cog,
     search_demand_exact,
+    stored_cost,
 )
 
 
@@ -180,17 +181,26 @@ def test_heuristic_settles_fewer_cells_than_dijkstra():
     assert s1["settled"] < 0.5 * s0["settled"]
 
 
-def write_cog(path, cost, block=16):
+def write_cog(path, cost, block=16, nodata=None):
     with rasterio.open(path, "w", driver="GTiff", height=cost.shape[0], width=cost.shape[1], count=1,
                        dtype="float32", tiled=True, blockxsize=block, blockysize=block, compress="deflate",
-                       transform=from_origin(0, 0, 1, 1), crs="EPSG:32640") as dst:
+                       transform=from_origin(0, 0, 1, 1), crs="EPSG:32640", nodata=nodata) as dst:
         dst.write(cost.astype(np.float32)[None])
 
 
-def test_reads_the_tiled_cost_raster(tmp_path):
+@pytest.mark.parametrize("stored", ["nan", "inf"])
+def test_reads_the_tiled_cost_raster(tmp_path, stored):
+    """Walls stored as the cost stage stores them (NaN, nodata NaN) or as older run folders do (+inf, nodata +inf):
+    the same exact paths as MCP on the +inf array."""
     rng = np.random.default_rng(7)
     cost, c_min = risk_field(rng, (100, 90), 10.0)
-    write_cog(tmp_path / "cost.tif", cost)
+    assert np.isinf(cost).any()
+    if stored == "nan":
+        write_cog(tmp_path / "cost.tif", stored_cost(cost), nodata=np.nan)
+        with rasterio.open(tmp_path / "cost.tif") as ds:
+            assert np.isnan(ds.read(1)).sum() == np.isinf(cost).sum() and np.isfinite(ds.stats(approx=False)[0].mean)
+    else:
+        write_cog(tmp_path / "cost.tif", cost, nodata=np.inf)
     pts = passable_cells(cost, 6, rng)
     starts = {f"v{i}": p for i, p in enumerate(pts[1:])}
     got = search_demand_cog(str(tmp_path / "cost.tif"), cost.shape, pts[0], starts, c_min)

@@ -291,9 +291,12 @@ def test_cost_maps_declare_impassable_as_nodata_and_have_finite_statistics(case)
     root, _ = case
     for path in (root / "out/cost").glob("*.tif"):
         with rasterio.open(path) as ds:
-            assert ds.nodata == np.inf and "nodata" in ds.tags()["riskflow_impassable"]
+            assert np.isnan(ds.nodata) and "nodata" in ds.tags()["riskflow_impassable"]
+            a = ds.read(1, masked=True)
+            assert not np.isinf(a.data).any() and a.mask.sum() == np.isnan(a.data).sum()  # walls are NaN
             (stats,) = ds.stats(approx=False)
             assert np.isfinite([stats.min, stats.max, stats.mean, stats.std]).all(), stats
+            assert stats.mean == pytest.approx(float(a.mean()), rel=1e-5)
 
 
 def test_label_raster_has_category_names_and_a_qgis_style(case):

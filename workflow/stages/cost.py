@@ -7,8 +7,9 @@ Under sampling.blocking footprint (or probability), impassable specks smaller th
 dropped from the map before inflation, as the per-sample rule drops them
 (riskflow.planning.blocking.footprint_cost), so planner and samples agree on what blocks.
 
-Impassable cells hold +inf, declared as the rasters' nodata value: the planner reads +inf as a wall as it
-always did, while GDAL statistics (gdalinfo -stats) and GIS colour stretches skip those cells and stay finite.
+Impassable cells hold NaN, the rasters' nodata value (riskflow.planning.stored_cost): GDAL, rasterio and QGIS
+3.22 statistics and colour stretches skip them and stay finite (QGIS does not skip a nodata of +inf), and the
+planner reads them as +inf walls (riskflow.planning.read_cost), as it reads the +inf of older cost maps.
 """
 
 from __future__ import annotations
@@ -18,13 +19,13 @@ import rasterio
 from rasterio.windows import Window
 
 from riskflow.classes import class_costs
-from riskflow.planning import cost_block, footprint_area, mode_cost
+from riskflow.planning import cost_block, footprint_area, mode_cost, stored_cost
 
 from ..artefacts import P_IMPASSABLE, decimated, write_float_cog
 from ..run import Run, Stage, cost_map_name, grid_tags
 
-# GDAL's statistics and QGIS's stretch skip nodata, so an impassable cell (+inf, as the planner reads it) is the nodata value.
-IMPASSABLE = "+inf, which is also the nodata value"
+# GDAL's statistics and QGIS's stretch skip nodata, so an impassable cell (+inf to the planner) is the nodata value.
+IMPASSABLE = "NaN, which is also the nodata value (the planner reads it as +inf)"
 
 
 def read(run: Run, name: str, win: Window, fill) -> np.ndarray:
@@ -59,8 +60,8 @@ def run(run: Run) -> tuple[list[str], dict]:
     for lam in job.planning.lambdas:
         name = cost_map_name(lam)
         price = pricer(run, lam)
-        write_float_cog(run.dir.file(name), grid, lambda win, price=price: cost_block(price, win, grid.shape, finish, halo),
-                        nodata=np.inf, tags={**grid_tags(grid), "riskflow_raster": f"cost_lambda_{lam:g}", "riskflow_impassable": IMPASSABLE})  # fmt: skip
+        write_float_cog(run.dir.file(name), grid, lambda win, price=price: stored_cost(cost_block(price, win, grid.shape, finish, halo)),
+                        nodata=np.nan, tags={**grid_tags(grid), "riskflow_raster": f"cost_lambda_{lam:g}", "riskflow_impassable": IMPASSABLE})  # fmt: skip
         outs.append(name)
     return outs, {"lambdas": job.planning.lambdas, "vehicle_radius_px": run.radius_px, "mode": job.cost.mode}
 

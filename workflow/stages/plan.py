@@ -10,6 +10,7 @@ from riskflow.classes import class_costs
 from riskflow.planning import (
     cost_floor,
     merge_candidates,
+    read_cost,
     search_candidates,
     snap_in_raster,
 )
@@ -34,7 +35,7 @@ def snapped_points(run: Run) -> tuple[dict[str, dict[str, tuple[int, int]]], dic
     points: dict[str, dict[str, tuple[int, int]]] = {"vehicles": {}, "demands": {}}
     with rasterio.open(run.dir.file(cost_map_name(job.planning.lambdas[0]))) as ds:
         def read(win: Window) -> np.ndarray:
-            return ds.read(1, window=win, boundless=True, fill_value=np.inf)
+            return read_cost(ds.read(1, window=win, boundless=True, fill_value=np.inf))
 
         for kind, pts in (("vehicles", run.checked.vehicles), ("demands", run.checked.demands)):
             for name, (r, c) in pts.items():
