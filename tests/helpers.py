@@ -6,6 +6,7 @@ import copy
 import json
 import shutil
 import subprocess
+from importlib.resources import files
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +14,7 @@ import pytest
 import rasterio
 import torch
 import yaml
+from pystac.validation import JsonSchemaSTACValidator
 
 from riskflow.perception import BayesianSegNet, save_checkpoint
 from riskflow.synth import SYNTH_CLASSES, write_scene
@@ -109,3 +111,13 @@ def open_in_chromium(page: Path, screenshot: Path) -> dict:
     assert screenshot.stat().st_size > 10_000
     print(f"\n{page.name} screenshot: {screenshot}")
     return status
+
+
+def offline_validator() -> JsonSchemaSTACValidator:
+    """pystac's JSON-schema validator with every extension schema that pystac's packages ship, keyed by its $id,
+    and an empty allow-list: a schema that is not on disk fails validation instead of being fetched."""
+    v = JsonSchemaSTACValidator(allow_list=[])
+    for path in (files("pystac.extensions") / "json-schema").rglob("*.json"):
+        schema = json.loads(path.read_text())
+        v.schema_cache[schema["$id"].rstrip("#")] = schema
+    return v

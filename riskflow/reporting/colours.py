@@ -7,6 +7,7 @@ from here, so a route has the same colour wherever it is looked at.
   left out: it vanishes on bright imagery).
 - assigned routes: matplotlib's qualitative `tab10`, one colour per assigned route in the order given, so two
   assigned routes never look alike (the λ ramp would give two λ = 0 routes the same colour).
+- points: vehicle starts cyan, demands red (POINT_COLOURS), bright on imagery and unlike either of the above.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from matplotlib import colormaps
 from matplotlib.colors import to_hex
 
 RGBA = tuple[float, float, float, float]
+POINT_COLOURS = {"vehicle": "#00e5ff", "demand": "#ff2d2d"}  # vehicle starts and demands, on every map
 
 
 def lambda_colours(lambdas: Iterable[float]) -> dict[float, RGBA]:

@@ -20,7 +20,7 @@ from matplotlib.lines import Line2D
 from mpl_toolkits.axes_grid1.anchored_artists import AnchoredSizeBar
 
 from riskflow.raster import atomic_path, block_mean
-from riskflow.reporting.colours import lambda_colours
+from riskflow.reporting.colours import POINT_COLOURS, lambda_colours
 from riskflow.reporting.summary import format_lambdas
 
 DPI = 120
@@ -69,8 +69,8 @@ def _draw_paths(ax: Axes, paths: Sequence[Mapping], lambdas: Sequence[float]) ->
 
 def _draw_points(ax: Axes, points: Mapping[str, Mapping]) -> list[Line2D]:
     """Vehicle starts as triangles, demands as stars, each labelled; returns legend handles."""
-    style = {"vehicle": dict(marker="^", color="#00e5ff", ms=13, label="vehicle start"),
-             "demand": dict(marker="*", color="#ff2d2d", ms=19, label="demand")}
+    style = {"vehicle": dict(marker="^", color=POINT_COLOURS["vehicle"], ms=13, label="vehicle start"),
+             "demand": dict(marker="*", color=POINT_COLOURS["demand"], ms=19, label="demand")}
     seen: set[str] = set()
     for name, pt in points.items():
         kind = pt["kind"]

@@ -12,6 +12,7 @@ import resource
 import shutil
 import warnings
 from collections.abc import Mapping, Sequence
+from datetime import datetime
 from pathlib import Path
 from typing import Any
 
@@ -24,8 +25,10 @@ from riskflow.raster import atomic_path
 
 
 def _column(values: list[Any]) -> np.ndarray:
-    """A typed column: bool, int64, float64 (None → NaN → null) or str."""
+    """A typed column: bool, int64, float64 (None → NaN → null), datetime (UTC, naive) or str."""
     present = [v for v in values if v is not None]
+    if present and all(isinstance(v, datetime) for v in present) and len(present) == len(values):
+        return np.array(values, dtype="datetime64[ms]")
     if present and all(isinstance(v, bool) for v in present) and len(present) == len(values):
         return np.array(values, dtype=bool)
     if present and all(isinstance(v, int) and not isinstance(v, bool) for v in present) and len(present) == len(values):
@@ -36,10 +39,11 @@ def _column(values: list[Any]) -> np.ndarray:
 
 
 def write_layers(path: str | os.PathLike, layers: Mapping[str, tuple[str, Sequence, Sequence[Mapping]]], crs_wkt: str | None,
-                 metadata: Mapping[str, str]) -> Path:  # fmt: skip
+                 metadata: Mapping[str, str], styles: Sequence[Mapping[str, Any]] = ()) -> Path:  # fmt: skip
     """Write layers {name: (geometry type, shapely geometries, rows of flat attributes)} to a GeoPackage.
 
-    crs_wkt None writes no CRS (a nominal grid's local metres); metadata goes on every layer."""
+    crs_wkt None writes no CRS (a nominal grid's local metres); metadata goes on every layer; `styles`
+    (riskflow.reporting.layer_styles.style_rows) become the `layer_styles` table that QGIS reads."""
     path = Path(path)
     with atomic_path(path) as tmp, warnings.catch_warnings():
         warnings.filterwarnings("ignore", ".*(extension should be|non conformant file extension)")  # the temporary name's
@@ -51,6 +55,10 @@ def write_layers(path: str | os.PathLike, layers: Mapping[str, tuple[str, Sequen
                     tmp, np.asarray(shapely.to_wkb(list(geoms)), dtype=object), [_column([r[k] for r in rows]) for k in keys], keys,
                     layer=name, driver="GPKG", geometry_type=geom_type, crs=crs_wkt, append=i > 0, layer_metadata=dict(metadata),
                 )  # fmt: skip
+            if styles:  # an attribute table, its key named "id" as QGIS names it
+                keys = list(styles[0])
+                pyogrio.raw.write(tmp, None, [_column([r[k] for r in styles]) for k in keys], keys, layer="layer_styles",
+                                  driver="GPKG", geometry_type=None, append=True, layer_options={"FID": "id"})  # fmt: skip
         except (pyogrio.errors.DataSourceError, pyogrio.errors.DataLayerError) as e:
             cause = _out_of_room(tmp)
             if cause is None:

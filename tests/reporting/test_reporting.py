@@ -9,8 +9,7 @@ import struct
 import numpy as np
 import pytest
 
-from riskflow import figures as rp
-from riskflow import geojson, summary
+from riskflow import reporting as rp
 from riskflow.raster import block_mean
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -131,12 +130,12 @@ def make_geojson() -> dict:
                                   cvar=np.nan, cost_m=np.inf, assigned_alphas=np.array([0.1, 1.0])))]
     points = [dict(name="v1", kind="vehicle", lonlat=(55.27123456789, 25.2), properties={}),
               dict(name="d1", kind="demand", lonlat=np.array([55.273, 25.2015]), properties=dict(priority=1))]
-    return geojson.paths_geojson(paths, points, dict(job="demo", nominal_grid=True, alphas=[0.1, 1.0], seed=np.int64(0)))
+    return rp.paths_geojson(paths, points, dict(job="demo", nominal_grid=True, alphas=[0.1, 1.0], seed=np.int64(0)))
 
 
 def test_paths_geojson_is_valid_rfc7946():
     obj = make_geojson()
-    geojson.check_geojson(obj)
+    rp.check_geojson(obj)
     again = json.loads(json.dumps(obj, allow_nan=False))
     assert again == obj and "crs" not in obj
     assert obj["riskflow"] == dict(job="demo", nominal_grid=True, alphas=[0.1, 1.0], seed=0)
@@ -164,14 +163,14 @@ def test_check_geojson_rejects(break_it, message):
     obj = copy.deepcopy(make_geojson())
     break_it(obj)
     with pytest.raises(ValueError, match=message):
-        geojson.check_geojson(obj)
+        rp.check_geojson(obj)
 
 
 def test_paths_geojson_rejects_bad_input():
     with pytest.raises(ValueError, match="'p'.*non-finite"):
-        geojson.paths_geojson([dict(id="p", lonlat=[[55.0, np.nan], [55.1, 25.0]], properties={})], [], {})
+        rp.paths_geojson([dict(id="p", lonlat=[[55.0, np.nan], [55.1, 25.0]], properties={})], [], {})
     with pytest.raises(ValueError, match="latitude"):
-        geojson.paths_geojson([], [dict(name="d", kind="demand", lonlat=(25.2, 95.0), properties={})], {})
+        rp.paths_geojson([], [dict(name="d", kind="demand", lonlat=(25.2, 95.0), properties={})], {})
 
 
 SUMMARY = {
@@ -204,7 +203,7 @@ SUMMARY["alphas"][0]["tie_break"] = {"tied": 3, "all_at_zero": True, "by": "mean
 
 
 def test_summary_markdown_reports_the_numbers():
-    md = summary.summary_markdown(SUMMARY)
+    md = rp.summary_markdown(SUMMARY)
     assert md.startswith("# riskflow run: demo")
     assert "NOMINAL GRID — not a real location" in md
     assert "512 × 384 px, 0.5 m/px" in md and "T = 20" in md
@@ -229,7 +228,7 @@ def test_summary_markdown_without_truth_or_nominal_grid():
     s["truth"] = None
     for a in s["alphas"]:
         a["truth"] = None
-    md = summary.summary_markdown(s)
+    md = rp.summary_markdown(s)
     assert "NOMINAL" not in md and "ground truth" not in md.lower()
     assert "CVaR 2.9, mean f 2.9" in md
 
@@ -252,9 +251,9 @@ def test_summary_markdown_lists_pairs_without_a_route_with_the_cause():
     s["unreachable"] = [{"vehicle": "v3", "demand": "d2", "lambda": 50.0}]
     s["paths"] = [{"vehicle": "v1", "demand": "d1", "lambdas": [10.0], "p_blocked": 1.0},
                   {"vehicle": "v2", "demand": "d1", "lambdas": [10.0], "p_blocked": 0.2}]
-    md = summary.summary_markdown(s)
+    md = rp.summary_markdown(s)
     assert "## Vehicle–demand pairs without a usable route" in md
     assert "| v3 | d2 | 50 | no path of finite cost: impassable cells" in md
     assert "| v1 | d1 | 10 | the planned path is blocked in every MC sample" in md and "| v2 | d1 |" not in md.split("usable route")[1]
     assert "GeoJSON positions" not in md and "local metres" in md  # the nominal banner names what a nominal run writes
-    assert "without a usable route" not in summary.summary_markdown({**SUMMARY, "unreachable": []})
+    assert "without a usable route" not in rp.summary_markdown({**SUMMARY, "unreachable": []})

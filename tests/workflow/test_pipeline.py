@@ -322,7 +322,7 @@ def test_routes_geopackage_has_typed_route_and_point_layers(case):
 
     root, _ = case
     gpkg = root / "out/routes.gpkg"
-    assert [name for name, _ in pyogrio.list_layers(gpkg)] == ["routes", "points"]
+    assert [name for name, _ in pyogrio.list_layers(gpkg)] == ["routes", "points", "layer_styles"]  # the styles: an attribute table
     cands = json.loads((root / "out/plan/candidates.json").read_text())["candidates"]
     info = pyogrio.read_info(gpkg, layer="routes")
     types = dict(zip(info["fields"], info["dtypes"]))

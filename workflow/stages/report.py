@@ -7,6 +7,7 @@ and summary can be regenerated without the inputs or the model.
 from __future__ import annotations
 
 import math
+from datetime import datetime, timezone
 from pathlib import Path
 
 import cv2
@@ -17,10 +18,12 @@ from matplotlib import colormaps
 from pydantic import ValidationError
 from rasterio.windows import Window
 
+from riskflow import __version__
 from riskflow.assignment import cvar
 from riskflow.classes import palette
 from riskflow.raster import Grid, read_grid
 from riskflow.reporting import (
+    AssetSpec,
     data_uri,
     fig_class_xent,
     fig_demand_efficiency,
@@ -32,11 +35,20 @@ from riskflow.reporting import (
     lambda_colours,
     map_html,
     no_route_causes,
+    points_qml,
+    points_sld,
     route_colours,
     route_groups,
     route_row,
+    route_rules,
+    routes_qml,
+    routes_sld,
+    run_item,
     save_figure,
+    stac_documents,
+    style_rows,
     summary_markdown,
+    web_mercator,
     write_layers,
 )
 
@@ -62,13 +74,14 @@ from ..filenames import slug
 from ..job import Job
 from ..lock import hold
 from ..progress import Progress
-from ..run import NullRecorder, Run, Stage, section
+from ..run import NullRecorder, Run, Stage, cost_map_name, section
 from ..rundir import RunDir, write_json, write_text
 
 FIG_PX = 1600
 MAP_PX = 1024  # longer side of map.html's image layers
 MAP_HTML = "map.html"
 ROUTES_GPKG = "routes.gpkg"
+RUN_MCAP = "run.mcap"
 
 
 def path_stats(run: Run, plan: Candidates, s: PathSamples, assignment: Assignments) -> list[dict]:
@@ -133,10 +146,13 @@ def route_rows(run: Run, stats: list[dict], assignment: Assignments, evaluation:
 
 
 def write_routes_gpkg(run: Run, plan: Candidates, rows: dict[str, dict]) -> str:
-    """routes.gpkg: a "routes" and a "points" layer in the mosaic's CRS (a nominal grid's local CRS, and it says so)."""
+    """routes.gpkg: a "routes" and a "points" layer in the mosaic's CRS (a nominal grid's local CRS, and it says so),
+    each with its default style (riskflow.reporting.layer_styles)."""
     grid, simplify = run.grid, run.job.report.simplify_m
     lines = route_lines(grid, plan, simplify)
     points = route_points(grid, plan)
+    rules = route_rules({lam: hex_colour(c) for lam, c in lambda_colours(run.job.planning.lambdas).items()}, [rows[pid] for pid in lines])
+    styles = {"routes": (routes_qml(rules), routes_sld(rules)), "points": (points_qml(), points_sld())}
     where = f"NOMINAL grid: local metres, NOT a real location ({grid.crs.to_string()})" if grid.nominal else grid.crs.to_string()
     write_layers(
         run.dir.file(ROUTES_GPKG),
@@ -146,6 +162,7 @@ def write_routes_gpkg(run: Run, plan: Candidates, rows: dict[str, dict]) -> str:
         },
         grid.crs.to_wkt() if grid.crs else None,
         {"riskflow_job": run.job.name, "riskflow_grid": where, "riskflow_simplify_m": f"{simplify:g}"},
+        style_rows(styles, f"riskflow {run.job.name}: routes by λ, assigned routes thick, blocked dashed"),
     )
     return ROUTES_GPKG
 
@@ -154,6 +171,12 @@ def png(rgba: np.ndarray) -> str:
     """An (h, w, 3|4) uint8 RGB(A) array as a PNG data URI."""
     ok, buf = cv2.imencode(".png", cv2.cvtColor(rgba, cv2.COLOR_RGBA2BGRA if rgba.shape[2] == 4 else cv2.COLOR_RGB2BGR))
     return data_uri(buf.tobytes(), "image/png")
+
+
+def webp(rgba: np.ndarray) -> str:
+    """An (h, w, 3|4) uint8 RGB(A) array as a lossy WebP data URI (transparency kept)."""
+    ok, buf = cv2.imencode(".webp", cv2.cvtColor(rgba, cv2.COLOR_RGBA2BGRA if rgba.shape[2] == 4 else cv2.COLOR_RGB2BGR), [cv2.IMWRITE_WEBP_QUALITY, 85])
+    return data_uri(buf.tobytes(), "image/webp")
 
 
 def leaflet_positions(grid: Grid, xy: np.ndarray) -> list:
@@ -165,11 +188,12 @@ def leaflet_positions(grid: Grid, xy: np.ndarray) -> list:
 
 
 def write_map(run: Run, plan: Candidates, rows: dict[str, dict]) -> str:
-    """map.html: mosaic, labels and variance as image layers, routes per λ and per α, popups (riskflow.reporting.web_map)."""
+    """map.html: mosaic, labels and variance as image layers (warped to Web Mercator on a real grid), routes per λ
+    and per α, popups (riskflow.reporting.web_map)."""
     job, grid = run.job, run.grid
-    rgb = np.moveaxis(decimated(run.dir.file(MOSAIC_PREVIEW), MAP_PX, band=None)[0], 0, -1)
-    labels = decimated(run.dir.file(LABEL), MAP_PX)[0]
-    var = decimated(run.dir.file(VARIANCE), MAP_PX // 2)[0]  # noisy: a PNG of it is large
+    rgb, t_rgb = decimated(run.dir.file(MOSAIC_PREVIEW), MAP_PX, band=None)
+    labels, t_labels = decimated(run.dir.file(LABEL), MAP_PX)
+    var, t_var = decimated(run.dir.file(VARIANCE), MAP_PX // 2)  # noisy: a PNG of it is large
     finite = var[np.isfinite(var)]
     scaled = np.nan_to_num(var / (np.percentile(finite, 99.5) if finite.size and finite.max() > 0 else 1.0), nan=0.0)
     heat = (colormaps["magma"](np.clip(scaled, 0, 1)) * 255).astype(np.uint8)
@@ -177,6 +201,13 @@ def write_map(run: Run, plan: Candidates, rows: dict[str, dict]) -> str:
     left, bottom, right, top = grid.bounds()
     corners = leaflet_positions(grid, np.array([[left, bottom], [left, top], [right, bottom], [right, top]]))
     bounds = [np.min(corners, axis=0).tolist(), np.max(corners, axis=0).tolist()]
+    images = [("mosaic", np.moveaxis(rgb, 0, -1), t_rgb, "bilinear", 1), ("predicted labels", palette(job.class_specs)[labels], t_labels, "nearest", 0.6),
+              ("perception variance", heat, t_var, "nearest", 0.8)]  # fmt: skip
+    layers = []
+    for name, image, t, resampling, opacity in images:
+        placed, where = (image, bounds) if grid.nominal else web_mercator(image, t, grid.crs, resampling)
+        url = webp(placed) if name == "mosaic" else png(placed)  # the mosaic lossy (as a JPEG would be) but transparent outside
+        layers.append({"name": name, "url": url, "opacity": opacity, "bounds": where})
     if grid.nominal:
         note = "NOMINAL grid: local metres on a nominal pixel size, NOT a real location; no basemap."
     else:
@@ -187,9 +218,7 @@ def write_map(run: Run, plan: Candidates, rows: dict[str, dict]) -> str:
     spec = {
         "nominal": grid.nominal,
         "bounds": bounds,
-        "images": [{"name": "mosaic", "url": data_uri(cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))[1].tobytes(), "image/jpeg"), "opacity": 1},
-                   {"name": "predicted labels", "url": png(palette(job.class_specs)[labels]), "opacity": 0.6},
-                   {"name": "perception variance", "url": png(heat), "opacity": 0.8}],  # fmt: skip
+        "images": layers,
         "groups": route_groups(routes, job.assignment.alphas, job.planning.lambdas),
         "points": [{"latlng": leaflet_positions(grid, np.array([xy]))[0], "properties": row} for row, xy in route_points(grid, plan)],
     }
@@ -298,7 +327,37 @@ def write_report(run: Run) -> list[str]:
     }
     write_json(run.dir.file("summary.json"), summary)
     write_text(run.dir.file("summary.md"), summary_markdown(summary))
-    return outs + ["summary.json", "summary.md"]
+    return outs + ["summary.json", "summary.md"] + write_stac(run, [*outs, "summary.json", "summary.md"])
+
+
+def write_stac(run: Run, outs: list[str]) -> list[str]:
+    """stac/item.json (the run as a STAC Item, riskflow.reporting.stac) and stac/catalog.json (a one-item catalog)."""
+    job, grid = run.job, run.grid
+    classes = tuple((i, c.name, "#%02x%02x%02x" % tuple(c.color), f"cost {c.cost:g}") for i, c in enumerate(job.class_specs))
+    specs = [AssetSpec("label", LABEL, "most likely class per pixel", ("data", "labels"), classes),
+             AssetSpec("variance", VARIANCE, "perception variance (MC samples)", ("data", "uncertainty"))]  # fmt: skip
+    specs += [AssetSpec(f"cost_lambda_{lam:g}".replace(".", "_"), cost_map_name(lam), f"cost map at λ = {lam:g} (impassable: nodata)", ("data", "cost"))
+              for lam in job.planning.lambdas]  # fmt: skip
+    named = {ROUTES_GPKG: ("routes_gpkg", "routes and points, styled (QGIS)", ("data", "vector")),
+             "paths.geojson": ("routes_geojson", "routes and points (RFC 7946)", ("data", "vector")),
+             MAP_HTML: ("map", "offline web map", ("overview", "visual")),
+             "summary.md": ("summary", "the responder's summary", ("metadata", "summary")),
+             "summary.json": ("summary_json", "the summary's numbers", ("metadata",))}  # fmt: skip
+    specs += [AssetSpec(*named[o][:1], o, *named[o][1:]) for o in outs if o in named]
+    if run.dir.file(RUN_MCAP).exists() or run.dir.file(RUN_MCAP + ".partial").exists():
+        specs.append(AssetSpec("record", RUN_MCAP, "the run's record (Foxglove)", ("metadata", "record")))
+    finished = [v["finished"] for v in run.dir.manifest["stages"].values() if "finished" in v]
+    when = datetime.strptime(max(finished), "%Y-%m-%dT%H:%M:%SZ").replace(tzinfo=timezone.utc) if finished else datetime.now(timezone.utc)
+    props = {"title": job.name, "created": datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"), "riskflow:version": __version__,
+             "riskflow:lambdas": job.planning.lambdas, "riskflow:alphas": job.assignment.alphas, "riskflow:cost_mode": job.cost.mode,
+             "riskflow:samples": job.inference.samples, "riskflow:model": Path(job.model.checkpoint).name if job.model else None,
+             "riskflow:grid": (f"NOMINAL grid: local metres, NOT a real location ({grid.crs.to_string()})" if grid.nominal
+                               else grid.crs.to_string())}  # fmt: skip
+    item = run_item(slug(job.name), run.dir.path, when, grid.crs, None if grid.nominal else grid.bounds(), specs, props)
+    docs = stac_documents(item, f"{slug(job.name)}-catalog", f"riskflow run {job.name}")
+    for name, doc in docs.items():
+        write_json(run.dir.file(f"stac/{name}"), doc)
+    return [f"stac/{name}" for name in docs]
 
 
 def run(run: Run) -> tuple[list[str], dict]:
