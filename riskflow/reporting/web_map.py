@@ -5,8 +5,9 @@ Leaflet's JavaScript and CSS come from a PyPI package that ships Leaflet's relea
 opens from a USB stick with no network. On a real grid the map is Leaflet's Web Mercator: each image layer is
 warped there first (web_mercator, rasterio.warp), because Leaflet stretches an image linearly between its
 corners' lon/lat, and a UTM grid's lon/lat box is skewed by the meridian convergence (about 1° at 250 km from
-the zone's central meridian at 25° N: several preview pixels at the edges); an OpenStreetMap layer is offered
-but off, as it needs the network. On a nominal grid it is in local metres (Leaflet's CRS.Simple) without a
+the zone's central meridian at 25° N, over a dozen pixels near the corners of a 1024 px preview:
+tests/reporting/test_web_map.py measures both placements); an OpenStreetMap layer is offered but off, as it
+needs the network. On a nominal grid it is in local metres (Leaflet's CRS.Simple) without a
 basemap, and says so.
 
 The page keeps what it shows in `window.riskflow` (layer names, and any error raised while building it), and
