@@ -340,6 +340,7 @@ def write_stac(run: Run, outs: list[str]) -> list[str]:
               for lam in job.planning.lambdas]  # fmt: skip
     named = {ROUTES_GPKG: ("routes_gpkg", "routes and points, styled (QGIS)", ("data", "vector")),
              "paths.geojson": ("routes_geojson", "routes and points (RFC 7946)", ("data", "vector")),
+             "paths_nominal_grid.json": ("routes_json", "routes and points in the nominal grid's local metres", ("data", "vector")),
              MAP_HTML: ("map", "offline web map", ("overview", "visual")),
              "summary.md": ("summary", "the responder's summary", ("metadata", "summary")),
              "summary.json": ("summary_json", "the summary's numbers", ("metadata",))}  # fmt: skip
