@@ -23,6 +23,11 @@ SYSTEM_PYTHON = "/usr/bin/python3"  # python3-qgis is built for Debian's python,
 
 
 @pytest.fixture(scope="module")
+def job_path(case):
+    return case.parent / "job.yaml"
+
+
+@pytest.fixture(scope="module")
 def case(inputs):
     root = inputs(name="tools")
     classes = [{**c, "cost": float("inf")} if c["name"] == "person" else c for c in TEST_CLASSES]  # some impassable cells
@@ -121,3 +126,29 @@ def test_stac_item_and_catalog_validate_and_point_at_the_outputs(case):
     lon0, lat0, lon1, lat1 = item.bbox
     assert -180 <= lon0 < lon1 <= 180 and -90 <= lat0 < lat1 <= 90 and item.geometry["type"] == "Polygon"
     assert item.properties["riskflow:lambdas"] == [0, 50] and item.properties["riskflow:alphas"] and item.properties["riskflow:model"]
+
+
+def test_an_older_run_folder_with_inf_cost_maps_still_plans_the_same(case, job_path):
+    """Cost maps as run folders before NaN stored them (+inf, nodata +inf): the cost stage's fingerprint is
+    unchanged, so it is kept, and planning from them gives the same candidates."""
+    cands = (case / "plan/candidates.json").read_text()
+    saved = {p: p.read_bytes() for p in (case / "cost").glob("*.tif")}
+    try:
+        for path in saved:
+            with rasterio.open(path) as ds:
+                profile, a = ds.profile, ds.read(1)
+            a[np.isnan(a)] = np.inf
+            with rasterio.open(path, "w", **{**profile, "nodata": np.inf}) as dst:
+                dst.write(a, 1)
+        assert main(["run", str(job_path), "--from", "plan", "--quiet"]) == 0
+        log = [json.loads(line) for line in (case / "run.log").read_text().splitlines()]
+        last = log[max(i for i, e in enumerate(log) if e.get("event") == "skip" and e["stage"] == "infer") :]
+        assert {e["stage"] for e in last if e.get("event") == "skip"} >= {"infer", "cost"}
+        assert "plan" in {e["stage"] for e in last if e.get("event") == "start"}
+        with rasterio.open(next(iter(saved))) as ds:
+            assert ds.nodata == np.inf  # planned from the old maps, not rewritten
+        got, want = json.loads((case / "plan/candidates.json").read_text()), json.loads(cands)
+        assert got["candidates"] == want["candidates"] and got["unreachable"] == want["unreachable"]
+    finally:
+        for path, data in saved.items():
+            path.write_bytes(data)
