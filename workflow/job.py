@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import re
+from datetime import datetime
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -209,6 +210,9 @@ class Input(Section):
     )
     synth: SynthInput | None = None
     nominal_grid: NominalGrid | None = None
+    acquired: Annotated[datetime, Field(strict=False)] | None = Field(
+        default=None, description="when the imagery was taken (ISO 8601 date or date-time, UTC unless a zone is given): the STAC item's datetime"
+    )
 
     @model_validator(mode="after")
     def _one_source(self):

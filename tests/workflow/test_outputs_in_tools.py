@@ -31,7 +31,7 @@ def job_path(case):
 def case(inputs):
     root = inputs(name="tools")
     classes = [{**c, "cost": float("inf")} if c["name"] == "person" else c for c in TEST_CLASSES]  # some impassable cells
-    job = write_job(root, classes=classes)
+    job = write_job(root, classes=classes, input={"acquired": "2026-02-03T10:30:00+04:00"})
     assert main(["run", str(job), "--quiet"]) == 0
     return root / "out"
 
@@ -113,6 +113,8 @@ def test_stac_item_and_catalog_validate_and_point_at_the_outputs(case):
     assert linked.id == item.id and Path(linked.get_self_href()) == (case / "stac/item.json").resolve()
     for key, asset in item.assets.items():
         assert Path(asset.get_absolute_href()).is_file(), (key, asset.href)
+    assert item.datetime.isoformat() == "2026-02-03T06:30:00+00:00"  # the imagery's (input.acquired), in UTC as STAC wants
+    assert item.properties["riskflow:datetime_of"] == "imagery" and item.properties["riskflow:run_finished"].startswith("20")
     assert {"label", "variance", "cost_lambda_0", "cost_lambda_50", "routes_gpkg", "routes_geojson", "record", "map", "summary"} <= set(item.assets)
     label = item.assets["label"].to_dict()
     assert [(c["value"], c["name"], c["color_hint"], c["description"]) for c in label["classification:classes"]] == [

@@ -348,8 +348,12 @@ def write_stac(run: Run, outs: list[str]) -> list[str]:
     if run.dir.file(RUN_MCAP).exists() or run.dir.file(RUN_MCAP + ".partial").exists():
         specs.append(AssetSpec("record", RUN_MCAP, "the run's record (Foxglove)", ("metadata", "record")))
     finished = [v["finished"] for v in run.dir.manifest["stages"].values() if "finished" in v]
-    when = datetime.strptime(max(finished), "%Y-%m-%dT%H:%M:%SZ").replace(tzinfo=timezone.utc) if finished else datetime.now(timezone.utc)
+    ran = max(finished) if finished else datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+    acquired = job.input.acquired if job.input else None
+    when = (acquired if acquired.tzinfo else acquired.replace(tzinfo=timezone.utc)).astimezone(timezone.utc) if acquired else (
+        datetime.strptime(ran, "%Y-%m-%dT%H:%M:%SZ").replace(tzinfo=timezone.utc))  # fmt: skip; STAC wants UTC
     props = {"title": job.name, "created": datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"), "riskflow:version": __version__,
+             "riskflow:run_finished": ran, "riskflow:datetime_of": "imagery" if acquired else "run",
              "riskflow:lambdas": job.planning.lambdas, "riskflow:alphas": job.assignment.alphas, "riskflow:cost_mode": job.cost.mode,
              "riskflow:samples": job.inference.samples, "riskflow:model": Path(job.model.checkpoint).name if job.model else None,
              "riskflow:grid": (f"NOMINAL grid: local metres, NOT a real location ({grid.crs.to_string()})" if grid.nominal
@@ -367,7 +371,8 @@ def run(run: Run) -> tuple[list[str], dict]:
 
 
 def settings(run: Run) -> tuple:
-    return (section(run.job.record), run.job.name, section(run.job.report))
+    acquired = run.job.input.acquired if run.job.input else None  # the STAC datetime; absent: fingerprints of before
+    return (section(run.job.record), run.job.name, section(run.job.report)) + ((acquired.isoformat(),) if acquired else ())
 
 
 def report_run_dir(path: Path) -> list[Path]:
