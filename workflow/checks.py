@@ -22,7 +22,7 @@ from rasterio.enums import ColorInterp
 from rasterio.windows import Window, subdivide
 
 from riskflow.classes import NODATA_LABEL
-from riskflow.raster import GeoError, Grid, local_file, points_to_pixels, read_grid
+from riskflow.raster import GeoError, Grid, local_file, points_to_pixels, read_checked, read_grid
 
 from .job import Job, JobError, require
 from .schedulers import check_reachable, remote_address
@@ -266,7 +266,7 @@ def check_labels_against_classes(path: Path | str, n_classes: int, block: int = 
     allowed[:n_classes] = allowed[NODATA_LABEL] = True
     with rasterio.open(path) as ds:
         for win in subdivide(Window(0, 0, ds.width, ds.height), block, block):
-            a = ds.read(1, window=win)
+            a = read_checked(ds, path, [1], win)[0]  # damaged truth is refused here, before work
             if a.dtype == np.uint8:
                 bad = ~allowed[a]
             else:

@@ -30,6 +30,7 @@ from riskflow.raster import (
     atomic_path,
     cog_options,
     gtiff_options,
+    read_checked,
     thumbnail_factor,
     thumbnail_slices,
     writing,
@@ -119,12 +120,13 @@ def scale_to_byte(data: np.ndarray, scale: tuple[float, float] | None) -> np.nda
 def read_window(path: str, window: Window, bands: list[int] | None = None, fill: int = 0, scale=None):
     """Boundless read of `window`: (pixels (B, h, w), valid mask (h, w) bool).
 
-    The mask is GDAL's dataset mask (an RGBA mosaic's alpha band, a nodata value or a mask band),
+    Damaged data under the window (a GDAL warning, a DEFLATE block failing its checksum) is a GeoError naming
+    the file and block, so the tile that reads it is never written. The mask is GDAL's dataset mask (an RGBA mosaic's alpha band, a nodata value or a mask band),
     less any NaN pixel; `scale` maps 16-bit or float pixels to 0..255 (:func:`scale_to_byte`).
     """
     with rasterio.open(path) as ds:
         bands = bands or list(range(1, min(ds.count, 3) + 1))
-        data = ds.read(bands, window=window, boundless=True, fill_value=fill)
+        data = read_checked(ds, path, bands, window, boundless=True, fill_value=fill)
         mask = ds.dataset_mask(window=window, boundless=True) > 0
     if data.dtype.kind == "f":
         mask &= np.isfinite(data).all(axis=0)

@@ -22,7 +22,7 @@ __getattr__, __dir__, __all__ = lazy_loader.attach(
             'window_grid'
         ],
         'calibration': ['calibrate_checkpoint', 'fit_temperature', 'stored_temperature'],
-        'checkpoint': ['CheckpointError', 'load_checkpoint', 'save_checkpoint'],
+        'checkpoint': ['CheckpointError', 'check_archive', 'load_checkpoint', 'save_checkpoint'],
         'datasets': [
             'APPEARANCE_EFFECTS', 'GeoTiffPair', 'MaskFolder', 'MaskImage', 'RandomWindows', 'ValidationTiles',
             'decode_color_mask', 'labelled_images', 'pixel_statistics', 'shift_appearance', 'split_by_image'

@@ -5,7 +5,8 @@ A checkpoint is a torch.save'd dict {"format", "version", "arch", "state_dict",
 loaded. `arch` names the network (riskflow.perception.networks; none = Bayesian
 SegNet) and holds its constructor's keywords, so loading builds the right one. `meta` (classes with names and colours, normalisation, architecture,
 training configuration, metrics) travels as a JSON string so it round-trips
-exactly and anything that is not JSON is refused at save time.
+exactly and anything that is not JSON is refused at save time. The archive's CRC-32s are checked before
+torch.load, which does not check them.
 """
 
 from __future__ import annotations
@@ -14,6 +15,8 @@ import json
 import os
 import pickle
 import warnings
+import zipfile
+import zlib
 from pathlib import Path
 
 import torch
@@ -61,6 +64,7 @@ def load_checkpoint(
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"{path}: no such checkpoint file")
+    check_archive(path)
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # e.g. about the pickle protocol of a file that is no checkpoint
@@ -96,6 +100,20 @@ def load_checkpoint(
         shown = arch if name == DEFAULT_ARCH else name  # a SegNet's few keywords; a long one by name
         raise CheckpointError(f"{path}: weights do not fit architecture {shown}: {detail[:300]}") from None
     return model.to(device).eval(), meta
+
+
+def check_archive(path: Path) -> None:
+    """A zip checkpoint (torch.save's format) whose members all match their CRC-32s: torch.load checks none, so a
+    damaged tensor would load as wrong weights. CheckpointError naming the file and member otherwise."""
+    try:
+        if not zipfile.is_zipfile(path):
+            return  # torch's legacy format, or no checkpoint at all: torch.load says which
+        with zipfile.ZipFile(path) as z:
+            bad = z.testzip()
+    except (zipfile.BadZipFile, OSError, EOFError, zlib.error) as e:
+        raise CheckpointError(f"{path}: corrupt or truncated checkpoint ({_first_line(e)})") from None
+    if bad is not None:
+        raise CheckpointError(f"{path}: damaged checkpoint: archive member {bad!r} fails its CRC-32 check; copy or download it again")
 
 
 def _stored(t: torch.Tensor, half: bool) -> torch.Tensor:

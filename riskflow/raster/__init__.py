@@ -3,7 +3,8 @@
 geo: a mosaic's grid (CRS, transform, ground pixel size) and points in its CRS, lon/lat or pixels;
 gdal_paths: GDAL virtual paths kept as written; tiling: the core + halo tile grid; downsampling:
 NaN-aware block means for previews; geotiff: the GeoTIFF/COG creation options; block_check: every
-data block decodes (`validate --deep`); atomic: outputs written under a temporary name, then renamed.
+data block decodes, GDAL's complaints and DEFLATE checksums included (`validate --deep`, and each read of
+a run); atomic: outputs written under a temporary name, then renamed.
 """
 
 import lazy_loader
@@ -12,7 +13,7 @@ __getattr__, __dir__, __all__ = lazy_loader.attach(
     __name__,
     submod_attrs={
         'atomic': ['WRITING', 'atomic_path', 'writing'],
-        'block_check': ['check_blocks'],
+        'block_check': ['check_blocks', 'gdal_complaints', 'read_checked'],
         'downsampling': ['block_mean', 'block_nanmean'],
         'gdal_paths': ['is_virtual', 'local_file', 'resolve'],
         'geo': ['GeoError', 'Grid', 'points_to_pixels', 'read_grid'],

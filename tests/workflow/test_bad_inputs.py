@@ -5,7 +5,8 @@ writes the bad input (real rasters, checkpoints and YAML in tmp_path), and the
 row's message, with {job}, {mosaic}, {labels}, {model} for the files and … for
 any text, must be the whole stderr line after `riskflow run: error: `. Rows
 under "Found after inference" fail in the plan stage: inference outputs exist,
-plan outputs do not. Inputs that are accepted under a rule (RGBA, 16-bit and
+plan outputs do not; rows under "Found while reading" fail in the stage that reads the damaged block: no tile
+and no raster of that stage is kept. Inputs that are accepted under a rule (RGBA, 16-bit and
 float imagery, geographic CRS, snapping) are tested at the end.
 """
 
@@ -19,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+import bad_input_edges  # noqa: F401  (registers the factories of the edge cases in FACTORIES)
 from bad_input_case import POINTS, SIZE, Case, impassable_classes, rare_class
 from bad_input_factories import FACTORIES, checkpoint_runs_code, yaml_billion_laughs
 from helpers import REPO, read_all
@@ -28,12 +30,15 @@ from workflow.cli import main
 
 TABLE = REPO / "docs" / "bad-inputs.md"
 
-def read_table() -> list[tuple[str, str, bool]]:
-    """(case id, expected message, found after inference) for every row of docs/bad-inputs.md."""
-    rows, after = [], False
+AFTER, READING = "## Found after inference", "## Found while reading"
+
+
+def read_table() -> list[tuple[str, str, str | None]]:
+    """(case id, expected message, its section if found after work started) for every row of docs/bad-inputs.md."""
+    rows, after = [], None
     for line in TABLE.read_text(encoding="utf-8").splitlines():
         if line.startswith("## "):
-            after = line.startswith("## Found after inference")
+            after = next((s for s in (AFTER, READING) if line.startswith(s)), None)
         m = re.fullmatch(r"\| `([a-z0-9-]+)` \| .+ \| (`+) ?(.+?) ?\2 \|", line.strip())
         if m:
             rows.append((m[1], m[3], after))
@@ -73,6 +78,7 @@ def test_table_and_factories_agree():
 def test_bad_input(case_id, message, after, base, rgb_run, tmp_path, capfd):
     case = Case(tmp_path, base, read_all(rgb_run / "label.tif")[0])
     job = FACTORIES[case_id](case)
+    inputs = {p: p.read_bytes() for p in tmp_path.rglob("*") if p.is_file() and "out" not in p.relative_to(tmp_path).parts}
     code = main(["run", str(job), "--quiet"])
     err = capfd.readouterr().err
     lines = err.strip().splitlines()
@@ -82,11 +88,14 @@ def test_bad_input(case_id, message, after, base, rgb_run, tmp_path, capfd):
     assert lines[0].startswith(prefix), lines[0]
     assert _pattern(message, case.paths).fullmatch(lines[0][len(prefix):]), f"\n got: {lines[0][len(prefix):]}\nwant: {message}"
     run = tmp_path / "out"
-    if after:
+    if after == AFTER:
         assert (run / "label.tif").exists() and not (run / "plan/candidates.json").exists()
+    elif after == READING:
+        assert not (run / "label.tif").exists() and not list(run.rglob("*.npz")), sorted(run.rglob("*"))
     else:
         assert not run.exists() or not any(run.iterdir()), sorted(run.rglob("*"))
     assert not (tmp_path / "code-ran").exists(), "loading the input ran code"
+    assert all(p.read_bytes() == data for p, data in inputs.items()), "an input was changed"
 
 
 def test_refused_pickle_really_runs_code(base, tmp_path):

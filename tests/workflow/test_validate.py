@@ -77,3 +77,33 @@ def test_deep_validation_finds_a_damaged_deflate_block_that_gdal_reads_as_garbag
     job.write_text(text.replace(str(mosaic), str(REPO / "data/demo/image.tif")))
     assert main(["validate", "--deep", str(job)]) == 0
     assert "every block decodes (16 in image.tif, " in capfd.readouterr().out
+
+
+def test_deep_validation_counts_gdal_warnings_as_failures(tmp_path, capfd):
+    """A JPEG block whose data ends in noise: GDAL decodes it with a `Corrupt JPEG data` warning only; --deep names it."""
+    import numpy as np
+    import rasterio
+
+    from workflow.cli import main
+
+    with rasterio.open(REPO / "data/demo/image.tif") as src:
+        rgb, profile = src.read(), src.profile
+    mosaic = tmp_path / "mosaic.tif"
+    profile.update(driver="GTiff", tiled=True, blockxsize=256, blockysize=256, compress="jpeg", interleave="pixel")
+    with rasterio.open(mosaic, "w", **profile) as dst:
+        dst.write(rgb)
+    with rasterio.open(mosaic) as ds:
+        offset, size = (int(ds.get_tag_item(f"BLOCK_{k}_2_1", "TIFF", bidx=1)) for k in ("OFFSET", "SIZE"))
+    data = bytearray(mosaic.read_bytes())
+    data[offset + size // 3 : offset + size] = np.random.default_rng(0).integers(0, 256, size - size // 3, dtype=np.uint8).tobytes()
+    mosaic.write_bytes(bytes(data))
+    with rasterio.open(mosaic) as ds:
+        ds.read()  # no exception: only a warning
+    text = DEMO.read_text().replace("../data/demo/image.tif", str(mosaic)).replace("../data/demo/", str(REPO / "data/demo") + "/")
+    job = tmp_path / "job.yaml"
+    job.write_text(text)
+    capfd.readouterr()
+    assert main(["validate", "--deep", str(job)]) == 2
+    err = capfd.readouterr().err.strip().splitlines()
+    want = f"riskflow validate: error: {mosaic}: damaged data: block (row 1, col 2) of band 1 does not decode cleanly (GDAL: JPEGLib:Corrupt JPEG data"
+    assert len(err) == 1 and err[0].startswith(want) and err[0].endswith("; copy or download it again"), err

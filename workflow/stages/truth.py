@@ -7,7 +7,7 @@ import rasterio
 
 from riskflow.classes import NODATA_LABEL, colormap, parse_color
 from riskflow.perception import decode_color_mask
-from riskflow.raster import atomic_path, gtiff_options
+from riskflow.raster import atomic_path, gtiff_options, read_checked
 
 from ..artefacts import blocks
 from ..run import Run, Stage, grid_tags
@@ -26,7 +26,7 @@ def run(run: Run) -> tuple[list[str], dict]:
         with rasterio.open(tmp, "w", width=grid.width, height=grid.height, count=1, nodata=NODATA_LABEL, crs=grid.crs,
                            transform=grid.transform, **gtiff_options("uint8")) as dst:  # fmt: skip
             for win in blocks(grid):
-                labels, n = decode_color_mask(np.moveaxis(src.read([1, 2, 3], window=win), 0, -1), table)
+                labels, n = decode_color_mask(np.moveaxis(read_checked(src, job.input.labels, [1, 2, 3], win), 0, -1), table)
                 unknown += n
                 dst.write(labels[None], window=win)
             dst.write_colormap(1, colormap(job.class_specs))
