@@ -11,7 +11,7 @@ import math
 import numpy as np
 
 from riskflow.assignment.problem import CHUNK, Assignment, Problem, Rounds
-from riskflow.assignment.risk import check_alpha
+from riskflow.assignment.risk import check_alpha, tail_count
 
 ENUMERATION_LIMIT = 100_000_000  # assignments × samples the default solver enumerates (≈ 5 s CPU here)
 
@@ -28,10 +28,7 @@ def enumerate_optima(p: Problem, alphas) -> dict[float, Assignment]:
     S, M = p.n_samples, p.n_demands
     radices = [o.size for o in p.options]
     total = math.prod(radices)
-    tails = []  # per α: whole samples m, fractional weight r
-    for a in alphas:
-        m = min(int(math.floor(a * S)), S)
-        tails.append((m, a * S - m))
+    tails = [tail_count(a, S) for a in alphas]  # per α: whole samples m ≥ 1, fractional weight r
     best = [(-np.inf, None)] * len(alphas)
     step = max(1, CHUNK // (M * S))
     for lo in range(0, total, step):
@@ -48,8 +45,8 @@ def enumerate_optima(p: Problem, alphas) -> dict[float, Assignment]:
         csum = np.cumsum(f, axis=1)
         over = (cand >= 0).sum(axis=1) > p.cap
         for i, (a, (m, r)) in enumerate(zip(alphas, tails)):
-            vals = (csum[:, m - 1] if m else 0.0) + (r * f[:, m] if r > 0 else 0.0)
-            vals = np.where(over, -np.inf, vals / (a * S))
+            vals = csum[:, m - 1] + (r * f[:, m] if r > 0 else 0.0)
+            vals = np.where(over, -np.inf, vals / (m + r))
             at = int(np.argmax(vals))
             if vals[at] > best[i][0]:
                 best[i] = (vals[at], cand[at])

@@ -22,7 +22,7 @@ import scipy.sparse as sp
 from scipy.optimize import Bounds, LinearConstraint, milp
 
 from riskflow.assignment.problem import Assignment, Problem, Rounds
-from riskflow.assignment.risk import check_alpha
+from riskflow.assignment.risk import check_alpha, tail_alpha
 
 MILP_LIMIT = 200_000  # variables (≈ K·S) the MILP is built for
 MIP_REL_GAP = 1e-9  # HiGHS stops when (incumbent − bound) / incumbent is below this: "optimal"
@@ -84,7 +84,7 @@ class CvarMilp:
         if not p.options:
             return p.answer((), alpha, "milp", optimal=True)
         c = np.zeros(self.n_var)
-        c[self.iu] = 1.0 / (alpha * S)
+        c[self.iu] = 1.0 / (tail_alpha(alpha, S) * S)  # a tail of at least one sample
         c[self.it] = -1.0
         options = {"mip_rel_gap": MIP_REL_GAP}
         if math.isfinite(time_limit):

@@ -12,7 +12,7 @@ from typing import Literal
 import numpy as np
 
 from riskflow.assignment.problem import CHUNK, Assignment, Problem, Rounds, gamma_auto
-from riskflow.assignment.risk import check_alpha
+from riskflow.assignment.risk import check_alpha, tail_alpha
 
 MAX_TAUS = 100_000  # τ grid points of the SGA
 
@@ -104,7 +104,8 @@ class GreedyRuns:
 
     def pick(self, p: Problem, alpha: float) -> Assignment:
         """The SGA's answer: the (S^i, τ_i) of largest Ĥ, the first (lowest τ) among equals."""
-        h = self.taus - np.maximum(self.taus[:, None] - self.f, 0.0).mean(axis=1) / alpha  # H(f_i, τ_i)
+        a = tail_alpha(alpha, self.f.shape[1])  # a tail of at least one sample (riskflow.assignment.risk)
+        h = self.taus - np.maximum(self.taus[:, None] - self.f, 0.0).mean(axis=1) / a  # H(f_i, τ_i)
         i = int(np.argmax(h))
         return p.answer(self.picks[i], alpha, "sga", tau_grid=float(self.taus[i]), h_grid=float(h[i]))
 

@@ -93,3 +93,39 @@ def test_auroc_and_truth_shares():
     t = truth_shares([1.0, 0.5, 0.0, 3.0], [2.0, 0.5, 0.0, 4.0], alpha=0.5)
     assert t["n"] == 3 and t["worst"] == 0.5 and t["mean"] == pytest.approx((0.5 + 1 + 0.75) / 3)
     assert t["cvar"] == pytest.approx((0.5 + 0.5 * 0.75) / 1.5)  # worst 1.5 of 3 scenarios
+
+
+@pytest.mark.parametrize("alpha", [1e-300, 5e-324, 1e-17])
+def test_a_tail_below_one_sample_is_the_minimum_without_overflow(alpha):
+    """αS < 1: CVaR_α = the smallest sample, computed as a count of samples (main gave exact_cvar 1.2e283 here, from
+    rounding residue divided by α·S, and cvar 0.1 + 2e-17 > min): exactly min f, no overflow warning."""
+    import warnings
+
+    x = np.array([0.3, 0.1, 0.2] * 50)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert cvar(x, alpha) == exact_cvar(x, alpha) == H(x, x, alpha).max() == 0.1
+        assert value_at_risk(x, alpha) == 0.1
+
+
+@settings(max_examples=60, deadline=None)
+@given(arrays(np.float64, st.integers(1, 40), elements=st.sampled_from([0.0, 0.1, 0.2, 0.3, 1.7, 3.0])),
+       st.floats(5e-324, 1.0, allow_subnormal=True))
+def test_cvar_stays_within_min_and_mean_for_any_alpha(x, alpha):
+    for c in (cvar(x, alpha), exact_cvar(x, alpha)):
+        assert x.min() <= c <= x.mean() * (1 + 1e-12)
+
+
+def test_solvers_at_the_smallest_alpha_report_the_worst_sample():
+    """Every solver at α = 1e-300 on efficiencies with ties: CVaR = min f(S) of its answer, no warnings."""
+    import warnings
+
+    from riskflow.assignment import random_instance, sweep
+
+    E, vehicle, demand = random_instance(np.random.default_rng(0), 3, 2, 2, 64)
+    E = np.round(E, 1)  # ties: the residue that overflowed
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        for solver in ("default", "sga", "heuristic"):
+            (res,) = sweep(E, vehicle, demand, 3, 2, [1e-300], solver=solver).values()
+            assert res.cvar == res.f.min() <= res.mean, solver
