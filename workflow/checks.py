@@ -13,6 +13,7 @@ docs/bad-inputs.md lists every case with its message.
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -29,6 +30,7 @@ from .schedulers import check_reachable, remote_address
 
 SAMPLE_WINDOWS = 16  # auto scale: a SAMPLE_WINDOWS² grid of windows spread over the mosaic
 SAMPLE_PX = 64  # pixels a side of each sample window
+FOOTPRINT_BYTES = 16  # per cell and sample of a footprint window: labels, blocked, distances, components
 
 
 @dataclass
@@ -139,6 +141,35 @@ def _truth_walls(job: Job, labels: Path, grid: Grid, points: dict[str, dict[str,
                     ) from None
 
 
+def check_sizes(job: Job, path, grid: Grid) -> None:
+    """Sizes in metres against the mosaic: a vehicle or snap radius no larger than the mosaic, and the windows the
+    footprint rule reads around routes (riskflow.planning.blocking.window_margin, at most the mosaic's longer side
+    each way) within this machine's memory; JobError naming the key."""
+    from riskflow.planning import window_margin
+
+    longest = max(grid.shape)
+    extent = f"{grid.width * grid.pixel_size:g} × {grid.height * grid.pixel_size:g} m"
+    sizes = [("points.snap_radius_m", job.points.snap_radius_m if job.points else 0.0),
+             ("planning.vehicle_radius_m", job.planning.vehicle_radius_m if job.planning else 0.0)]
+    for key, metres in sizes:
+        if metres > longest * grid.pixel_size:
+            raise JobError(f"{path}: {key}: {metres:g} m is larger than the mosaic ({extent})")
+    radius_px = sizes[1][1] / grid.pixel_size
+    if job.planning is None or radius_px == 0 or job.sampling.blocking == "any_pixel":
+        return
+    margin = window_margin(radius_px, longest)
+    side = min(job.inference.tile, longest) + 2 * margin
+    samples = job.sampling.passes or job.inference.samples
+    need = side * side * samples * FOOTPRINT_BYTES
+    have = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    if need > have:
+        raise JobError(
+            f"{path}: planning.vehicle_radius_m: {sizes[1][1]:g} m makes the footprint rule read windows of {side:,}² cells "
+            f"× {samples} samples around routes, about {need / 2**30:,.1f} GiB, more than this machine's "
+            f"{have / 2**30:,.1f} GiB; lower it or use sampling.blocking: any_pixel"
+        )
+
+
 def _describe(grid: Grid) -> str:
     t = grid.transform
     return f"{grid.height}×{grid.width} px, pixel {abs(t.a):.12g}, corner ({t.c:.12g}, {t.f:.12g}), {grid.crs}"
@@ -235,6 +266,8 @@ def check_job(job: Job, path: str | Path, command: str) -> Checked:
                         raise GeoError(f"{inp.labels}: input.label_colors needs an RGB colour mask, this has {ds.count} band(s)")
             elif job.classes:
                 check_labels_against_classes(inp.labels, len(job.classes))
+    if out.grid is not None:
+        check_sizes(job, path, out.grid)
     if job.points is not None and out.grid is not None:
         _check_points(job, path, out)
     if job.assignment is not None:
@@ -243,9 +276,10 @@ def check_job(job: Job, path: str | Path, command: str) -> Checked:
         raise JobError(f"{path}: sampling.passes: {job.sampling.passes} passes need a stochastic method (inference.uncertainty "
                        f"mc_dropout or tta_mc_dropout); {job.inference.uncertainty} has at most {job.inference.samples} distinct passes")
     if job.model is not None and command in ("infer", "run", "validate"):
-        from .model_checks import check_checkpoint, check_device
+        from .model_checks import check_checkpoint, check_device, check_passes
 
-        meta = check_checkpoint(job.model.checkpoint, [c.name for c in job.classes] if job.classes else None)
+        meta, members = check_checkpoint(job.model.checkpoint, [c.name for c in job.classes] if job.classes else None)
+        check_passes(job, path, members)
         if job.inference.adapt == "colour" and job.inference.colour_reference(meta) is None:
             raise JobError(f"{job.model.checkpoint}: inference.adapt: colour needs the training images' colour statistics "
                            "(checkpoint meta 'input_colour' or inference.adapt_reference), which neither gives; "

@@ -27,7 +27,7 @@ from pydantic import (
 
 from riskflow.classes import ClassSpec, parse_color
 from riskflow.planning import MEMORY_MB
-from riskflow.raster import is_virtual
+from riskflow.raster import file_problem, is_virtual
 from riskflow.raster import resolve as resolve_virtual
 
 from .job_sections import (
@@ -99,6 +99,9 @@ _StrictLoader.add_constructor("tag:yaml.org,2002:int", _StrictLoader.construct_y
 
 def read_yaml(path: Path) -> Any:
     """Parse a YAML file with the strict safe loader; errors name the file and line."""
+    problem = file_problem(path)  # before any open: a FIFO would block forever
+    if problem:
+        raise JobError(f"{path}: {problem}")
     try:
         raw = path.read_bytes()
     except OSError as e:
@@ -247,12 +250,6 @@ class Inference(Section):
     def colour_reference(self, meta: dict) -> dict | None:
         """The training images' channel mean/std that adapt: colour moves towards: this job's, else the checkpoint's."""
         return self.adapt_reference.model_dump() if self.adapt_reference else meta.get("input_colour")
-
-    @model_validator(mode="after")
-    def _tta_passes(self):
-        if self.uncertainty == "tta" and self.samples > 8:
-            raise ValueError(f"samples: tta has 8 distinct passes (the flips/rotations), not {self.samples}")
-        return self
 
 
 class ClassEntry(Section):

@@ -73,7 +73,8 @@ class Run:
     @property
     def blocking(self) -> BlockingRule:
         """The job's blocking rule (sampling.blocking) for this vehicle on this grid."""
-        return BlockingRule(self.job.sampling.blocking, self.radius_px, self.job.sampling.detour_m / self.grid.pixel_size)
+        return BlockingRule(self.job.sampling.blocking, self.radius_px, self.job.sampling.detour_m / self.grid.pixel_size,
+                            max(self.grid.shape))
 
     def input_hash(self, path: Path | str | None) -> str | None:
         """The hash of an input file (or GDAL virtual path), computed once per run (None for no file)."""

@@ -52,6 +52,8 @@ def train_job(job: Job, job_path: Path, out_dir: Path, *, quiet: bool = False) -
             raise JobError(f"{job_path}: train.arch.pretrained: {e}") from None
     train_sources = _sources(job, t.data, "data", job_path)
     val_sources = _sources(job, t.validation, "validation", job_path)
+    if t.calibrate:
+        check_calibration_labels(job, val_sources, job_path)
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     device = resolve_device(job.model.device if job.model else "auto")
@@ -104,6 +106,22 @@ def train_job(job: Job, job_path: Path, out_dir: Path, *, quiet: bool = False) -
     metrics = {"seconds": round(time.perf_counter() - t0, 1), **metrics}
     write_json(out_dir / "metrics.json", metrics)
     return metrics
+
+
+def check_calibration_labels(job: Job, val_sources: list, job_path: Path) -> None:
+    """train.calibrate fits temperatures on the validation images' labelled pixels: refuse, before training, a
+    validation set without one (read once in strips; labels outside the class table are refused too)."""
+    from riskflow.perception import labelled_images, pixel_statistics
+
+    images = labelled_images(val_sources)
+    try:
+        counts = pixel_statistics(images, len(job.classes))["class_counts"]
+    except ValueError as e:
+        raise JobError(f"{job_path}: train.validation: {e}") from None
+    if not counts.any():
+        files = ", ".join(str(p) for s in job.train.validation for p in (s.labels, s.masks) if p is not None)
+        raise JobError(f"{job_path}: train.calibrate: the validation labels ({files}) have no labelled pixel "
+                       "(all 255 or colours outside train.mask_colors) to fit a temperature on; label some or drop train.calibrate")
 
 
 def combine_members(paths: list[Path], out: Path, runs: list[dict], *, half: bool) -> dict:

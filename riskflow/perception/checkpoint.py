@@ -23,7 +23,7 @@ import torch
 from torch import nn
 
 from riskflow.perception.networks import DEFAULT_ARCH, arch_name, build_model
-from riskflow.raster import atomic_path
+from riskflow.raster import atomic_path, file_problem
 
 FORMAT = "riskflow-checkpoint"
 VERSION = 1
@@ -62,6 +62,9 @@ def load_checkpoint(
 ) -> tuple[nn.Module, dict]:
     """(model in eval mode on `device`, meta). Checks the class names against `classes` if given."""
     path = Path(path)
+    problem = file_problem(path)  # before any open: a FIFO would block forever
+    if problem:
+        raise CheckpointError(f"{path}: {problem}")
     if not path.is_file():
         raise CheckpointError(f"{path}: no such checkpoint file")
     check_archive(path)

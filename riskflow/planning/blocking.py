@@ -54,13 +54,17 @@ def footprint_area(radius_px: float) -> float:
     return math.pi * radius_px * radius_px
 
 
-def window_margin(radius_px: float) -> int:
+def window_margin(radius_px: float, longest: int | None = None) -> int:
     """Cells of context around a route's cells so that a window decides like the whole raster.
 
     A region that reaches within r + 0.5 of a route cell and leaves the window crosses
-    at least ⌈π·r²⌉ cells inside it, so it is not dropped as a speck by mistake.
+    at least ⌈π·r²⌉ cells inside it, so it is not dropped as a speck by mistake. Given the
+    raster's `longest` side, at most that: a window grown by it covers the whole raster
+    (outside it nothing is an obstacle), so it decides exactly like the raster, and a large
+    vehicle never asks for a window of petabytes.
     """
-    return int(math.ceil(radius_px)) + 1 + int(math.ceil(footprint_area(radius_px)))
+    m = int(math.ceil(radius_px)) + 1 + int(math.ceil(footprint_area(radius_px)))
+    return m if longest is None else min(m, longest)
 
 
 def impassable(labels: np.ndarray, class_cost_lut: np.ndarray) -> np.ndarray:
@@ -165,7 +169,8 @@ def blocked_at(
         raise ValueError(f"blocking rule must be one of {', '.join(RULES)}, got {rule!r}")
     pixels = np.asarray(pixels, dtype=np.int64)
     rows, cols = pixels // shape[1], pixels % shape[1]
-    m = window_margin(radius_px) if rule != "any_pixel" else 0
+    m = window_margin(radius_px, max(shape)) if rule != "any_pixel" else 0
+    block = max(1, min(block, max(shape)))  # a block beyond the raster (inference.tile 8192 on 128²) reads only it
     keys = (rows // block) * (shape[1] // block + 1) + cols // block
     order = np.argsort(keys, kind="stable")
     labels = blocked = None
@@ -196,6 +201,7 @@ class BlockingRule:
     name: str
     radius_px: float
     detour_px: float = 0.0
+    longest: int | None = None  # the raster's longer side: no margin beyond it (window_margin)
 
     def __post_init__(self):
         if self.name not in (*RULES, *DETOURS):
@@ -222,11 +228,11 @@ class BlockingRule:
 
     def margin(self) -> int:
         """Cells around a route that the rule looks at: its footprint's halo, plus the detours' corridor."""
-        m = window_margin(self.radius_px) if self.footprint else 0
+        m = window_margin(self.radius_px, self.longest) if self.footprint else 0
         return m + (int(math.ceil(self.detour_px)) + 2 if self.detours else 0)
 
     def map_finish(self) -> tuple[Callable[[np.ndarray], np.ndarray], int]:
         """(finish, halo) for a cost map: obstacles inflated by the radius, after dropping specks where the rule does."""
         if self.footprint:
-            return functools.partial(footprint_cost, radius_px=self.radius_px), window_margin(self.radius_px)
+            return functools.partial(footprint_cost, radius_px=self.radius_px), window_margin(self.radius_px, self.longest)
         return functools.partial(inflate_obstacles, radius_px=self.radius_px), int(math.ceil(self.radius_px)) + 1

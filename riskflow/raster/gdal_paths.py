@@ -9,7 +9,9 @@ like any other input.
 
 from __future__ import annotations
 
+import errno
 import os
+import stat
 from pathlib import Path
 
 PREFIX = "/vsi"
@@ -38,6 +40,25 @@ def resolve(path: str, base: Path) -> str:
         return path
     handler, rest = found
     return handler + str((base / rest).resolve())  # handler + "/abs/..." = GDAL's absolute form "/vsizip//abs/..."
+
+
+def file_problem(path: str | os.PathLike) -> str | None:
+    """Why a local path is no file to read, found without opening it (opening a FIFO blocks until a writer
+    comes): a symlink loop, a directory, a FIFO, device or socket; None for a regular file or a missing one
+    (whose callers say "not found" themselves)."""
+    try:
+        mode = os.stat(path).st_mode
+    except OSError as e:
+        if e.errno == errno.ENOENT:
+            return None
+        return "too many levels of symbolic links" if e.errno == errno.ELOOP else f"cannot be read ({e.strerror})"
+    if stat.S_ISREG(mode):
+        return None
+    if stat.S_ISDIR(mode):
+        return "is a directory, not a file"
+    kind = next(k for test, k in ((stat.S_ISFIFO, "a FIFO"), (stat.S_ISCHR, "a character device"),
+                                  (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket")) if test(mode))
+    return f"is not a regular file ({kind}); riskflow reads only files"
 
 
 def local_file(path: str | os.PathLike) -> Path | None:

@@ -18,7 +18,7 @@ from rasterio.errors import CRSError, RasterioIOError
 from rasterio.transform import Affine
 from rasterio.warp import transform as warp_transform
 
-from riskflow.raster.gdal_paths import is_virtual
+from riskflow.raster.gdal_paths import file_problem, is_virtual
 
 WGS84 = CRS.from_epsg(4326)
 
@@ -102,6 +102,9 @@ def read_grid(path: str | Path, *, nominal_crs: str | None = None, nominal_pixel
     """
     if not is_virtual(path):  # a GDAL virtual path (/vsizip/, /vsicurl/, ...) is checked by opening it
         path = Path(path)
+        problem = file_problem(path)  # before any open: a FIFO would block forever
+        if problem:
+            raise GeoError(f"{path}: {problem}")
         if not path.exists():
             raise GeoError(f"{path}: file not found")
         if path.is_file() and path.stat().st_size == 0:

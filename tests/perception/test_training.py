@@ -307,3 +307,28 @@ def test_pretrained_unet_fine_tunes_above_a_frozen_stem_and_stops_early(tmp_path
     assert not torch.allclose(tuned["blocks.15.project.conv.weight"], imagenet["blocks.15.project.conv.weight"].half().float())
     sqrt = np.sqrt(median_frequency_weights(pixel_statistics(regions[:1], 3)["class_counts"], 10.0))
     np.testing.assert_allclose(meta["training"]["class_weights"], sqrt)
+
+
+def test_train_calibrate_refuses_unlabelled_validation_before_training(tmp_path, capfd):
+    """train.calibrate with validation labels that are all 255: exit 2 naming the validation files, before any
+    epoch (no model.pt, no metrics.json)."""
+    import yaml
+
+    from workflow.cli import main
+
+    write_scene(tmp_path)
+    with rasterio.open(tmp_path / "labels.tif") as ds:
+        profile = ds.profile
+    with rasterio.open(tmp_path / "empty.tif", "w", **profile) as d:
+        d.write(np.full((1, profile["height"], profile["width"]), 255, np.uint8))
+    classes = [{"name": n, "color": "#%02x%02x%02x" % tuple(c), "cost": 1} for n, c in zip("abc", COLOURS)]
+    job = {"name": "t", "classes": classes, "train": {
+        "data": [{"image": "image.tif", "labels": "labels.tif"}], "validation": [{"image": "image.tif", "labels": "empty.tif"}],
+        "epochs": 50, "calibrate": ["mc_dropout"]}}
+    (tmp_path / "job.yaml").write_text(yaml.safe_dump(job))
+    assert main(["train", str(tmp_path / "job.yaml"), "--out", str(tmp_path / "out"), "--quiet"]) == 2
+    err = capfd.readouterr().err.strip().splitlines()
+    assert err == [f"riskflow train: error: {tmp_path / 'job.yaml'}: train.calibrate: the validation labels ({tmp_path / 'empty.tif'}) "
+                   "have no labelled pixel (all 255 or colours outside train.mask_colors) to fit a temperature on; label some or "
+                   "drop train.calibrate"], err
+    assert not (tmp_path / "out").exists()

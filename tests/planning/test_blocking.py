@@ -112,6 +112,35 @@ def test_blocked_at_reads_block_by_block_like_the_whole_raster():
         np.testing.assert_array_equal(blocked, obstacles(s, LUT, R, rule).reshape(4, -1)[:, pixels])
 
 
+def test_a_vehicle_or_block_larger_than_the_raster_reads_windows_of_the_raster_not_of_petabytes():
+    """r = 40 cells asks a margin of ⌈π·40²⌉ + 41 = 5068 cells, block 8192 (inference.tile) a block beyond the 90 × 70
+    raster: the windows grow by at most the raster's longer side, and decide exactly like the whole raster."""
+    from rasterio.windows import Window
+
+    from riskflow.planning import blocked_at
+
+    rng = np.random.default_rng(2)
+    s = (rng.random((2, 90, 70)) < 0.05).astype(np.uint8)
+    s[:, 20:60, 10:55] = WATER  # one region larger than π·8² (r = 8 drops the specks, keeps it)
+    pixels = np.sort(rng.choice(90 * 70, 200, replace=False))
+    sides = []
+
+    def read(win: Window) -> np.ndarray:
+        sides.append(max(int(win.height), int(win.width)))
+        out = np.zeros((2, int(win.height), int(win.width)), np.uint8)
+        r0, c0 = int(win.row_off), int(win.col_off)
+        rs, cs = slice(max(r0, 0), min(r0 + int(win.height), 90)), slice(max(c0, 0), min(c0 + int(win.width), 70))
+        out[:, rs.start - r0 : rs.stop - r0, cs.start - c0 : cs.stop - c0] = s[:, rs, cs]
+        return out
+
+    assert window_margin(40.0) == 5068 and window_margin(40.0, 90) == 90
+    for r in (8.0, 40.0):
+        sides.clear()
+        labels, blocked = blocked_at(read, pixels, (90, 70), LUT, r, "footprint", block=8192)
+        assert max(sides) <= 90 + 2 * 90, sides
+        np.testing.assert_array_equal(blocked, obstacles(s, LUT, r, "footprint").reshape(2, -1)[:, pixels])
+
+
 def test_probability_rule_blocks_a_region_in_the_share_of_samples_it_is_likely_impassable():
     from riskflow.planning import probability_obstacles, sample_levels
 

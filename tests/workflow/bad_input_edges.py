@@ -4,12 +4,14 @@ Registered in bad_input_factories.FACTORIES under their table case ids, like the
 
 from __future__ import annotations
 
+import os
 import zipfile
+from pathlib import Path
 
 import numpy as np
 import rasterio
 import torch
-from bad_input_case import Case
+from bad_input_case import JOB, Case
 from bad_input_factories import bad
 
 BLOCK = 64  # the damaged mosaics' block size: block (row 1, col 1) is pixels 64..127 × 64..127
@@ -85,3 +87,93 @@ def checkpoint_damaged_data(c: Case):
     path.write_bytes(bytes(data))
     torch.load(path, weights_only=True)  # what today's riskflow read: it loads
     return c.job()
+
+
+# --- paths that are no file to read: refused from os.stat, never opened ------------------------------
+
+
+@bad
+def mosaic_fifo(c: Case):
+    """A named pipe: opening it would wait forever for a writer."""
+    path = c.paths["mosaic"] = c.root / "mosaic.tif"
+    os.mkfifo(path)
+    return c.job()
+
+
+@bad
+def mosaic_device(c: Case):
+    c.paths["mosaic"] = Path("/dev/zero")
+    return c.job()
+
+
+@bad
+def mosaic_symlink_loop(c: Case):
+    path = c.paths["mosaic"] = c.root / "mosaic.tif"
+    (c.root / "other.tif").symlink_to(path)
+    path.symlink_to(c.root / "other.tif")
+    return c.job()
+
+
+@bad
+def checkpoint_fifo(c: Case):
+    path = c.paths["model"] = c.root / "model.pt"
+    os.mkfifo(path)
+    return c.job()
+
+
+# --- a checkpoint's own metadata ---------------------------------------------------------------------
+
+
+def _model_with_meta(c: Case, **meta) -> Path:
+    from riskflow.perception import BayesianSegNet, save_checkpoint
+    from riskflow.synth import SYNTH_CLASSES
+
+    path = c.paths["model"] = c.root / "model.pt"
+    classes = [{"name": k.name, "color": list(k.color)} for k in SYNTH_CLASSES]
+    save_checkpoint(path, BayesianSegNet(len(SYNTH_CLASSES), width=8, depth=2), {"classes": classes, **meta})
+    return path
+
+
+@bad
+def checkpoint_temperature_zero(c: Case):
+    _model_with_meta(c, temperature={"mc_dropout": 0.0})
+    return c.job()
+
+
+@bad
+def checkpoint_temperature_nan(c: Case):
+    _model_with_meta(c, temperature={"tta": float("nan")})
+    return c.job()
+
+
+@bad
+def checkpoint_input_colour_missing(c: Case):
+    """Colour statistics without their std: adapt: colour would fail in the infer stage's first tile."""
+    _model_with_meta(c, input_colour={"mean": [120.0, 118.0, 101.0]})
+    return c.job()
+
+
+@bad
+def checkpoint_input_colour_infinite(c: Case):
+    _model_with_meta(c, input_colour={"mean": [120.0, 118.0, 101.0], "std": [40.0, float("inf"), 38.0]})
+    return c.job()
+
+
+@bad
+def tta_samples_over_views(c: Case):
+    """One network under TTA has 8 distinct passes (an ensemble of M has 8 × M: test_tta_passes_count_ensemble_members)."""
+    return c.job(inference={**JOB["inference"], "uncertainty": "tta", "samples": 9})
+
+
+# --- sizes in metres beyond the mosaic ---------------------------------------------------------------
+
+
+@bad
+def vehicle_radius_beyond_mosaic(c: Case):
+    """Today: a footprint margin of π·r² cells, windows of petabytes ("Unable to allocate 2.24 PiB") after inference."""
+    return c.job(planning={"lambdas": [0], "vehicle_radius_m": 1000})
+
+
+@bad
+def snap_radius_beyond_mosaic(c: Case):
+    return c.points(snap_radius_m=1e9)

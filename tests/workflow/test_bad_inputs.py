@@ -266,3 +266,39 @@ def test_a_remote_virtual_input_is_fingerprinted_by_its_path_and_metadata(base):
             with c.open(**{**profile, "width": profile["width"] // 2}) as ds:
                 ds.write(np.zeros((3, profile["height"], profile["width"] // 2), np.uint8))
             assert input_hash(c.name) != before
+
+
+def test_tta_passes_count_ensemble_members(base, tmp_path, capfd):
+    """TTA has 8 distinct passes per ensemble member (the README's promise): a two-member ensemble takes samples: 16
+    and is refused at 17, naming inference.samples and the checkpoint."""
+    from riskflow.perception import BayesianSegNet, ensemble_of, save_checkpoint
+    from riskflow.synth import SYNTH_CLASSES
+
+    case = Case(tmp_path, base)
+    case.paths["model"] = tmp_path / "ensemble.pt"
+    nets = [BayesianSegNet(len(SYNTH_CLASSES), width=8, depth=2) for _ in range(2)]
+    save_checkpoint(case.paths["model"], ensemble_of(nets), {"classes": [{"name": k.name, "color": list(k.color)} for k in SYNTH_CLASSES]})
+    capfd.readouterr()
+    assert main(["validate", str(case.job(inference={"uncertainty": "tta", "samples": 16}))]) == 0, capfd.readouterr().err
+    assert main(["validate", str(case.job(inference={"uncertainty": "tta", "samples": 17}))]) == 2
+    err = capfd.readouterr().err.strip().splitlines()
+    assert err == [f"riskflow validate: error: {case.paths['job']}: inference.samples: 17, but tta has 16 distinct passes "
+                   f"(the 8 flips/rotations × 2 ensemble members of {case.paths['model']})"], err
+
+
+def test_footprint_windows_beyond_memory_are_refused(base, tmp_path):
+    """A 200 km mosaic at 0.5 m and a 50 m vehicle: the footprint rule's margin, 31 517 cells, is within the mosaic,
+    but its windows × 20 samples are terabytes: refused with the job, naming the key; 1 m is fine."""
+    from affine import Affine
+
+    from riskflow.raster import Grid
+    from workflow.checks import check_sizes
+    from workflow.job import JobError, load_job
+
+    grid = Grid(400_000, 400_000, Affine(0.5, 0, 0, 0, -0.5, 0), None)
+    case = Case(tmp_path, base)
+    job = load_job(case.job(planning={"lambdas": [0], "vehicle_radius_m": 50}, inference={"samples": 20}))
+    with pytest.raises(JobError, match=r"planning.vehicle_radius_m: 50 m makes the footprint rule read windows of 63,098² cells "
+                                       r"× 20 samples around routes, about [\d,.]+ GiB, more than this machine's"):
+        check_sizes(job, case.paths["job"], grid)
+    check_sizes(load_job(case.job(planning={"lambdas": [0], "vehicle_radius_m": 1})), case.paths["job"], grid)

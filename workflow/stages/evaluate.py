@@ -111,7 +111,7 @@ def truth_detours(run: Run, cands, lut: np.ndarray) -> np.ndarray:
     (unlabelled cells as predicted), a blocked route re-routed within sampling.detour_m; +inf if none exists."""
     grid = run.grid
     r_px, d_px = run.radius_px, run.blocking.detour_px
-    m, fill = window_margin(r_px), int(np.argmin(lut))
+    m, fill = window_margin(r_px, max(grid.shape)), int(np.argmin(lut))
     out = np.empty(len(cands))
     with rasterio.open(run.labels) as truth_ds, rasterio.open(run.dir.file(LABEL)) as pred_ds:
         for i, c in enumerate(cands):

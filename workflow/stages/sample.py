@@ -78,11 +78,11 @@ def p_impassable_reader(run: Run):
     return read
 
 
-def detour_window(read, lut: np.ndarray, radius_px: float, read_p_impassable=None, levels=None):
+def detour_window(read, lut: np.ndarray, radius_px: float, read_p_impassable=None, levels=None, *, shape=None):
     """cost_window(window, samples) → (k, h, w) costs of those samples, +inf where blocked by the footprint rule
     (or, given read_p_impassable and levels, the probability rule), the rule seen with its margin around the
-    window (riskflow.planning.detour.detour_costs)."""
-    m = window_margin(radius_px)
+    window (riskflow.planning.detour.detour_costs), at most the raster's `shape`."""
+    m = window_margin(radius_px, None if shape is None else max(shape))
 
     def cost_window(win: Window, idx: np.ndarray) -> np.ndarray:
         grown = Window(win.col_off - m, win.row_off - m, win.width + 2 * m, win.height + 2 * m)
@@ -129,7 +129,7 @@ def run(run: Run) -> tuple[list[str], dict]:
         costs = sample_costs(W, labels, lut, grid.pixel_size, blocked)
         if rule.detours:
             t0, searched = time.perf_counter(), int(np.isinf(costs).sum())
-            costs = detour_costs(costs, cands, detour_window(read, lut, radius_px, **extra), grid.shape, rule.detour_px,
+            costs = detour_costs(costs, cands, detour_window(read, lut, radius_px, shape=grid.shape, **extra), grid.shape, rule.detour_px,
                                  grid.pixel_size)
             info.update(detour_m=job.sampling.detour_m, detour_searches=searched, detour_seconds=round(time.perf_counter() - t0, 2))
     out = write_samples(run.dir.path, PathSamples(costs, efficiency(costs), p_blocked(costs) if len(cands) else np.zeros(0)))
