@@ -204,11 +204,16 @@ def _check_points(job: Job, path, out: Checked) -> None:
         _truth_walls(job, job.input.labels, out.grid, {"vehicle": out.vehicles, "demand": out.demands})
 
 
-def _check_tau_grid(job: Job, path) -> None:
-    """A fixed Γ must leave the SGA a τ grid of 2 to MAX_TAUS values (Γ = auto is only known after sampling)."""
-    from riskflow.assignment import MAX_TAUS, tau_count
+def _check_assignment(job: Job, path) -> None:
+    """At most MAX_VEHICLES vehicles to assign; a fixed Γ must leave the SGA a τ grid of 2 to MAX_TAUS values
+    (Γ = auto is only known after sampling)."""
+    from riskflow.assignment import MAX_TAUS, MAX_VEHICLES, tau_count
 
     a = job.assignment
+    n = len(job.points.vehicles) if job.points else 0
+    if n > MAX_VEHICLES:
+        raise JobError(f"{path}: points.vehicles: {n} vehicles, over the assignment's limit of {MAX_VEHICLES} (its greedy "
+                       f"runs once per vehicle for each τ value: minutes beyond it); split them into jobs of at most {MAX_VEHICLES}")
     if a.gamma == "auto":
         return
     if a.delta > a.gamma:
@@ -271,7 +276,7 @@ def check_job(job: Job, path: str | Path, command: str) -> Checked:
     if job.points is not None and out.grid is not None:
         _check_points(job, path, out)
     if job.assignment is not None:
-        _check_tau_grid(job, path)
+        _check_assignment(job, path)
     if (job.sampling.passes or 0) > job.inference.samples and job.inference.uncertainty not in ("mc_dropout", "tta_mc_dropout"):
         raise JobError(f"{path}: sampling.passes: {job.sampling.passes} passes need a stochastic method (inference.uncertainty "
                        f"mc_dropout or tta_mc_dropout); {job.inference.uncertainty} has at most {job.inference.samples} distinct passes")

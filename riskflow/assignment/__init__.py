@@ -36,6 +36,7 @@ from riskflow.assignment.problem import (
 from riskflow.assignment.risk import H, cvar, exact_cvar, value_at_risk
 from riskflow.assignment.sequential_greedy import (
     MAX_TAUS,
+    MAX_VEHICLES,
     GreedyRuns,
     sga,
     tau_count,
@@ -44,7 +45,7 @@ from riskflow.assignment.sequential_greedy import (
 from riskflow.assignment.tie_breaking import assignment_p_blocked, break_ties
 
 __all__ = [
-    "Assignment", "CvarMilp", "ENUMERATION_LIMIT", "GreedyRuns", "H", "MAX_TAUS", "MILP_LIMIT", "MIN_TAIL_SAMPLES",
+    "Assignment", "CvarMilp", "ENUMERATION_LIMIT", "GreedyRuns", "H", "MAX_TAUS", "MAX_VEHICLES", "MILP_LIMIT", "MIN_TAIL_SAMPLES",
     "Problem", "Rounds", "Solver", "TIME_LIMIT", "assignment_p_blocked", "break_ties", "check_gamma", "curvature",
     "cvar", "enumerate_optima", "exact_bruteforce", "exact_cvar", "exact_milp", "gamma_auto", "heuristic", "improve",
     "local_search", "random_instance", "milp_size", "sga", "sga_bound", "solve", "sweep", "tail_warning", "tau_count", "tau_grid",

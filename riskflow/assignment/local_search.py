@@ -5,7 +5,8 @@ descent): moves (one vehicle changes its candidate; slot by slot, each slot
 taking its best move at once), a swap (two vehicles at different demands
 exchange demands, each on any of its paths there; all scored in one batch), a
 pair move (two vehicles change at once) and a triple move (three at once), the
-last two only while the scan has at most `budget` samples of f to evaluate.
+last two only while the scan has at most `budget` samples of f to evaluate and at most MAX_GROUPS
+groups of vehicles to visit (hundreds of vehicles would make even a cheap scan millions of steps).
 With "demands" a vehicle's slot may also pass to an unassigned vehicle.  The
 swap and group scans take the best neighbour (the first in scan order among
 equals); a step must raise CVaR by more than 1e-12 relative, so the search ends
@@ -15,6 +16,7 @@ in a local optimum of all four neighbourhoods.
 from __future__ import annotations
 
 import itertools
+import math
 
 import numpy as np
 
@@ -22,6 +24,7 @@ from riskflow.assignment.problem import CHUNK, Assignment, Problem
 from riskflow.assignment.risk import check_alpha, cvar
 
 NEIGHBOURHOOD_BUDGET = 20_000_000  # samples of f one pair- or triple-move scan may evaluate
+MAX_GROUPS = 2_000  # pairs or triples of vehicles one scan may visit (50 vehicles: the pairs, not the triples)
 
 
 class Selection:
@@ -30,11 +33,12 @@ class Selection:
     def __init__(self, p: Problem, selected):
         self.p = p
         self.sel = [int(k) for k in selected]
-        assigned = {int(p.vehicle[k]) for k in self.sel}
-        self.free = np.concatenate([o for v, o in enumerate(p.owners) if v not in assigned] + [np.zeros(0, np.int64)])
+        self._sel = np.asarray(self.sel, dtype=np.int64)
+        assigned = np.zeros(p.n_vehicles, bool)
+        assigned[p.vehicle[self._sel]] = True
+        self.free = p.by_vehicle[~assigned[p.vehicle[p.by_vehicle]]]  # unassigned vehicles' candidates, by vehicle
         self.best = np.zeros((p.n_demands, p.n_samples))  # per demand: best of the selection
-        for k in self.sel:
-            np.maximum(self.best[p.demand[k]], p.E[k], out=self.best[p.demand[k]])
+        np.maximum.at(self.best, p.demand[self._sel], p.E[self._sel])
         self.f = self.best.sum(axis=0)
         self._without: dict[int, np.ndarray] = {}
 
@@ -46,11 +50,9 @@ class Selection:
 
     def _best_without(self, j: int, slots) -> np.ndarray:
         """Best of demand j over the selection minus `slots`."""
-        out = np.zeros(self.p.n_samples)
-        for a, k in enumerate(self.sel):
-            if a not in slots and self.p.demand[k] == j:
-                np.maximum(out, self.p.E[k], out=out)
-        return out
+        keep = self.p.demand[self._sel] == j
+        keep[list(slots)] = False
+        return self.p.E[self._sel[keep]].max(axis=0, initial=0.0)
 
     def options(self, a: int) -> np.ndarray:
         """What slot a may hold: its current candidate first, then its vehicle's others, then free vehicles'."""
@@ -177,7 +179,8 @@ def improve(p: Problem, alpha: float, selected, budget: int = NEIGHBOURHOOD_BUDG
         if best <= enough:
             best, change = enough, None
         scans = [] if change else [
-            (lambda r=r: here.group_moves(r)) for r in (2, 3) if r <= len(sel) and here.group_size(r) <= budget
+            (lambda r=r: here.group_moves(r)) for r in (2, 3)
+            if r <= len(sel) and math.comb(len(sel), r) <= MAX_GROUPS and here.group_size(r) <= budget
         ]
         for scan in scans:
             for slots, combos in scan():

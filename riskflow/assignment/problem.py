@@ -123,7 +123,7 @@ class Problem:
             ids.append(a.astype(np.int64))
         self.E, (self.vehicle, self.demand) = E, ids
         self.n_vehicles, self.n_demands, self.rounds = int(n_vehicles), int(n_demands), rounds
-        order = np.argsort(self.vehicle, kind="stable")
+        order = self.by_vehicle = np.argsort(self.vehicle, kind="stable")  # the owners' candidates, one after another
         self.owners = np.split(order, np.searchsorted(self.vehicle[order], np.arange(1, n_vehicles)))
         have = [o for o in self.owners if o.size]
         self.cap = len(have) if rounds == "vehicles" else min(len(have), n_demands)

@@ -15,6 +15,7 @@ from riskflow.assignment.problem import CHUNK, Assignment, Problem, Rounds, gamm
 from riskflow.assignment.risk import check_alpha, tail_alpha
 
 MAX_TAUS = 100_000  # τ grid points of the SGA
+MAX_VEHICLES = 100  # vehicles the SGA assigns: one greedy pass over every vehicle's candidates per τ value
 
 
 def tau_count(delta: float, gamma: float) -> int:

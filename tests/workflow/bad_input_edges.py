@@ -177,3 +177,15 @@ def vehicle_radius_beyond_mosaic(c: Case):
 @bad
 def snap_radius_beyond_mosaic(c: Case):
     return c.points(snap_radius_m=1e9)
+
+
+# --- sizes the assignment cannot answer in bounded time ----------------------------------------------
+
+
+@bad
+def vehicles_over_assignment_limit(c: Case):
+    """500 vehicles on the 128² mosaic: today the assign stage is still busy after minutes."""
+    cells = np.random.default_rng(0).choice(128 * 128, 502, replace=False)
+    vehicles = {f"v{i}": [int(k // 128), int(k % 128)] for i, k in enumerate(cells[:500])}
+    return c.points(vehicles=vehicles, demands={"d1": [int(cells[500] // 128), int(cells[500] % 128)],
+                                                "d2": [int(cells[501] // 128), int(cells[501] % 128)]})
