@@ -12,6 +12,7 @@ docs/bad-inputs.md lists every case with its message.
 
 from __future__ import annotations
 
+import json
 import math
 import os
 from dataclasses import dataclass
@@ -332,8 +333,18 @@ def job_inputs(job: Job) -> dict[str, Path | str]:
     return {k: v for k, v in found.items() if v is not None}
 
 
-def check_run_folder(job: Job, out: Path) -> None:
+def folder_owner(out: Path) -> tuple[str, str] | None:
+    """(name, job file) of the job whose outputs a run folder holds, from its manifest; None if none says."""
+    try:
+        manifest = json.loads((out / "manifest.json").read_text(encoding="utf-8"))
+        return str(manifest["job"]["name"]), str(manifest.get("job_file", "?"))
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def check_run_folder(job: Job, out: Path, force: bool = False) -> None:
     """Inputs are never outputs: no input file may lie inside the run folder, where a run's writes could replace it.
+    A run folder holds one job's outputs: one whose manifest names another job is refused (--force replaces them).
 
     The run writes names that come from the job (figures named after demands, cost maps after λ), so any
     input inside the folder is refused, not only one whose name an output has today.
@@ -341,6 +352,10 @@ def check_run_folder(job: Job, out: Path) -> None:
     out = Path(out).resolve()
     if out.exists() and not out.is_dir():
         raise JobError(f"{out}: the run folder (output, or --out) is a file, not a folder")
+    owner = folder_owner(out)
+    if owner is not None and owner[0] != job.name and not force:
+        raise JobError(f"{out}: run folder holds the outputs of another job, {owner[0]!r} ({owner[1]}); give this job "
+                       "another output (or --out), or --force to replace them")
     for key, path in job_inputs(job).items():
         local = local_file(path)  # a GDAL archive path reads its local archive; a remote path nothing here
         real = local.resolve() if local is not None else None

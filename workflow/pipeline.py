@@ -22,7 +22,7 @@ from riskflow.raster import atomic_path
 from riskflow.recording import SKIPPED, Recorder, write_layout
 
 from .artefacts import LABEL, SAMPLES_TIF, VARIANCE
-from .checks import Checked, check_job, check_run_folder
+from .checks import Checked, check_job, check_run_folder, folder_owner
 from .infer import ASSEMBLE
 from .job import Job, JobError
 from .lock import hold
@@ -68,7 +68,7 @@ def run_job(
     """Run (or resume) the stages of `command` (run / infer / plan) of a job into run folder `out`; returns the manifest."""
     # Everything that can be checked is checked here (synthetic inputs after synth), before the run folder exists.
     checked = check_job(job, job_path, command) if job.input.synth is None else Checked()
-    check_run_folder(job, out)
+    check_run_folder(job, out, force)
     stages = planned_stages(job, command)
     names = [s.name for s in stages]
     if from_stage is not None and from_stage not in names:
@@ -83,6 +83,11 @@ def run_locked(
     """run_job's body, run while this process holds the run folder's lock."""
     # A killed run's half-written files (a COG being finished can be gigabytes) and the stitching's work folder.
     run_dir.remove_temporaries((ASSEMBLE,))
+    owner = folder_owner(run_dir.path)
+    if force and owner is not None and owner[0] != job.name:  # another job's folder: its outputs go, whole
+        for done in run_dir.manifest["stages"].values():
+            remove_outputs(run_dir, done.get("outputs", []))
+        run_dir.manifest = {"stages": {}}
     if force:  # start clean: nothing of the planned stages is reused, even if this run is killed too
         for s in stages:
             run_dir.forget(s.name)
@@ -149,7 +154,9 @@ def run_stage(run: Run, stage: Stage, rerun: bool) -> None:
         progress.event(event="start", stage=name)
         rec.stage_start(name)
         t0 = time.perf_counter()
+        before = run_dir.manifest["stages"].get(name, {}).get("outputs", [])
         outputs, info = stage.run(run)
+        remove_outputs(run_dir, set(before) - set(outputs))  # a λ or demand dropped: its map or figure goes too
         seconds = time.perf_counter() - t0
         release_free_heap()
         info["peak_rss_mb"] = peak_rss_mb()
@@ -173,6 +180,14 @@ def write_log_times(path: Path, times: list[int]) -> None:
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as f:
             np.save(f, np.asarray(times, dtype=np.int64))
+
+
+def remove_outputs(run_dir: RunDir, names) -> None:
+    """Delete files a stage wrote before and no longer writes (never anything outside the run folder)."""
+    for name in names:
+        path = run_dir.file(name)
+        if path.is_file():
+            path.unlink()
 
 
 def remove_scratch(folder: Path, tries: int = 5) -> None:

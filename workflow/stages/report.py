@@ -53,8 +53,11 @@ from riskflow.reporting import (
 )
 
 from ..artefacts import (
+    ASSIGNMENT,
+    CANDIDATES,
     LABEL,
     MOSAIC_PREVIEW,
+    SAMPLES,
     VARIANCE,
     Assignments,
     Candidates,
@@ -374,16 +377,19 @@ def report_run_dir(path: Path) -> list[Path]:
     """Regenerate the report of a finished run folder from its files alone (no mosaic, model or job file read).
 
     The job comes from manifest.json, the grid from label.tif (which carries the mosaic's CRS and transform).
+    Everything the report reads is checked before the folder's lock is taken: an empty, foreign or older folder
+    is refused with nothing written in it.
     """
     path = Path(path)
     if not path.is_dir():
         raise FileNotFoundError(f"{path}: no such run folder" if not path.exists() else f"{path}: not a run folder (a file)")
+    report_job(RunDir(path))
     with hold(path, "report"):  # never creates the folder (it exists); waits for no run, refuses if one holds it
         return report_locked(RunDir(path))
 
 
-def report_locked(rd: RunDir) -> list[Path]:
-    """report_run_dir's body, run while this process holds the run folder's lock."""
+def report_job(rd: RunDir) -> Job:
+    """The job of a finished run folder whose files hold all the report reads; ValueError or FileNotFoundError."""
     path = rd.path
     if "job" not in rd.manifest or "assign" not in rd.manifest["stages"]:
         raise ValueError(f"{path}: not a finished riskflow run folder (manifest.json has no completed assign stage)")
@@ -391,10 +397,19 @@ def report_locked(rd: RunDir) -> list[Path]:
         job = Job.model_validate(rd.manifest["job"], context={"base": path})
     except ValidationError as e:
         raise ValueError(f"{rd.manifest_path}: job: {_first_error(e)}") from None
+    reads = [LABEL, VARIANCE, MOSAIC_PREVIEW, CANDIDATES, SAMPLES, ASSIGNMENT, *map(cost_map_name, job.planning.lambdas)]
+    missing = next((name for name in reads if not rd.file(name).is_file()), None)
+    if missing is not None:
+        raise FileNotFoundError(f"{rd.file(missing)}: file not found (the run folder is incomplete or from an older "
+                                "riskflow); rerun the job into it to rebuild it")
+    return job
+
+
+def report_locked(rd: RunDir) -> list[Path]:
+    """report_run_dir's body, run while this process holds the run folder's lock."""
+    job = report_job(rd)
     ng = job.input.nominal_grid
     label = rd.file(LABEL)
-    if not label.exists():
-        raise FileNotFoundError(f"{label}: file not found (the run folder is incomplete)")
     run = Run(job, Path(rd.manifest["job_file"]), rd, None, Progress(rd.file("run.log"), quiet=True), NullRecorder())
     run.checked = Checked(grid=read_grid(label, nominal_crs=ng.crs if ng else None, nominal_pixel=ng.pixel_size if ng else None))
     return [rd.file(o) for o in write_report(run)]
