@@ -2,6 +2,11 @@
 
 A GIS opens routes.gpkg without asking which sublayer to load (the reason paths.geojson, which mixes lines and
 points, is not enough), and every column is typed: text, integer, real or boolean, from the Python values.
+
+A GIS may hold the old file open in WAL mode (QGIS does) while a rerun renames the new one over it: SQLite would
+then take the old database's `-wal`/`-shm` beside the new file for the new file's, and read it (or checkpoint
+into it) as "database disk image is malformed". The new file is in rollback-journal mode (DELETE, GDAL's
+default; its header says so) and the stale `-wal`/`-shm` are removed beside it; the reader keeps its open copies.
 """
 
 from __future__ import annotations
@@ -48,6 +53,7 @@ def write_layers(path: str | os.PathLike, layers: Mapping[str, tuple[str, Sequen
     with atomic_path(path) as tmp, warnings.catch_warnings():
         warnings.filterwarnings("ignore", ".*(extension should be|non conformant file extension)")  # the temporary name's
         tmp.unlink()  # GDAL creates the GeoPackage itself
+        _remove_sides(path)  # the old file's, before and after the rename: no new reader pairs them with the new file
         try:
             for i, (name, (geom_type, geoms, rows)) in enumerate(layers.items()):
                 keys = list(rows[0]) if rows else []
@@ -65,9 +71,14 @@ def write_layers(path: str | os.PathLike, layers: Mapping[str, tuple[str, Sequen
                 raise
             raise OSError(cause, os.strerror(cause), str(path)) from e
         finally:
-            for side in ("-journal", "-wal", "-shm"):  # SQLite's own files beside a GeoPackage it failed to finish
-                tmp.with_name(tmp.name + side).unlink(missing_ok=True)
+            _remove_sides(tmp, ("-journal", "-wal", "-shm"))  # SQLite's own files beside a GeoPackage it failed to finish
+    _remove_sides(path)
     return path
+
+
+def _remove_sides(path: Path, sides=("-wal", "-shm")) -> None:
+    for side in sides:
+        path.with_name(path.name + side).unlink(missing_ok=True)
 
 
 def _out_of_room(tmp: Path) -> int | None:

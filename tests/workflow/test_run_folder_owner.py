@@ -1,5 +1,6 @@
 """A run folder holds one job's outputs: another job is refused (or, with --force, replaces them whole), a rerun
-that drops a λ drops its map, and `riskflow report` writes nothing into a folder it cannot report on.
+that drops a λ drops its map, `riskflow report` writes nothing into a folder it cannot report on, and a rerun
+never mixes its GeoPackage with the old one's WAL that a reader holds open.
 
 One small real run (a 128² scene, an untrained model, λ = 0 and 100); the tests work on copies of its folder.
 """
@@ -109,3 +110,39 @@ def test_report_on_an_older_folder_refuses_before_writing(done, tmp_path, capfd)
     assert one_line(capfd) == (f"riskflow report: error: {run / 'mosaic_preview.tif'}: file not found (the run folder is "
                                "incomplete or from an older riskflow); rerun the job into it to rebuild it")
     assert snapshot(run) == before
+
+
+def test_a_geopackage_held_open_in_wal_mode_survives_a_rerun(done, tmp_path):
+    """QGIS's way: routes.gpkg open in WAL mode with uncheckpointed writes (-wal, -shm) and a read transaction held
+    while `riskflow report` replaces the file. Main left the old -wal/-shm beside the new file: "database disk image
+    is malformed". Now the new file is whole, in rollback-journal mode, and the reader keeps its old snapshot."""
+    import sqlite3
+
+    import pyogrio
+
+    run = tmp_path / "out"
+    shutil.copytree(done / "out", run)
+    gpkg = run / "routes.gpkg"
+    qgis = sqlite3.connect(gpkg, isolation_level=None)
+    try:
+        assert qgis.execute("PRAGMA journal_mode=WAL").fetchone() == ("wal",)
+        qgis.execute("PRAGMA wal_autocheckpoint=0")
+        qgis.execute("CREATE TABLE qgis_projects (name TEXT, content BLOB)")
+        qgis.execute("INSERT INTO qgis_projects VALUES ('p', zeroblob(20000))")
+        qgis.execute("BEGIN")
+        held = qgis.execute("SELECT count(*) FROM routes").fetchone()
+        assert (run / "routes.gpkg-wal").stat().st_size > 0
+        assert main(["report", str(run)]) == 0
+        with sqlite3.connect(gpkg) as fresh:
+            assert fresh.execute("PRAGMA integrity_check").fetchall() == [("ok",)]
+            tables = {r[0] for r in fresh.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+            assert "qgis_projects" not in tables, "the old file's WAL was read into the new file"
+            assert fresh.execute("SELECT count(*) FROM routes").fetchone() == held
+            assert fresh.execute("PRAGMA journal_mode").fetchone() == ("delete",)
+        assert pyogrio.read_info(gpkg, layer="routes")["features"] == held[0]
+        assert qgis.execute("SELECT count(*) FROM qgis_projects").fetchone() == (1,)  # the reader's snapshot is intact
+        qgis.execute("COMMIT")
+    finally:
+        qgis.close()
+    with sqlite3.connect(gpkg) as after:  # and after the reader has gone
+        assert after.execute("PRAGMA integrity_check").fetchall() == [("ok",)]
