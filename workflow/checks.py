@@ -12,7 +12,9 @@ docs/bad-inputs.md lists every case with its message.
 
 from __future__ import annotations
 
+import json
 import math
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -22,13 +24,14 @@ from rasterio.enums import ColorInterp
 from rasterio.windows import Window, subdivide
 
 from riskflow.classes import NODATA_LABEL
-from riskflow.raster import GeoError, Grid, local_file, points_to_pixels, read_grid
+from riskflow.raster import GeoError, Grid, local_file, points_to_pixels, read_checked, read_grid
 
 from .job import Job, JobError, require
 from .schedulers import check_reachable, remote_address
 
 SAMPLE_WINDOWS = 16  # auto scale: a SAMPLE_WINDOWS² grid of windows spread over the mosaic
 SAMPLE_PX = 64  # pixels a side of each sample window
+FOOTPRINT_BYTES = 16  # per cell and sample of a footprint window: labels, blocked, distances, components
 
 
 @dataclass
@@ -139,6 +142,35 @@ def _truth_walls(job: Job, labels: Path, grid: Grid, points: dict[str, dict[str,
                     ) from None
 
 
+def check_sizes(job: Job, path, grid: Grid) -> None:
+    """Sizes in metres against the mosaic: a vehicle or snap radius no larger than the mosaic, and the windows the
+    footprint rule reads around routes (riskflow.planning.blocking.window_margin, at most the mosaic's longer side
+    each way) within this machine's memory; JobError naming the key."""
+    from riskflow.planning import window_margin
+
+    longest = max(grid.shape)
+    extent = f"{grid.width * grid.pixel_size:g} × {grid.height * grid.pixel_size:g} m"
+    sizes = [("points.snap_radius_m", job.points.snap_radius_m if job.points else 0.0),
+             ("planning.vehicle_radius_m", job.planning.vehicle_radius_m if job.planning else 0.0)]
+    for key, metres in sizes:
+        if metres > longest * grid.pixel_size:
+            raise JobError(f"{path}: {key}: {metres:g} m is larger than the mosaic ({extent})")
+    radius_px = sizes[1][1] / grid.pixel_size
+    if job.planning is None or radius_px == 0 or job.sampling.blocking == "any_pixel":
+        return
+    margin = window_margin(radius_px, longest)
+    side = min(job.inference.tile, longest) + 2 * margin
+    samples = job.sampling.passes or job.inference.samples
+    need = side * side * samples * FOOTPRINT_BYTES
+    have = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    if need > have:
+        raise JobError(
+            f"{path}: planning.vehicle_radius_m: {sizes[1][1]:g} m makes the footprint rule read windows of {side:,}² cells "
+            f"× {samples} samples around routes, about {need / 2**30:,.1f} GiB, more than this machine's "
+            f"{have / 2**30:,.1f} GiB; lower it or use sampling.blocking: any_pixel"
+        )
+
+
 def _describe(grid: Grid) -> str:
     t = grid.transform
     return f"{grid.height}×{grid.width} px, pixel {abs(t.a):.12g}, corner ({t.c:.12g}, {t.f:.12g}), {grid.crs}"
@@ -173,11 +205,16 @@ def _check_points(job: Job, path, out: Checked) -> None:
         _truth_walls(job, job.input.labels, out.grid, {"vehicle": out.vehicles, "demand": out.demands})
 
 
-def _check_tau_grid(job: Job, path) -> None:
-    """A fixed Γ must leave the SGA a τ grid of 2 to MAX_TAUS values (Γ = auto is only known after sampling)."""
-    from riskflow.assignment import MAX_TAUS, tau_count
+def _check_assignment(job: Job, path) -> None:
+    """At most MAX_VEHICLES vehicles to assign; a fixed Γ must leave the SGA a τ grid of 2 to MAX_TAUS values
+    (Γ = auto is only known after sampling)."""
+    from riskflow.assignment import MAX_TAUS, MAX_VEHICLES, tau_count
 
     a = job.assignment
+    n = len(job.points.vehicles) if job.points else 0
+    if n > MAX_VEHICLES:
+        raise JobError(f"{path}: points.vehicles: {n} vehicles, over the assignment's limit of {MAX_VEHICLES} (its greedy "
+                       f"runs once per vehicle for each τ value: minutes beyond it); split them into jobs of at most {MAX_VEHICLES}")
     if a.gamma == "auto":
         return
     if a.delta > a.gamma:
@@ -235,17 +272,20 @@ def check_job(job: Job, path: str | Path, command: str) -> Checked:
                         raise GeoError(f"{inp.labels}: input.label_colors needs an RGB colour mask, this has {ds.count} band(s)")
             elif job.classes:
                 check_labels_against_classes(inp.labels, len(job.classes))
+    if out.grid is not None:
+        check_sizes(job, path, out.grid)
     if job.points is not None and out.grid is not None:
         _check_points(job, path, out)
     if job.assignment is not None:
-        _check_tau_grid(job, path)
+        _check_assignment(job, path)
     if (job.sampling.passes or 0) > job.inference.samples and job.inference.uncertainty not in ("mc_dropout", "tta_mc_dropout"):
         raise JobError(f"{path}: sampling.passes: {job.sampling.passes} passes need a stochastic method (inference.uncertainty "
                        f"mc_dropout or tta_mc_dropout); {job.inference.uncertainty} has at most {job.inference.samples} distinct passes")
     if job.model is not None and command in ("infer", "run", "validate"):
-        from .model_checks import check_checkpoint, check_device
+        from .model_checks import check_checkpoint, check_device, check_passes
 
-        meta = check_checkpoint(job.model.checkpoint, [c.name for c in job.classes] if job.classes else None)
+        meta, members = check_checkpoint(job.model.checkpoint, [c.name for c in job.classes] if job.classes else None)
+        check_passes(job, path, members)
         if job.inference.adapt == "colour" and job.inference.colour_reference(meta) is None:
             raise JobError(f"{job.model.checkpoint}: inference.adapt: colour needs the training images' colour statistics "
                            "(checkpoint meta 'input_colour' or inference.adapt_reference), which neither gives; "
@@ -266,7 +306,7 @@ def check_labels_against_classes(path: Path | str, n_classes: int, block: int = 
     allowed[:n_classes] = allowed[NODATA_LABEL] = True
     with rasterio.open(path) as ds:
         for win in subdivide(Window(0, 0, ds.width, ds.height), block, block):
-            a = ds.read(1, window=win)
+            a = read_checked(ds, path, [1], win)[0]  # damaged truth is refused here, before work
             if a.dtype == np.uint8:
                 bad = ~allowed[a]
             else:
@@ -293,8 +333,18 @@ def job_inputs(job: Job) -> dict[str, Path | str]:
     return {k: v for k, v in found.items() if v is not None}
 
 
-def check_run_folder(job: Job, out: Path) -> None:
+def folder_owner(out: Path) -> tuple[str, str] | None:
+    """(name, job file) of the job whose outputs a run folder holds, from its manifest; None if none says."""
+    try:
+        manifest = json.loads((out / "manifest.json").read_text(encoding="utf-8"))
+        return str(manifest["job"]["name"]), str(manifest.get("job_file", "?"))
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def check_run_folder(job: Job, out: Path, force: bool = False) -> None:
     """Inputs are never outputs: no input file may lie inside the run folder, where a run's writes could replace it.
+    A run folder holds one job's outputs: one whose manifest names another job is refused (--force replaces them).
 
     The run writes names that come from the job (figures named after demands, cost maps after λ), so any
     input inside the folder is refused, not only one whose name an output has today.
@@ -302,6 +352,10 @@ def check_run_folder(job: Job, out: Path) -> None:
     out = Path(out).resolve()
     if out.exists() and not out.is_dir():
         raise JobError(f"{out}: the run folder (output, or --out) is a file, not a folder")
+    owner = folder_owner(out)
+    if owner is not None and owner[0] != job.name and not force:
+        raise JobError(f"{out}: run folder holds the outputs of another job, {owner[0]!r} ({owner[1]}); give this job "
+                       "another output (or --out), or --force to replace them")
     for key, path in job_inputs(job).items():
         local = local_file(path)  # a GDAL archive path reads its local archive; a remote path nothing here
         real = local.resolve() if local is not None else None
