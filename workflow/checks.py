@@ -39,6 +39,7 @@ class Checked:
     vehicles: dict[str, tuple[int, int]] | None = None
     demands: dict[str, tuple[int, int]] | None = None
     scale: tuple[float, float] | None = None
+    sparse_labels: object | None = None  # riskflow.raster.SparseLabels of input.sparse_labels, burnt onto the grid
 
 
 def _sample(ds) -> np.ndarray:
@@ -229,6 +230,8 @@ def check_job(job: Job, path: str | Path, command: str) -> Checked:
                         raise GeoError(f"{inp.labels}: input.label_colors needs an RGB colour mask, this has {ds.count} band(s)")
             elif job.classes:
                 check_labels_against_classes(inp.labels, len(job.classes))
+    if inp is not None and inp.sparse_labels is not None and out.grid is not None and job.classes:
+        out.sparse_labels = check_sparse_labels(job, out.grid)
     if job.points is not None and out.grid is not None:
         _check_points(job, path, out)
     if job.assignment is not None:
@@ -277,11 +280,24 @@ def check_labels_against_classes(path: Path | str, n_classes: int, block: int = 
                 )
 
 
+def check_sparse_labels(job: Job, grid: Grid):
+    """input.sparse_labels burnt onto the mosaic's grid (riskflow.raster.read_sparse_labels refuses what is unusable)."""
+    from riskflow.classes import parse_color
+    from riskflow.raster import read_sparse_labels
+
+    inp, names = job.input, [c.name for c in job.classes]
+    colors = {parse_color(c): names.index(n) for c, n in (inp.label_colors or {}).items()}
+    return read_sparse_labels(
+        inp.sparse_labels, grid, names, attribute=inp.sparse_labels_attribute, line_width_m=inp.sparse_labels_line_width_m,
+        point_radius_m=inp.sparse_labels_point_radius_m, colors=colors or None, min_pixels=job.adapt.min_pixels,
+    )  # fmt: skip
+
+
 def job_inputs(job: Job) -> dict[str, Path | str]:
     """The job's input files by key (what a run only ever reads)."""
     inp, found = job.input, {}
     if inp is not None:
-        found.update({"input.mosaic": inp.mosaic, "input.labels": inp.labels})
+        found.update({"input.mosaic": inp.mosaic, "input.labels": inp.labels, "input.sparse_labels": inp.sparse_labels})
     if job.model is not None:
         found["model.checkpoint"] = job.model.checkpoint
     return {k: v for k, v in found.items() if v is not None}

@@ -193,6 +193,12 @@ class Input(Section):
     )
     synth: SynthInput | None = None
     nominal_grid: NominalGrid | None = None
+    sparse_labels: FilePath | None = Field(
+        default=None, description="labels drawn on the mosaic (vector file or raster on its grid): the adapt stage fine-tunes on them"
+    )
+    sparse_labels_attribute: str = Field(default="class", min_length=1, description="the vector attribute naming each feature's class")
+    sparse_labels_line_width_m: Positive = Field(default=2.0, description="width of the stroke a line feature labels")
+    sparse_labels_point_radius_m: Positive = Field(default=2.0, description="radius of the disk a point feature labels")
 
     @model_validator(mode="after")
     def _one_source(self):
@@ -237,6 +243,24 @@ class Inference(Section):
         if self.uncertainty == "tta" and self.samples > 8:
             raise ValueError(f"samples: tta has 8 distinct passes (the flips/rotations), not {self.samples}")
         return self
+
+
+class Adapt(Section):
+    """Fine-tuning the job's checkpoint on input.sparse_labels (riskflow.perception.fine_tuning), the adapt stage."""
+
+    steps: int = Field(default=200, ge=1, le=100_000, description="optimiser steps")
+    batch_size: int = Field(default=4, ge=1, le=1024)
+    window: int = Field(default=256, ge=32, le=4096, description="side of the windows centred on labelled pixels")
+    lr: Positive = 3e-4
+    freeze_blocks: int = Field(default=3, ge=0, le=16, description="pretrained encoder: stem + this many blocks frozen")
+    distill: float = Field(default=1.0, ge=0, description="weight of the KL to the starting model on unlabelled pixels")
+    l2: float = Field(default=0.0, ge=0, description="weight of the L2 pull to the starting weights")
+    holdout: float = Field(default=0.25, ge=0, lt=1, description="share of the features held out (whole) for early stopping and the temperature")
+    validate_every: int = Field(default=25, ge=1, le=100_000, description="steps between held-out validations")
+    min_pixels: int = Field(default=100, ge=1, description="fewest labelled pixels worth adapting to")
+    self_training: bool = Field(default=False, description="also train on the starting model's confident predictions (class-balanced)")
+    self_training_share: float = Field(default=0.2, gt=0, le=1, description="per class and batch, the most confident share pseudo-labelled")
+    self_training_weight: float = Field(default=0.5, gt=0, description="weight of the pseudo-label loss")
 
 
 class ClassEntry(Section):
@@ -374,6 +398,7 @@ class Job(Section):
     input: Input | None = None
     model: Model | None = None
     inference: Inference = Inference()
+    adapt: Adapt = Adapt()
     classes: list[ClassEntry] | None = Field(default=None, min_length=2, max_length=255)
     points: Points | None = None
     planning: Planning | None = None

@@ -23,6 +23,9 @@ from .progress import Progress
 from .rundir import RunDir, input_hash
 from .schedulers import Scheduler
 
+ADAPTED_CHECKPOINT = "model/adapted.pt"  # the adapt stage's fine-tuned checkpoint, which infer then runs
+
+
 class NullRecorder:
     """Stands in for the recorder when the job turns MCAP off (or a report is regenerated): every call does nothing."""
 
@@ -55,9 +58,16 @@ class Run:
     def labels(self) -> Path | None:
         if self.job.input.synth is not None:
             return self.dir.file("scene/labels.tif")
-        if self.job.input.label_colors:
+        if self.job.input.label_colors and self.job.input.labels is not None:  # the colours may decode only sparse labels
             return self.dir.file("truth/labels.tif")
         return self.job.input.labels
+
+    @property
+    def checkpoint(self) -> Path:
+        """The checkpoint inference runs: the adapt stage's when the job gives sparse labels, else the job's."""
+        if self.job.input is not None and self.job.input.sparse_labels is not None:
+            return self.dir.file(ADAPTED_CHECKPOINT)
+        return self.job.model.checkpoint
 
     @property
     def grid(self) -> Grid:

@@ -5,7 +5,8 @@ ImageNet-pretrained EfficientNet-Lite0 encoder; networks: the one registry of ev
 may hold, deep ensembles included; checkpoint: saving and loading them; mc_dropout: T stochastic passes
 (MC dropout, test-time augmentation, ensemble members) reduced to per-pixel statistics; calibration:
 temperature scaling; adaptation: label-free adaptation to the mosaic (colour moments, AdaBN); datasets:
-labelled training images and their windows; training: fitting a network; scores: IoU, calibration and
+labelled training images and their windows; training: fitting a network; fine_tuning: adapting a trained
+network to the mosaic from sparse labels drawn on it; scores: IoU, calibration and
 cross-entropy against ground truth.
 
 Names load lazily (scikit-image's lazy_loader), so importing this package does not import torch until a
@@ -28,6 +29,7 @@ __getattr__, __dir__, __all__ = lazy_loader.attach(
             'decode_color_mask', 'labelled_images', 'pixel_statistics', 'shift_appearance', 'split_by_image'
         ],
         'efficient_unet': ['EfficientUNet'],
+        'fine_tuning': ['adaptation_loss', 'fine_tune', 'held_out_features', 'held_out_scores'],
         'efficientnet': [
             'EfficientNetLite0', 'EncoderWeightsError', 'imagenet_encoder_state', 'imagenet_weights_path',
             'map_encoder_keys', 'same_padding'

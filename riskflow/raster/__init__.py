@@ -3,7 +3,8 @@
 geo: a mosaic's grid (CRS, transform, ground pixel size) and points in its CRS, lon/lat or pixels;
 gdal_paths: GDAL virtual paths kept as written; tiling: the core + halo tile grid; downsampling:
 NaN-aware block means for previews; geotiff: the GeoTIFF/COG creation options; block_check: every
-data block decodes (`validate --deep`); atomic: outputs written under a temporary name, then renamed.
+data block decodes (`validate --deep`); atomic: outputs written under a temporary name, then renamed;
+sparse_labels: labels a person drew (a vector layer or a raster) burnt onto the mosaic's grid.
 """
 
 import lazy_loader
@@ -17,6 +18,7 @@ __getattr__, __dir__, __all__ = lazy_loader.attach(
         'gdal_paths': ['is_virtual', 'local_file', 'resolve'],
         'geo': ['GeoError', 'Grid', 'points_to_pixels', 'read_grid'],
         'geotiff': ['cog_options', 'gtiff_options'],
+        'sparse_labels': ['SparseLabels', 'SparseLabelsError', 'read_sparse_labels'],
         'tiling': ['Tile', 'thumbnail_factor', 'thumbnail_slices', 'tile_grid'],
     },
 )

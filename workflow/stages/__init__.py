@@ -10,6 +10,7 @@ from importlib import import_module
 ORDER = (
     "synth",
     "truth",
+    "adapt",
     "infer",
     "cost",
     "plan",

@@ -64,7 +64,7 @@ def infer_spec(run: Run, samples: int, tile_dir, with_labels: bool) -> infer_mod
     return infer_mod.InferSpec(
         mosaic=str(run.mosaic),
         labels=str(run.labels) if run.labels and with_labels else None,
-        checkpoint=str(job.model.checkpoint),
+        checkpoint=str(run.checkpoint),  # the adapt stage's when the job gives sparse labels
         class_names=tuple(c.name for c in job.classes),
         samples=samples,
         chunk=samples if device == "cuda" else job.inference.chunk,
