@@ -162,8 +162,10 @@ def _from_raster(path: Path, grid: Grid, num_classes: int, colors) -> SparseLabe
     with rasterio.open(path) as ds:
         same = (ds.height, ds.width) == grid.shape and (grid.nominal or (ds.transform == grid.transform and ds.crs == grid.crs))
         if not same:
-            raise SparseLabelsError(f"{path}: sparse-label raster ({ds.height}×{ds.width} px, {ds.crs}) is not on the "
-                                    f"mosaic's grid ({grid.height}×{grid.width} px, {grid.crs})")  # fmt: skip
+            t, g = ds.transform, grid.transform
+            raise SparseLabelsError(f"{path}: sparse-label raster ({ds.height}×{ds.width} px, corner ({t.c:.12g}, {t.f:.12g}), "
+                                    f"{ds.crs}) is not on the mosaic's grid ({grid.height}×{grid.width} px, corner "
+                                    f"({g.c:.12g}, {g.f:.12g}), {grid.crs})")  # fmt: skip
         if ds.count >= 3:
             if not colors:
                 raise SparseLabelsError(f"{path}: an RGB sparse-label raster needs input.label_colors (colour → class)")

@@ -20,13 +20,15 @@ import numpy as np
 import pytest
 import torch
 from bad_input_case import POINTS, SIZE, Case, impassable_classes, rare_class
-from bad_input_factories import FACTORIES, checkpoint_runs_code, yaml_billion_laughs
+from bad_input_factories import FACTORIES as COMMON, checkpoint_runs_code, yaml_billion_laughs
+from bad_input_sparse import FACTORIES as SPARSE
 from helpers import REPO, make_model, make_scene, read_all
 from rasterio.transform import Affine
 
 from workflow.cli import main
 
 TABLE = REPO / "docs" / "bad-inputs.md"
+FACTORIES = {**COMMON, **SPARSE}
 
 def read_table() -> list[tuple[str, str, bool]]:
     """(case id, expected message, found after inference) for every row of docs/bad-inputs.md."""
