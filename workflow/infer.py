@@ -10,6 +10,7 @@ peak memory depends on the tile size and worker count, never on the mosaic.
 
 from __future__ import annotations
 
+import math
 import os
 import shutil
 import time
@@ -23,11 +24,20 @@ import rasterio.shutil
 from affine import Affine
 from rasterio.windows import Window
 
-from riskflow.raster import Tile, atomic_path, cog_options, gtiff_options, thumbnail_slices, writing
 from riskflow.classes import NODATA_LABEL, ClassSpec, colormap
+from riskflow.raster import (
+    Tile,
+    atomic_path,
+    cog_options,
+    gtiff_options,
+    thumbnail_factor,
+    thumbnail_slices,
+    writing,
+)
 from riskflow.seeding import derive_seed
 
-from .artefacts import ALL_CORES, GDAL_ENV
+from .artefacts import ALL_CORES, GDAL_ENV, MOSAIC_PREVIEW
+from .run import Run, section
 
 # name -> (dtype, nodata, overview resampling)
 RASTERS = {
@@ -41,6 +51,7 @@ RASTERS = {
     "nll": ("float32", np.nan, "average"),
 }
 ASSEMBLE = ".assemble"  # the stitching's work folder in the run folder: never reused, removed at the start of a run
+PREVIEW_PX = 64  # a side of the tile thumbnails on /infer/tile_preview
 MOSAIC_PREVIEW_PX = 2048  # longer side of mosaic_preview.tif, enough for the record and the figures
 
 
@@ -83,9 +94,7 @@ def resolve_device(device: str) -> str:
 
 def worker_model(spec: InferSpec):
     """(inference-ready model, its temperature for spec.uncertainty), loaded once per worker process."""
-    from riskflow.perception import stored_temperature
-    from riskflow.perception import load_checkpoint
-    from riskflow.perception import inference_model
+    from riskflow.perception import inference_model, load_checkpoint, stored_temperature
 
     key = (spec.checkpoint, os.path.getmtime(spec.checkpoint), spec.device, spec.precision, spec.uncertainty)
     if key not in _MODELS:
@@ -156,8 +165,7 @@ def infer_tile(spec: InferSpec, tile: Tile, preview: bool = False) -> dict:
     """
     import torch
 
-    from riskflow.perception import apply_lut
-    from riskflow.perception import mc_dropout
+    from riskflow.perception import apply_lut, mc_dropout
 
     out = tile_path(spec.tile_dir, tile)
     if out.exists():
@@ -275,15 +283,15 @@ def assemble(
             for d in dsts.values():
                 d.close()
         with rasterio.open(
-            work / "mosaic_preview.tif", "w", width=thumb.shape[2], height=thumb.shape[1], count=3, crs=grid_crs,
+            work / MOSAIC_PREVIEW, "w", width=thumb.shape[2], height=thumb.shape[1], count=3, crs=grid_crs,
             transform=grid_transform * Affine.scale(f), photometric="RGB", **gtiff_options("uint8"),
         ) as d:
             d.write(thumb)
             d.update_tags(**tags, riskflow_raster="mosaic_preview", riskflow_decimation=str(f))
-        with atomic_path(out_dir / "mosaic_preview.tif") as tmp:  # a COG like every raster of the run folder
-            rasterio.shutil.copy(work / "mosaic_preview.tif", tmp, **cog_options("average"))
+        with atomic_path(out_dir / MOSAIC_PREVIEW) as tmp:  # a COG like every raster of the run folder
+            rasterio.shutil.copy(work / MOSAIC_PREVIEW, tmp, **cog_options("average"))
         on_step()
-        written = ["mosaic_preview.tif"]
+        written = [MOSAIC_PREVIEW]
         for n in names:
             final = out_dir / f"{n}.tif"
             with atomic_path(final) as tmp:
@@ -292,3 +300,62 @@ def assemble(
             on_step()
     shutil.rmtree(work, ignore_errors=True)
     return written
+
+
+def impassable_classes(job) -> tuple[int, ...]:
+    """Label values of the classes of infinite cost: their mean probability mass is p_impassable.tif."""
+    return tuple(i for i, c in enumerate(job.class_specs) if not math.isfinite(c.cost))
+
+
+def inference_settings(run: Run) -> tuple:
+    """What the inference's results depend on: the infer stage's fingerprint settings, and the key of the passes the
+    sample stage reruns (workflow.resample)."""
+    job = run.job
+    inference = section(job.inference)
+    if job.inference.adapt == "none":  # as before the adapt keys existed: those run folders stay up to date
+        del inference["adapt"], inference["adapt_weight"], inference["adapt_reference"]
+    return (
+        run.input_hash(run.mosaic),
+        run.input_hash(run.labels),
+        run.input_hash(job.model.checkpoint),
+        inference,
+        job.seed,
+        [c.name for c in job.classes],
+        resolve_device(job.model.device),
+        job.model.precision,
+        section(job.input.nominal_grid),
+        run.checked.scale,
+        impassable_classes(job),  # what p_impassable.tif sums
+    )
+
+
+def infer_spec(run: Run, samples: int, tile_dir, with_labels: bool) -> InferSpec:
+    """What a tile task of this run needs for `samples` MC passes into tile_dir (the sample stage reruns tiles with it)."""
+    job, grid = run.job, run.grid
+    device = resolve_device(job.model.device)
+    lut = None
+    if job.inference.adapt == "colour":
+        from riskflow.perception import load_checkpoint
+
+        reference = job.inference.colour_reference(load_checkpoint(job.model.checkpoint)[1])
+        lut = colour_table(str(run.mosaic), run.checked.scale, grid.height, grid.width, reference, job.inference.adapt_weight)
+    return InferSpec(
+        mosaic=str(run.mosaic),
+        labels=str(run.labels) if run.labels and with_labels else None,
+        checkpoint=str(run.checkpoint),  # the adapt stage's when the job gives sparse labels
+        class_names=tuple(c.name for c in job.classes),
+        samples=samples,
+        chunk=samples if device == "cuda" else job.inference.chunk,
+        seed=job.seed,
+        device=device,
+        precision=job.model.precision,
+        tile_dir=str(tile_dir),
+        height=grid.height,
+        width=grid.width,
+        preview_px=PREVIEW_PX,
+        thumb_factor=thumbnail_factor(grid.height, grid.width, MOSAIC_PREVIEW_PX),
+        scale=run.checked.scale,
+        uncertainty=job.inference.uncertainty,
+        impassable=impassable_classes(job),
+        colour_lut=lut,
+    )

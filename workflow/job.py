@@ -13,14 +13,31 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import yaml
-from pydantic import AfterValidator, BeforeValidator, Discriminator, Field, PlainSerializer
-from pydantic import Tag, ValidationError, ValidationInfo, model_validator
+from pydantic import (
+    AfterValidator,
+    BeforeValidator,
+    Discriminator,
+    Field,
+    PlainSerializer,
+    Tag,
+    ValidationError,
+    ValidationInfo,
+    model_validator,
+)
 
 from riskflow.classes import ClassSpec, parse_color
-from riskflow.raster import is_virtual, resolve as resolve_virtual
 from riskflow.planning import MEMORY_MB
+from riskflow.raster import is_virtual
+from riskflow.raster import resolve as resolve_virtual
 
-from .job_sections import ClusterScheduler, RemoteScheduler, Section, scheduler_address, scheduler_kind
+from .job_sections import (
+    Adapt,
+    ClusterScheduler,
+    RemoteScheduler,
+    Section,
+    scheduler_address,
+    scheduler_kind,
+)
 
 
 class JobError(ValueError):
@@ -243,24 +260,6 @@ class Inference(Section):
         if self.uncertainty == "tta" and self.samples > 8:
             raise ValueError(f"samples: tta has 8 distinct passes (the flips/rotations), not {self.samples}")
         return self
-
-
-class Adapt(Section):
-    """Fine-tuning the job's checkpoint on input.sparse_labels (riskflow.perception.fine_tuning), the adapt stage."""
-
-    steps: int = Field(default=200, ge=1, le=100_000, description="optimiser steps")
-    batch_size: int = Field(default=4, ge=1, le=1024)
-    window: int = Field(default=256, ge=32, le=4096, description="side of the windows centred on labelled pixels")
-    lr: Positive = 3e-4
-    freeze_blocks: int = Field(default=3, ge=0, le=16, description="pretrained encoder: stem + this many blocks frozen")
-    distill: float = Field(default=1.0, ge=0, description="weight of the KL to the starting model on unlabelled pixels")
-    l2: float = Field(default=0.0, ge=0, description="weight of the L2 pull to the starting weights")
-    holdout: float = Field(default=0.25, ge=0, lt=1, description="share of the features held out (whole) for early stopping and the temperature")
-    validate_every: int = Field(default=25, ge=1, le=100_000, description="steps between held-out validations")
-    min_pixels: int = Field(default=100, ge=1, description="fewest labelled pixels worth adapting to")
-    self_training: bool = Field(default=False, description="also train on the starting model's confident predictions (class-balanced)")
-    self_training_share: float = Field(default=0.2, gt=0, le=1, description="per class and batch, the most confident share pseudo-labelled")
-    self_training_weight: float = Field(default=0.5, gt=0, description="weight of the pseudo-label loss")
 
 
 class ClassEntry(Section):

@@ -1,4 +1,5 @@
-"""Job-file building blocks: the strict section base and the scheduler entry (a name, an address or a local cluster)."""
+"""Job-file building blocks: the strict section base, the scheduler entry (a name, an address or a local cluster)
+and the adapt section."""
 
 from __future__ import annotations
 
@@ -54,3 +55,21 @@ def scheduler_address(value: str) -> str:
             "or {local_cluster: {...}}"
         )
     return value
+
+
+class Adapt(Section):
+    """Fine-tuning the job's checkpoint on input.sparse_labels (riskflow.perception.fine_tuning), the adapt stage."""
+
+    steps: int = Field(default=200, ge=1, le=100_000, description="optimiser steps")
+    batch_size: int = Field(default=4, ge=1, le=1024)
+    window: int = Field(default=256, ge=32, le=4096, description="side of the windows centred on labelled pixels")
+    lr: float = Field(default=3e-4, gt=0, allow_inf_nan=False)
+    freeze_blocks: int = Field(default=3, ge=0, le=16, description="pretrained encoder: stem + this many blocks frozen")
+    distill: float = Field(default=1.0, ge=0, description="weight of the KL to the starting model on unlabelled pixels")
+    l2: float = Field(default=0.0, ge=0, description="weight of the L2 pull to the starting weights")
+    holdout: float = Field(default=0.25, ge=0, lt=1, description="share of the features held out (whole) for early stopping and the temperature")
+    validate_every: int = Field(default=25, ge=1, le=100_000, description="steps between held-out validations")
+    min_pixels: int = Field(default=100, ge=1, description="fewest labelled pixels worth adapting to")
+    self_training: bool = Field(default=False, description="also train on the starting model's confident predictions (class-balanced)")
+    self_training_share: float = Field(default=0.2, gt=0, le=1, description="per class and batch, the most confident share pseudo-labelled")
+    self_training_weight: float = Field(default=0.5, gt=0, description="weight of the pseudo-label loss")

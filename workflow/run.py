@@ -14,16 +14,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from riskflow.planning import BlockingRule
 from riskflow.raster import Grid
 from riskflow.recording import Recorder
 
+from .artefacts import ADAPTED
 from .checks import Checked
 from .job import Job
 from .progress import Progress
 from .rundir import RunDir, input_hash
 from .schedulers import Scheduler
-
-ADAPTED_CHECKPOINT = "model/adapted.pt"  # the adapt stage's fine-tuned checkpoint, which infer then runs
 
 
 class NullRecorder:
@@ -66,12 +66,22 @@ class Run:
     def checkpoint(self) -> Path:
         """The checkpoint inference runs: the adapt stage's when the job gives sparse labels, else the job's."""
         if self.job.input is not None and self.job.input.sparse_labels is not None:
-            return self.dir.file(ADAPTED_CHECKPOINT)
+            return self.dir.file(ADAPTED)
         return self.job.model.checkpoint
 
     @property
     def grid(self) -> Grid:
         return self.checked.grid
+
+    @property
+    def radius_px(self) -> float:
+        """The vehicle's radius (planning.vehicle_radius_m) in cells of the mosaic."""
+        return self.job.planning.vehicle_radius_m / self.grid.pixel_size
+
+    @property
+    def blocking(self) -> BlockingRule:
+        """The job's blocking rule (sampling.blocking) for this vehicle on this grid."""
+        return BlockingRule(self.job.sampling.blocking, self.radius_px, self.job.sampling.detour_m / self.grid.pixel_size)
 
     def input_hash(self, path: Path | str | None) -> str | None:
         """The hash of an input file (or GDAL virtual path), computed once per run (None for no file)."""

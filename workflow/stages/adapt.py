@@ -16,9 +16,9 @@ from rasterio.windows import Window
 from riskflow.classes import NODATA_LABEL
 
 from .. import infer as infer_mod
+from ..artefacts import ADAPTED
 from ..checks import check_sparse_labels
 from ..rundir import write_json
-from ..run import ADAPTED_CHECKPOINT as ADAPTED
 from ..run import Run, Stage, section
 
 RECORD = "model/adapt.json"
