@@ -49,6 +49,7 @@ CANDIDATES = "plan/candidates.json"
 SAMPLES = "plan/samples.npz"
 ASSIGNMENT = "assignment.json"
 EVALUATION = "evaluation.json"
+ADAPTED = "model/adapted.pt"  # the adapt stage's fine-tuned checkpoint, which infer then runs
 
 
 # --- rasters -----------------------------------------------------------------

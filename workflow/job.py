@@ -32,6 +32,7 @@ from riskflow.raster import file_problem, is_virtual
 from riskflow.raster import resolve as resolve_virtual
 
 from .job_sections import (
+    Adapt,
     ClusterScheduler,
     RemoteScheduler,
     Section,
@@ -216,6 +217,12 @@ class Input(Section):
     acquired: Annotated[datetime, Field(strict=False)] | None = Field(
         default=None, description="when the imagery was taken (ISO 8601 date or date-time, UTC unless a zone is given): the STAC item's datetime"
     )
+    sparse_labels: FilePath | None = Field(
+        default=None, description="labels drawn on the mosaic (vector file or raster on its grid): the adapt stage fine-tunes on them"
+    )
+    sparse_labels_attribute: str = Field(default="class", min_length=1, description="the vector attribute naming each feature's class")
+    sparse_labels_line_width_m: Positive = Field(default=2.0, description="width of the stroke a line feature labels")
+    sparse_labels_point_radius_m: Positive = Field(default=2.0, description="radius of the disk a point feature labels")
 
     @model_validator(mode="after")
     def _one_source(self):
@@ -391,6 +398,7 @@ class Job(Section):
     input: Input | None = None
     model: Model | None = None
     inference: Inference = Inference()
+    adapt: Adapt = Adapt()
     classes: list[ClassEntry] | None = Field(default=None, min_length=2, max_length=255)
     points: Points | None = None
     planning: Planning | None = None

@@ -18,6 +18,7 @@ from riskflow.planning import BlockingRule
 from riskflow.raster import Grid
 from riskflow.recording import Recorder
 
+from .artefacts import ADAPTED
 from .checks import Checked
 from .job import Job
 from .progress import Progress
@@ -57,9 +58,16 @@ class Run:
     def labels(self) -> Path | None:
         if self.job.input.synth is not None:
             return self.dir.file("scene/labels.tif")
-        if self.job.input.label_colors:
+        if self.job.input.label_colors and self.job.input.labels is not None:  # the colours may decode only sparse labels
             return self.dir.file("truth/labels.tif")
         return self.job.input.labels
+
+    @property
+    def checkpoint(self) -> Path:
+        """The checkpoint inference runs: the adapt stage's when the job gives sparse labels, else the job's."""
+        if self.job.input is not None and self.job.input.sparse_labels is not None:
+            return self.dir.file(ADAPTED)
+        return self.job.model.checkpoint
 
     @property
     def grid(self) -> Grid:

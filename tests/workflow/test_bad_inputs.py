@@ -22,13 +22,15 @@ import pytest
 import torch
 import bad_input_edges  # noqa: F401  (registers the factories of the edge cases in FACTORIES)
 from bad_input_case import POINTS, SIZE, Case, impassable_classes, rare_class
-from bad_input_factories import FACTORIES, checkpoint_runs_code, yaml_billion_laughs
+from bad_input_factories import FACTORIES as COMMON, checkpoint_runs_code, yaml_billion_laughs
+from bad_input_sparse import FACTORIES as SPARSE
 from helpers import REPO, read_all
 from rasterio.transform import Affine
 
 from workflow.cli import main
 
 TABLE = REPO / "docs" / "bad-inputs.md"
+FACTORIES = {**COMMON, **SPARSE}
 
 AFTER, READING = "## Found after inference", "## Found while reading"
 
