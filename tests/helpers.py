@@ -41,6 +41,14 @@ def make_model(path: Path, *, depth: int = 2, width: int = 8, dropout: float = 0
     return path
 
 
+def novelty_meta(classes: int, features: int) -> dict:
+    """Valid novelty statistics for a checkpoint's meta: unit Gaussians at the origin, novelty 1 at distance² 1."""
+    eye = np.eye(features).tolist()
+    return {"method": "test", "means": np.zeros((classes, features)).tolist(), "whiten": [eye] * classes,
+            "background_mean": [0.0] * features, "background_whiten": eye, "counts": [10] * classes,
+            "relative": False, "shrinkage": 1.0, "smoothing": 0.0, "quantile": 0.99, "threshold": 1.0}  # fmt: skip
+
+
 BASE_JOB = {
     "name": "t",
     "seed": 0,

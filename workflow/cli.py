@@ -106,6 +106,13 @@ def _train(args) -> int:
     job = load_job(args.job)
     require(job, "train", args.job)
     out = Path(args.out).resolve() if args.out else (job.model.checkpoint.parent if job.model else Path.cwd())
+    if args.fit_novelty_only:
+        from .train import fit_novelty_only
+
+        info = fit_novelty_only(job, Path(args.job).resolve(), out)
+        print(f"wrote novelty statistics into {out / 'model.pt'} in {info['seconds']:.0f} s "
+              f"({info['images']} training images; novelty 1 = their {info['quantile']:g} quantile)")  # fmt: skip
+        return 0
     metrics = train_job(job, Path(args.job).resolve(), out, quiet=args.quiet)
     best = metrics.get("best", {})
     print(f"wrote {out / 'model.pt'} in {metrics['seconds']:.0f} s; best validation: " + ", ".join(f"{k} {v:.3f}" for k, v in best.items() if isinstance(v, float)))
@@ -193,6 +200,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("job", help="job YAML file with a `train` section")
     p.add_argument("--out", help="folder for model.pt and metrics.json (default: the folder of model.checkpoint)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--fit-novelty-only", action="store_true",
+                   help="only fit the novelty statistics (train.novelty) on the training images into DIR/model.pt, weights unchanged")
     p.set_defaults(func=_train)
 
     job_command("infer", "MC-dropout inference: label, variance, samples, entropy, mutual_info COGs", _infer)

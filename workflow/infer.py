@@ -49,6 +49,7 @@ RASTERS = {
     "confidence": ("float32", np.nan, "average"),
     "p_impassable": ("float32", np.nan, "average"),  # only when the job names impassable classes
     "nll": ("float32", np.nan, "average"),
+    "novelty": ("float32", np.nan, "average"),  # only from a checkpoint with novelty statistics
 }
 ASSEMBLE = ".assemble"  # the stitching's work folder in the run folder: never reused, removed at the start of a run
 PREVIEW_PX = 64  # a side of the tile thumbnails on /infer/tile_preview
@@ -77,6 +78,7 @@ class InferSpec:
     uncertainty: str = "mc_dropout"  # inference.uncertainty: what varies between the T passes
     impassable: tuple[int, ...] = ()  # class indices of infinite cost: their mean mass is p_impassable.tif
     colour_lut: tuple[tuple[int, ...], ...] | None = None  # inference.adapt: colour, per band 256 values (colour_table)
+    novelty: bool = False  # add novelty.tif's tiles where the checkpoint holds novelty statistics
 
 
 _MODELS: dict[tuple, object] = {}
@@ -93,14 +95,16 @@ def resolve_device(device: str) -> str:
 
 
 def worker_model(spec: InferSpec):
-    """(inference-ready model, its temperature for spec.uncertainty), loaded once per worker process."""
-    from riskflow.perception import inference_model, load_checkpoint, stored_temperature
+    """(inference-ready model, its temperature for spec.uncertainty, its novelty statistics or None), loaded once per
+    worker process."""
+    from riskflow.perception import feature_count, inference_model, load_checkpoint, stored_novelty, stored_temperature
 
     key = (spec.checkpoint, os.path.getmtime(spec.checkpoint), spec.device, spec.precision, spec.uncertainty)
     if key not in _MODELS:
         model, meta = load_checkpoint(spec.checkpoint, classes=list(spec.class_names), device=spec.device)
         _MODELS.clear()
-        _MODELS[key] = inference_model(model, spec.device, spec.precision), stored_temperature(meta, spec.uncertainty)
+        novelty = stored_novelty(meta, feature_count(model))
+        _MODELS[key] = inference_model(model, spec.device, spec.precision), stored_temperature(meta, spec.uncertainty), novelty
     return _MODELS[key]
 
 
@@ -165,7 +169,7 @@ def infer_tile(spec: InferSpec, tile: Tile, preview: bool = False) -> dict:
     """
     import torch
 
-    from riskflow.perception import apply_lut, mc_dropout
+    from riskflow.perception import apply_lut, mc_dropout, novelty_map
 
     out = tile_path(spec.tile_dir, tile)
     if out.exists():
@@ -177,7 +181,7 @@ def infer_tile(spec: InferSpec, tile: Tile, preview: bool = False) -> dict:
         target = None
         if spec.labels:
             target = read_window(spec.labels, tile.read, [1], fill=NODATA_LABEL)[0][0]
-    model, temperature = worker_model(spec)
+    model, temperature, novelty = worker_model(spec)
     rs, cs = tile.crop
     seen = image  # the model's input; the thumbnail keeps the mosaic's own colours
     if spec.colour_lut is not None:  # valid pixels only: the boundless fill stays what it is without adaptation
@@ -196,11 +200,14 @@ def infer_tile(spec: InferSpec, tile: Tile, preview: bool = False) -> dict:
         temperature=temperature,
         impassable=spec.impassable or None,
     )
+    extra = {}
+    if spec.novelty and novelty is not None:  # smoothed over the whole tile, kept for the core
+        extra["novelty"] = novelty_map(model, seen, novelty)[rs, cs]
     valid = valid[rs, cs]
     (tr, tc), _ = thumbnail_slices(tile.core, spec.height, spec.width, spec.thumb_factor)
     arrays = {"thumb": image[:3, rs, cs][:, tr, tc].copy()}
     for name in RASTERS:
-        a = getattr(stats, name)
+        a = extra[name] if name in extra else getattr(stats, name, None)
         if a is None:
             continue
         nodata = RASTERS[name][1]

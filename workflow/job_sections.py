@@ -1,4 +1,5 @@
-"""Job-file building blocks: the strict section base and the scheduler entry (a name, an address or a local cluster)."""
+"""Job-file building blocks: the strict section base, the scheduler entry (a name, an address or a local cluster) and
+train.novelty."""
 
 from __future__ import annotations
 
@@ -54,3 +55,13 @@ def scheduler_address(value: str) -> str:
             "or {local_cluster: {...}}"
         )
     return value
+
+
+class Novelty(Section):
+    """How `riskflow train` fits the novelty statistics (riskflow.perception.novelty) at the end of training."""
+
+    fit: bool = Field(default=True, description="fit them on the training images after training (and calibration)")
+    shrinkage: float = Field(default=1.0, ge=0, le=1, description="class covariances shrunk towards their diagonal (1: diagonal)")
+    relative: bool = Field(default=False, description="relative Mahalanobis: minus the distance to one Gaussian over all classes")
+    smoothing: float = Field(default=0.0, ge=0, le=16, description="Gaussian σ of the score map, in feature pixels")
+    quantile: float = Field(default=0.99, gt=0.5, lt=1, description="the training pixels' quantile that novelty 1 stands for")

@@ -1,5 +1,5 @@
 """Checks of the model before work: a checkpoint that loads, fits its architecture and the job, is of sane size
-and holds only finite weights; a CUDA device where the job asks for one.
+and holds only finite weights and usable novelty statistics (if any); a CUDA device where the job asks for one.
 
 The architecture is built on torch's meta device (shapes, no memory), so a
 checkpoint whose architecture would need terabytes is refused from its shapes
@@ -16,7 +16,7 @@ from pathlib import Path
 
 import torch
 
-from riskflow.perception import CheckpointError, load_checkpoint
+from riskflow.perception import CheckpointError, NoveltyError, feature_count, load_checkpoint, stored_novelty
 
 from .job import Job, JobError
 
@@ -51,6 +51,10 @@ def check_checkpoint(path: Path, classes: list[str] | None) -> dict:
         problem = state_dict_problem(payload["state_dict"])
     if problem:
         raise CheckpointError(f"{path}: {problem}")
+    try:
+        stored_novelty(meta, feature_count(model))
+    except NoveltyError as e:
+        raise CheckpointError(f"{path}: {e} (refit them: riskflow train JOB --fit-novelty-only)") from None
     if model.arch["in_channels"] != 3:
         raise CheckpointError(f"{path}: the model takes {model.arch['in_channels']} input bands; riskflow feeds it RGB (3)")
     return meta

@@ -1,4 +1,5 @@
-"""`riskflow train`: a segmentation network from the job's training sources into DIR/model.pt, then calibrated."""
+"""`riskflow train`: a segmentation network from the job's training sources into DIR/model.pt, then calibrated and
+given its novelty statistics (fitted on the training images); `--fit-novelty-only` adds those to an existing one."""
 
 from __future__ import annotations
 
@@ -101,9 +102,39 @@ def train_job(job: Job, job_path: Path, out_dir: Path, *, quiet: bool = False) -
             out_dir / "model.pt", val_sources, t.calibrate, samples=job.inference.samples if job.inference else 20,
             seed=job.seed, device=device, precision=precision, half=t.half,
         )  # fmt: skip
+    if t.novelty.fit:
+        metrics["novelty"] = fit_novelty(job, out_dir / "model.pt", train_sources, device, precision)
     metrics = {"seconds": round(time.perf_counter() - t0, 1), **metrics}
     write_json(out_dir / "metrics.json", metrics)
     return metrics
+
+
+def fit_novelty(job: Job, checkpoint: Path, sources: list, device: str, precision: str) -> dict:
+    """Fit the novelty statistics on the training `sources` into `checkpoint`; what metrics.json records of them."""
+    from riskflow.perception import fit_novelty_checkpoint
+
+    n = job.train.novelty
+    t0 = time.perf_counter()
+    stats = fit_novelty_checkpoint(
+        checkpoint, sources, device=device, precision=precision, half=job.train.half,
+        shrinkage=n.shrinkage, relative=n.relative, smoothing=n.smoothing, quantile=n.quantile,
+    )  # fmt: skip
+    return {"method": stats.method, "threshold": stats.threshold, "quantile": stats.quantile,
+            "images": len(stats.fitted_on), "seconds": round(time.perf_counter() - t0, 1)}  # fmt: skip
+
+
+def fit_novelty_only(job: Job, job_path: Path, out_dir: Path) -> dict:
+    """`riskflow train JOB --fit-novelty-only`: novelty statistics for out_dir/model.pt, trained as it is."""
+    from riskflow.perception import CheckpointError, load_checkpoint
+
+    checkpoint = out_dir / "model.pt"
+    try:
+        load_checkpoint(checkpoint, classes=[c.name for c in job.classes])
+    except CheckpointError as e:
+        raise JobError(f"{job_path}: --fit-novelty-only: {e}") from None
+    sources = _sources(job, job.train.data, "data", job_path)
+    device = resolve_device(job.model.device if job.model else "auto")
+    return fit_novelty(job, checkpoint, sources, device, job.model.precision if job.model else "auto")
 
 
 def combine_members(paths: list[Path], out: Path, runs: list[dict], *, half: bool) -> dict:

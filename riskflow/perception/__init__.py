@@ -6,7 +6,8 @@ may hold, deep ensembles included; checkpoint: saving and loading them; mc_dropo
 (MC dropout, test-time augmentation, ensemble members) reduced to per-pixel statistics; calibration:
 temperature scaling; adaptation: label-free adaptation to the mosaic (colour moments, AdaBN); datasets:
 labelled training images and their windows; training: fitting a network; scores: IoU, calibration and
-cross-entropy against ground truth.
+cross-entropy against ground truth; novelty: how unlike the training data a pixel is (class-conditional
+Gaussians on the classifier's input features, fitted on the training images, stored in the checkpoint).
 
 Names load lazily (scikit-image's lazy_loader), so importing this package does not import torch until a
 name is used.
@@ -37,6 +38,10 @@ __getattr__, __dir__, __all__ = lazy_loader.attach(
             'resolve_precision', 'sample_generators', 'unview', 'view'
         ],
         'networks': ['DeepEnsemble', 'ensemble_of'],
+        'novelty': [
+            'NoveltyError', 'NoveltyStatistics', 'classifier_features', 'feature_count', 'fit_novelty',
+            'fit_novelty_checkpoint', 'novelty_map', 'smoothed', 'stored_novelty', 'whitening'
+        ],
         'scores': ['Scores'],
         'segnet': ['BayesianSegNet', 'Features'],
         'training': ['file_sha256', 'median_frequency_weights', 'segmentation_metrics', 'train'],

@@ -156,6 +156,17 @@ class EfficientUNet(nn.Module):
         With `generators` (one per sample) dropout masks come from them
         whatever the training mode; without, dropout follows `self.training`.
         """
+        logits = self.classifier(self.decode(f, generators))
+        logits = F.interpolate(logits, size=(logits.shape[-2] * 2, logits.shape[-1] * 2), mode="bilinear", align_corners=False)
+        if window is None:
+            return logits
+        (r0, r1), (c0, c1) = window
+        return logits[..., r0:r1, c0:c1]
+
+    feature_stride = 2  # the classifier's input is at half the input resolution
+
+    def decode(self, f: EncoderFeatures, generators: list[torch.Generator] | None = None) -> torch.Tensor:
+        """From the prefix's features to the classifier's input (B, decoder[-1], H/2, W/2), dropout as in `suffix`."""
         n = len(generators) if generators is not None else f.h.shape[0]
         if f.at == 16:
             h16 = self._drop("enc16", f.h, generators)
@@ -166,12 +177,11 @@ class EfficientUNet(nn.Module):
         h = _expand(self._drop("enc32", h, generators), n)
         for stride, block in zip(DECODER_STRIDES, self.decoder):
             h = self._drop(f"dec{stride}", block(h, skips[stride]), generators)
-        size = (h.shape[-2] * 2, h.shape[-1] * 2)
-        logits = F.interpolate(self.classifier(h), size=size, mode="bilinear", align_corners=False)
-        if window is None:
-            return logits
-        (r0, r1), (c0, c1) = window
-        return logits[..., r0:r1, c0:c1]
+        return h
+
+    def classifier_input(self, x: torch.Tensor) -> torch.Tensor:
+        """The features the classifier sees, at stride `feature_stride`, for input `x` (what novelty measures)."""
+        return self.decode(self.prefix(x))
 
     def forward(self, x: torch.Tensor, generators: list[torch.Generator] | None = None) -> torch.Tensor:
         """Logits (B, num_classes, H, W) for pixel values 0..255."""

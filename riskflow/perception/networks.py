@@ -71,6 +71,15 @@ class DeepEnsemble(nn.Module):
         """Member 0's logits (the ensemble is used pass by pass; see mc_dropout.pass_logits)."""
         return self.members[0](x, generators)
 
+    @property
+    def feature_stride(self) -> int:
+        """Member 0's: novelty is measured on the first member's features."""
+        return self.members[0].feature_stride
+
+    def classifier_input(self, x):
+        """Member 0's classifier input (riskflow.perception.novelty fits and scores those)."""
+        return self.members[0].classifier_input(x)
+
     def fused(self) -> DeepEnsemble:
         """An eval-mode copy with every member fused for inference."""
         m = copy.deepcopy(self).eval()

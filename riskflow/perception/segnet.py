@@ -286,6 +286,17 @@ class BayesianSegNet(nn.Module):
         to what the logits there depend on — the same values, less work when
         a tile's halo only serves as context.
         """
+        f = self.decode(f, generators, window)
+        logits = self.classifier(f.h)  # pointwise: crop after, the cheaper tensor to copy
+        if window is None:
+            return logits
+        (r0, r1), (c0, c1) = window
+        return logits[..., r0 - f.offset[0] : r1 - f.offset[0], c0 - f.offset[1] : c1 - f.offset[1]]
+
+    feature_stride = 1  # the classifier's input is at the input resolution
+
+    def decode(self, f: Features, generators: list[torch.Generator] | None = None, window: Span | None = None) -> Features:
+        """From the split point to the classifier's input features (dropout and `window` as in `suffix`)."""
         if generators is not None and f.h.shape[0] != len(generators):
             f = f.shared()
         f = self._dropout(self.split, f, generators)
@@ -295,11 +306,11 @@ class BayesianSegNet(nn.Module):
         for i in range(self.split + 1, len(self.names)):
             span = spans[i - self.depth] if i >= self.depth else None
             f = self._dropout(i, self._block(i, f, span), generators)
-        logits = self.classifier(f.h)  # pointwise: crop after, the cheaper tensor to copy
-        if window is None:
-            return logits
-        (r0, r1), (c0, c1) = window
-        return logits[..., r0 - f.offset[0] : r1 - f.offset[0], c0 - f.offset[1] : c1 - f.offset[1]]
+        return f
+
+    def classifier_input(self, x: torch.Tensor) -> torch.Tensor:
+        """The features the classifier sees, at stride `feature_stride`, for input `x` (what novelty measures)."""
+        return self.decode(self.prefix(x)).h
 
     def forward(self, x: torch.Tensor, generators: list[torch.Generator] | None = None) -> torch.Tensor:
         """Logits (B, num_classes, H, W) for pixel values 0..255."""

@@ -1,4 +1,5 @@
-"""The infer stage: MC-dropout inference per tile on the job's scheduler, stitched into the label/variance COGs.
+"""The infer stage: MC-dropout inference per tile on the job's scheduler, stitched into the label/variance COGs,
+and novelty.tif where the checkpoint holds novelty statistics.
 
 Finished tiles are durable files under tiles/ (the stage's scratch folder), so
 a killed run resumes with the tiles it has; they are dropped once the stitched
@@ -7,6 +8,7 @@ COGs exist.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 import zipfile
@@ -61,7 +63,8 @@ def run(run: Run) -> tuple[list[str], dict]:
         if stale or not zipfile.is_zipfile(p):
             p.unlink()
     write_text(stamp, run.fps["infer"])
-    spec = infer_mod.infer_spec(run, inf.samples, tile_dir, with_labels=True)
+    novelty = checkpoint_novelty(job.model.checkpoint)
+    spec = dataclasses.replace(infer_mod.infer_spec(run, inf.samples, tile_dir, with_labels=True), novelty=novelty is not None)
     device = spec.device
     done = [t for t in tiles if infer_mod.tile_path(tile_dir, t).exists()]
     todo = [t for t in tiles if not infer_mod.tile_path(tile_dir, t).exists()]
@@ -90,7 +93,7 @@ def run(run: Run) -> tuple[list[str], dict]:
     if job.record.mcap:
         write_tile_record(run, results)
     release_free_heap()  # the worker threads' arenas, before assembly allocates in the main thread
-    rasters = [n for n in infer_mod.RASTERS if n != "nll" or run.labels is not None]
+    rasters = [n for n in infer_mod.RASTERS if (n != "nll" or run.labels is not None) and (n != "novelty" or novelty)]
     run.progress.start("stitch", len(tiles) + 1 + len(rasters), unit="step", note=f"{len(tiles)} tiles, then {1 + len(rasters)} COGs")
     names = infer_mod.assemble(
         tiles,
@@ -107,6 +110,8 @@ def run(run: Run) -> tuple[list[str], dict]:
         on_step=run.progress.advance,
     )
     run.progress.finish()
+    if novelty is None:  # a previous run's, from a checkpoint that had the statistics
+        run.dir.file("novelty.tif").unlink(missing_ok=True)
     names += [p.name for p in write_label_styles(run.dir.file(LABEL), job.class_specs)]
     return names, {
         "tiles": len(tiles),
@@ -116,7 +121,16 @@ def run(run: Run) -> tuple[list[str], dict]:
         "mp_per_s": round(core_mp * len(todo) / max(len(tiles), 1) / seconds, 4) if todo else None,
         "device": device,
         "adapt": inf.adapt if inf.adapt == "none" else f"{inf.adapt} (weight {inf.adapt_weight:g})",
+        "novelty": novelty,  # None: the checkpoint has no novelty statistics, and there is no novelty.tif
     }
+
+
+def checkpoint_novelty(path) -> dict | None:
+    """{method, threshold, quantile} of the checkpoint's novelty statistics (checked before work), or None."""
+    from riskflow.perception import load_checkpoint
+
+    stats = load_checkpoint(path)[1].get("novelty")
+    return None if stats is None else {k: stats[k] for k in ("method", "threshold", "quantile")}
 
 
 def record(run: Run) -> None:
@@ -125,8 +139,9 @@ def record(run: Run) -> None:
     rec.image("/input/mosaic", np.moveaxis(rgb, 0, -1), max_px=max_px)
     labels, t = decimated(run.dir.file(LABEL), max_px)
     rec.label_grid("/maps/label", labels, palette(job.class_specs), t, max_px=max_px)
-    run.progress.start("record maps", 3, unit="raster")
-    for name in ("variance", "entropy", "mutual_info"):
+    names = [n for n in ("variance", "entropy", "mutual_info", "novelty") if run.dir.file(f"{n}.tif").exists()]
+    run.progress.start("record maps", len(names), unit="raster")
+    for name in names:
         a, t = decimated(run.dir.file(f"{name}.tif"), max_px)
         rec.float_grid(f"/maps/{name}", a, t, max_px=max_px, field=name)
         run.progress.advance()

@@ -1,0 +1,91 @@
+"""Novelty statistics: fitted on labelled images, through the checkpoint unchanged, checked when read, and higher
+where the image is unlike the training images."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from helpers import make_model, make_scene, novelty_meta
+
+from riskflow.perception import (
+    GeoTiffPair,
+    NoveltyError,
+    NoveltyStatistics,
+    feature_count,
+    fit_novelty,
+    fit_novelty_checkpoint,
+    inference_model,
+    load_checkpoint,
+    novelty_map,
+    stored_novelty,
+)
+from riskflow.reporting import auroc
+from riskflow.synth import SYNTH_CLASSES
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """A small SegNet checkpoint and the synthetic scene it is fitted on."""
+    root = tmp_path_factory.mktemp("novelty")
+    scene = make_scene(root / "scene", size=128, seed=3)
+    return make_model(root / "model.pt", width=8, depth=2), GeoTiffPair(scene / "image.tif", scene / "labels.tif")
+
+
+def test_round_trip_through_the_checkpoint(trained, tmp_path):
+    path, source = trained
+    copy = tmp_path / "model.pt"
+    copy.write_bytes(path.read_bytes())
+    before = load_checkpoint(copy)[0].state_dict()
+    fitted = fit_novelty_checkpoint(copy, [source], precision="fp32", shrinkage=0.5, smoothing=1.0, quantile=0.95)
+    model, meta = load_checkpoint(copy)
+    stats = stored_novelty(meta, feature_count(model))
+    for name in ("means", "whiten", "background_mean", "background_whiten", "counts"):
+        a, b = getattr(stats, name), getattr(fitted, name)
+        assert np.array_equal(a, b, equal_nan=True), name
+    assert (stats.shrinkage, stats.smoothing, stats.quantile, stats.threshold) == (0.5, 1.0, 0.95, fitted.threshold)
+    assert stats.threshold > 0 and stats.fitted_on == [source.name]
+    assert all(torch.equal(v, model.state_dict()[k]) for k, v in before.items())  # the weights are untouched
+    # novelty 1 is the fitted quantile: about 5% of the training pixels lie above it
+    novelty = novelty_map(inference_model(model, "cpu", "fp32"), source.read(0, 0, *source.shape)[0], stats)
+    assert novelty.shape == source.shape and np.isfinite(novelty).all()
+    assert 0.01 < (novelty > 1).mean() < 0.12
+
+
+def test_a_colour_never_seen_is_novel(trained):
+    """A patch of saturated colour noise in the training scene scores above the rest of it."""
+    path, source = trained
+    model = inference_model(load_checkpoint(path)[0], "cpu", "fp32")
+    stats = fit_novelty(model, [source], len(SYNTH_CLASSES), shrinkage=1.0)
+    image = source.read(0, 0, *source.shape)[0].copy()
+    patch = np.zeros(source.shape, bool)
+    patch[40:80, 40:80] = True
+    image[:, patch] = np.random.default_rng(0).choice([0, 255], size=(3, patch.sum()))
+    novelty = novelty_map(model, image, stats)
+    assert auroc(novelty, patch) > 0.8  # 0.85 with this untrained network
+    assert (novelty[patch] > 1).mean() > 0.3  # 0.42, against 1% of the training pixels
+
+
+def test_no_statistics_is_none():
+    assert stored_novelty({"classes": []}) is None
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        ({"means": [[np.nan] * 4] * 3}, "novelty statistic 'means' holds a non-finite value"),
+        ({"threshold": 0.0}, "novelty threshold must be a finite number > 0, got 0.0"),
+        ({"threshold": float("inf")}, "novelty threshold must be a finite number > 0, got inf"),
+        ({"whiten": [np.eye(3).tolist()] * 3}, "novelty statistics have inconsistent shapes (means (3, 4), whiten (3, 3, 3))"),
+        ({"counts": [0, 0, 0]}, "novelty statistics have no fitted class"),
+    ],
+)
+def test_bad_statistics_are_refused_in_one_line(change, message):
+    with pytest.raises(NoveltyError) as e:
+        NoveltyStatistics.from_meta({**novelty_meta(3, 4), **change})
+    assert str(e.value) == message
+
+
+def test_statistics_for_another_network_are_refused():
+    with pytest.raises(NoveltyError, match="are for 4 features, the network's classifier sees 8"):
+        NoveltyStatistics.from_meta(novelty_meta(3, 4), features=8)
