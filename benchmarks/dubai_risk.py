@@ -40,6 +40,7 @@ from riskflow.assignment import break_ties, gamma_auto, sweep, total_efficiency
 from riskflow.classes import NODATA_LABEL
 from riskflow.perception import default_passes
 from riskflow.planning import (
+    crossing_cost,
     detour,
     detour_costs,
     efficiency,
@@ -194,13 +195,15 @@ def sampled(config: tuple[str, int], W, rows, cols, samples, obst, s, T: int, rn
     return efficiency(sample_costs(W, samples[:n, rows, cols], s.lut, s.pixel_size, obst[rule][:n, rows, cols]))
 
 
-def scenario(s, label, samples, obst, maps, truth_filled, truth_field, points, configs, alphas, delta, radius_m, T, key, timing):
+def scenario(s, label, samples, obst, maps, truth_filled, truth_field, points, configs, alphas, delta, radius_m, T, key, timing,
+             fb_map=None):
     """Candidates and assignments of one scenario for every cost mode and sampling configuration.
 
     label: the predicted label (from the first T passes); samples (S, H, W): every pass's labels. truth_field:
     the truth cost map by the footprint rule (+inf blocked), which prices the detour rules' truth (same rule as
     the samples); every other rule's truth is "crosses a truth-impassable cell" (the old definition, reported
     for the detour rules too as `truth_crosses`).
+    fb_map: the fallback map (riskflow.planning.fallback, inflated as the others), searched for the pairs no λ connects.
     Returns (candidate rows, assignment rows, pair rows without a route, route rows for Fig. 9, crossed tiles).
     """
     shape = truth_filled.shape
@@ -212,6 +215,11 @@ def scenario(s, label, samples, obst, maps, truth_filled, truth_field, points, c
         per_lambda = {lam: {d: search_demand(by_lam[lam], pts[d], starts) for d in DEMANDS} for lam in lams}
         cands, unreachable = merge_candidates(per_lambda)
         pairs = {(v, d) for v, d, _ in unreachable} - {(c.vehicle, c.demand) for c in cands}
+        n_planned = len(cands)
+        if fb_map is not None and pairs:  # the pipeline's plan stage: one fallback search per walled-off pair's demand
+            per_d = {d: search_demand(fb_map, pts[d], {v: starts[v] for v, dd in pairs if dd == d}) for d in {d for _, d in pairs}}
+            cands += merge_candidates({lams[0]: per_d})[0]
+            pairs -= {(c.vehicle, c.demand) for c in cands}
         missing += [{"mode": mode, "key": key, "vehicle": v, "demand": d} for v, d in sorted(pairs)]
         if not cands:
             continue
@@ -239,7 +247,7 @@ def scenario(s, label, samples, obst, maps, truth_filled, truth_field, points, c
             pb = (E == 0).mean(axis=1)
             cands_out += [{"mode": mode, "config": config, "key": key, "p_blocked": float(pb[k]),
                            "truth_blocked": bool(true_e[k, 0] == 0), "truth_crosses": bool(crosses[k]),
-                           "length_m": c.length_m(s.pixel_size)}
+                           "length_m": c.length_m(s.pixel_size), "fallback": k >= n_planned, "truth_e": float(true_e[k, 0])}
                           for k, c in enumerate(cands)]
             solved = sweep(E, veh, dem, nv, nd, alphas, delta, gamma_auto(E, dem, nd))
             pool = [solved[float(a)].selected for a in alphas]
@@ -328,6 +336,9 @@ def main() -> None:
     ap.add_argument("--p-lambdas", type=float, nargs="+", default=[0, 2, 5, 20], help="λ of the p_impassable modes")
     ap.add_argument("--e-lambdas", type=float, nargs="+", default=[0, 200, 1000], help="λ of cost mode expected")
     ap.add_argument("--penalty", type=float, default=10.0, help="expected mode: cost per unit impassable probability")
+    ap.add_argument("--fallback", choices=("probable_crossing", "none"), default="probable_crossing", help="planning.fallback")
+    ap.add_argument("--fallback-penalty", type=float, default=20.0, help="planning.fallback_penalty")
+    ap.add_argument("--fallback-sure", type=float, default=0.99, help="planning.fallback_sure")
     ap.add_argument("--radius-m", type=float, default=1.0, help="vehicle radius (planning.vehicle_radius_m)")
     ap.add_argument("--plan", choices=("inflate", "footprint"), default="inflate",
                     help="planning map: predicted obstacles inflated, or specks < π r² dropped first")
@@ -376,6 +387,8 @@ def main() -> None:
         t3 = time.perf_counter()
         times.append((*stats["seconds"], t3 - t2))
         maps = cost_maps(s, stats, T, lambdas, args.penalty, radius_px, args.plan)
+        fb_map = None if args.fallback == "none" else (footprint_cost if args.plan == "footprint" else inflate_obstacles)(
+            crossing_cost(stats["label"], stats["p_imp"], s.lut, args.fallback_penalty, args.fallback_sure), radius_px)
         truth_filled = np.where(truth == NODATA_LABEL, stats["label"], truth)
         truth_field = sample_field(truth_filled[None], footprint_obstacles(truth_filled[None], s.lut, radius_px), s.lut)[0]
         passable = np.isfinite(s.lut[truth])
@@ -384,7 +397,7 @@ def main() -> None:
             rng = numpy_rng(s.seed, "dubai_risk", im.name, j)
             points = pick_points(passable, len(VEHICLES) + len(DEMANDS), rng, args.min_sep, args.margin)
             c, a, m, f9, t = scenario(s, stats["label"], stats["samples"], obst, maps, truth_filled, truth_field, points, configs,
-                                      args.alphas, args.delta, args.radius_m, T, (im.name, j), timing)
+                                      args.alphas, args.delta, args.radius_m, T, (im.name, j), timing, fb_map)
             cands += c
             assigned += a
             missing += m
@@ -411,6 +424,12 @@ def main() -> None:
         print(f"cost mode {mode} (λ = {', '.join(f'{v:g}' for v in lams)}"
               f"{f', penalty {args.penalty:g}' if mode == 'expected' else ''}): "
               f"{sum(r['mode'] == mode for r in missing)} of {pairs} pairs without any route")
+        fb = [r for r in cands if r["mode"] == mode and r["fallback"] and r["config"] == configs[-1]]
+        if fb:
+            e = np.array([r["truth_e"] for r in fb])
+            print(f"  fallback routes ({args.fallback}, penalty {args.fallback_penalty:g}, sure {args.fallback_sure:g}): {len(fb)}, "
+                  f"truth-passable {np.mean(e > 0):.0%}, truth efficiency mean {e.mean():.2f} (of the passable {e[e > 0].mean() if (e > 0).any() else 0:.2f}), "
+                  f"mean P(blocked) {np.mean([r['p_blocked'] for r in fb]):.2f}")
     for rule in dict.fromkeys(t[0] for t in timing):
         n, sec, left = (sum(t[k] for t in timing if t[0] == rule) for k in (1, 2, 3))
         print(f"rule {rule}: {n} blocked route-samples searched in {sec:.1f} s ({1e3 * sec / max(n, 1):.1f} ms each), "

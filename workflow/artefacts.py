@@ -44,6 +44,8 @@ LABEL = "label.tif"
 VARIANCE = "variance.tif"
 SAMPLES_TIF = "samples.tif"
 P_IMPASSABLE = "p_impassable.tif"
+NOVELTY = "novelty.tif"  # only from a checkpoint with novelty statistics
+FALLBACK_COST = "cost/cost_fallback.tif"  # the fallback routes' map (riskflow.planning.fallback)
 MOSAIC_PREVIEW = "mosaic_preview.tif"
 CANDIDATES = "plan/candidates.json"
 SAMPLES = "plan/samples.npz"
@@ -116,6 +118,8 @@ class CandidatePath:
     length_m: float
     rows: list[int]
     cols: list[int]
+    # a fallback route (planning.fallback) across predicted-impassable ground: {impassable_m, mean_p_impassable, at, at_xy}
+    fallback: dict | None = None
 
 
 @dataclass(frozen=True)
@@ -126,6 +130,14 @@ class Candidates:
     snapped: dict[str, dict]
     unreachable: list[dict]
     candidates: list[CandidatePath]
+
+
+def values_along(path: Path, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """A raster's first band at a path's cells, read in the path's bounding window."""
+    r0, c0 = int(rows.min()), int(cols.min())
+    with rasterio.open(path) as ds:
+        a = ds.read(1, window=Window(c0, r0, int(cols.max()) - c0 + 1, int(rows.max()) - r0 + 1))
+    return a[rows - r0, cols - c0]
 
 
 def write_candidates(run_dir: Path, plan: Candidates) -> str:

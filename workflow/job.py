@@ -32,6 +32,7 @@ from riskflow.raster import resolve as resolve_virtual
 
 from .job_sections import (
     ClusterScheduler,
+    Novelty,
     RemoteScheduler,
     Section,
     scheduler_address,
@@ -281,6 +282,10 @@ class Planning(Section):
     search_memory_mb: Positive = Field(
         default=MEMORY_MB, description="cost and distance tiles one exact search holds at once (riskflow.planning.least_cost)"
     )
+    fallback: Literal["probable_crossing", "none"] = Field(  # riskflow.planning.fallback
+        default="probable_crossing", description="a pair the predicted map walls off gets a route across predicted-impassable ground")
+    fallback_penalty: Positive = Field(default=20.0, description="fallback map: cost per unit impassable probability")
+    fallback_sure: float = Field(default=0.99, gt=0, le=1, description="fallback map: cells with p_impassable at least this stay walls")
 
 
 class Sampling(Section):
@@ -317,6 +322,8 @@ class Record(Section):
 
 class Report(Section):
     simplify_m: float = Field(default=0.5, ge=0, description="route simplification tolerance (m) of paths.geojson, routes.gpkg, map.html; 0 keeps every pixel")
+    novelty_threshold: Positive = Field(default=1.0, description="novelty.tif above this is 'unlike the training data' (1: the training pixels' fitted quantile)")
+    novelty_warning_share: float = Field(default=0.2, ge=0, le=1, description="summary.md opens with a warning when more of the mosaic than this is novel")
 
 
 class TrainSource(Section):
@@ -382,6 +389,7 @@ class Train(Section):
     calibrate: list[Literal["mc_dropout", "tta", "tta_mc_dropout", "none"]] = Field(
         default_factory=list, description="uncertainty methods to fit a temperature for on the validation images"
     )
+    novelty: Novelty = Novelty()
 
 
 class Job(Section):
@@ -422,6 +430,9 @@ class Job(Section):
                     raise ValueError(f"{key}: class {unknown[0]!r} is not in the class table")
             if self.cost.mode == "expected" and self.cost.impassable_penalty < (top := max((c.cost for c in self.classes if math.isfinite(c.cost)), default=0)):
                 raise ValueError(f"cost.impassable_penalty: {self.cost.impassable_penalty:g} is below the dearest passable class ({top:g})")
+            top = max((c.cost for c in self.classes if math.isfinite(c.cost)), default=0)
+            if self.planning is not None and self.planning.fallback != "none" and self.planning.fallback_penalty < top:
+                raise ValueError(f"planning.fallback_penalty: {self.planning.fallback_penalty:g} is below the dearest passable class ({top:g})")
         if (self.sampling.passes or self.inference.samples) < self.inference.samples:
             raise ValueError(f"sampling.passes: {self.sampling.passes} is fewer than inference.samples ({self.inference.samples})")
         if self.points is not None:

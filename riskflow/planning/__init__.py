@@ -5,7 +5,8 @@ record and skimage's MCP search (the reference), point snapping; least_cost: the
 a bucket queue) over cost tiles read on demand, its numba kernels in least_cost_kernels, with search_bounds (its provable lower and upper bounds) and
 search_tiles (its resident tiles); candidates: one (demand, λ)'s candidate paths from the cost COG; blocking:
 when one MC sample blocks a route; detour: local re-routing of a blocked route; path_samples: each MC
-sample's cost along each path, as one sparse product.
+sample's cost along each path, as one sparse product; fallback: the map and the marks of fallback routes, which
+may cross predicted-impassable ground at a probability-weighted price where no λ's map connects a pair.
 """
 
 import lazy_loader
@@ -23,6 +24,7 @@ __getattr__, __dir__, __all__ = lazy_loader.attach(
             'inflate_obstacles', 'mode_cost', 'polyline', 'risk_cost', 'sample_frequencies'
         ],
         'detour': ['detour', 'detour_costs', 'route_window', 'sample_field'],
+        'fallback': ['crossing', 'crossing_cost', 'metres_on'],
         'least_cost': [
             'MEMORY_MB', 'TILE', 'array_reader', 'coarse_paths', 'least_cost_paths',
             'search_demand_cog', 'search_demand_exact'

@@ -3,8 +3,8 @@
 evaluation: the routes against ground truth (surprise, AUROC of P(blocked), truth efficiency); figures:
 the paper's figures; route_table: the routes' flat, typed attributes; geojson and geopackage: the routes and
 points for GIS; web_map: map.html; label_styles: GDAL category names and the QGIS style of label.tif;
-summary and caveats: the responder's one page and what it must say about pairs without a route; colours: the
-λ ramp and assignment palette every output shares.
+summary and caveats: the responder's one page and what it must say about pairs without a route; domain: what it
+says about novel imagery and fallback routes; colours: the λ ramp and assignment palette every output shares.
 """
 
 import lazy_loader
@@ -14,10 +14,11 @@ __getattr__, __dir__, __all__ = lazy_loader.attach(
     submod_attrs={
         'caveats': ['no_route_causes'],
         'colours': ['hex_colour', 'lambda_colours', 'route_colours'],
+        'domain': ['domain_markdown', 'domain_summary', 'fallback_markdown'],
         'evaluation': ['auroc', 'path_label_costs', 'surprise', 'truth_shares'],
         'figures': [
-            'fig_class_xent', 'fig_demand_efficiency', 'fig_paths', 'fig_surprise', 'fig_total_efficiency',
-            'fig_variance', 'save_figure'
+            'fig_class_xent', 'fig_demand_efficiency', 'fig_novelty', 'fig_paths', 'fig_surprise',
+            'fig_total_efficiency', 'fig_variance', 'save_figure'
         ],
         'geojson': ['check_geojson', 'paths_geojson'],
         'geopackage': ['write_layers'],

@@ -171,6 +171,28 @@ def fig_variance(variance: np.ndarray, extent: Sequence[float], paths: Sequence[
     return fig
 
 
+def fig_novelty(novelty: np.ndarray, extent: Sequence[float], threshold: float, paths: Sequence[Mapping] | None = None,
+                points: Mapping[str, Mapping] | None = None, title: str = "Novelty: unlike the training data") -> Figure:
+    """The novelty map (riskflow.perception.novelty) with the threshold as the colour scale's midpoint: red above it
+    (unlike the training data), blue below; NaN (nodata) grey; paths and points as in fig_paths."""
+    novelty = np.asarray(novelty, dtype=np.float32)
+    if novelty.ndim != 2:
+        raise ValueError(f"novelty must be (h, w), got {novelty.shape}")
+    img, ext = block_mean(novelty, extent, MAX_DISPLAY_PX)
+    cmap = colormaps["RdBu_r"].with_extremes(bad="#9a9a9a")
+    fig = _map_figure(extent)
+    ax = fig.add_subplot()
+    im = ax.imshow(img, extent=ext, origin="upper", cmap=cmap, vmin=0.0, vmax=2 * threshold, interpolation="antialiased", zorder=0)
+    cb = fig.colorbar(im, ax=ax, shrink=0.8, extend="max")
+    cb.set_label(f"novelty (> {threshold:g}, red: unlike the training data; grey = no data)")
+    handles = _draw_paths(ax, list(paths or []), []) + _draw_points(ax, points or {})
+    _map_axes(ax, extent)
+    fig.suptitle(title)
+    if handles:
+        fig.legend(handles=handles, loc="outside lower center", ncols=2, fontsize=9, frameon=False)
+    return fig
+
+
 def _blocked_pct(path: Mapping) -> str:
     e = np.asarray(path["efficiency"], dtype=float)
     return f"{100 * np.mean(e <= 0):.0f}%" if e.size else "—"

@@ -6,6 +6,8 @@ import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+from riskflow.reporting.domain import domain_markdown, fallback_markdown
+
 
 def format_lambdas(lams: Sequence[float]) -> str:
     """λ values as the page and the figures print them: "0, 100, 400"."""
@@ -40,8 +42,11 @@ def _cell(text: Any) -> str:
 def _unrouted(summary: Mapping) -> list[str]:
     """The vehicle–demand pairs with no usable route at some λ, each with its cause (empty when there are none)."""
     rows = []
+    fallback = {(p["vehicle"], p["demand"]) for p in summary.get("paths") or [] if p.get("fallback")}  # their own section
     causes = {(r["vehicle"], r["demand"]): r["cause"] for r in summary.get("no_route") or []}  # riskflow.reporting.caveats
     for u in summary.get("unreachable") or []:
+        if (u["vehicle"], u["demand"]) in fallback:
+            continue
         generic = "no path of finite cost: impassable cells (cost ∞ or no data) cut the demand off from the vehicle"
         rows.append((u["vehicle"], u["demand"], format_lambdas([u["lambda"]]), causes.get((u["vehicle"], u["demand"]), generic)))
     for p in summary.get("paths") or []:
@@ -83,11 +88,15 @@ def summary_markdown(summary: Mapping) -> str:
         truth: None | {miou: float, calibration_error: float,   (ECE, 0–1)
                        surprise: [{lam: float, median: float, paths: int, blocked: int}]}
         figures: [{file: str, caption: str}]        file relative to the run folder
+        domain: {novel_share, threshold, method, warning_share, warning} | {novel_share: None, note} (optional)
+                                                    riskflow.reporting.domain; a warning opens the page
 
     Efficiencies are per cost-weighted km; surprise in metres·cost.
     """
     grid = summary["grid"]
-    out = [f"# riskflow run: {summary['name']}", ""]
+    domain = domain_markdown(summary.get("domain"))
+    opening = domain if domain[:1] and domain[0].startswith(">") else []  # the warning opens the page
+    out = [f"# riskflow run: {summary['name']}", "", *opening]
     if grid.get("nominal"):
         out += ["> **NOMINAL GRID — not a real location.** The mosaic has no trustworthy georeference: coordinates "
                 "and distances are placeholders on a nominal pixel size. Routes are written in local metres "
@@ -97,6 +106,8 @@ def summary_markdown(summary: Mapping) -> str:
                f"CRS {grid.get('crs') or 'none'}" + (" (nominal)" if grid.get("nominal") else ""))
     if summary.get("mosaic"):
         out.append(f"- Mosaic: `{summary['mosaic']}`")
+    if not opening:
+        out += domain
     out.append(f"- MC-dropout samples T = {summary['samples']}; λ = {format_lambdas(summary['lambdas'])}")
     sampling = summary.get("sampling")
     if sampling:
@@ -145,6 +156,7 @@ def summary_markdown(summary: Mapping) -> str:
         if unserved:
             out += ["", f"**Not served at this α:** {', '.join(unserved)}"]
         out.append("")
+    out += fallback_markdown(summary.get("paths") or [])
     out += _unrouted(summary)
     truth = summary.get("truth")
     if truth:

@@ -19,9 +19,10 @@ from bad_input_case import (
     rare_class,
     walled_truth,
 )
+from helpers import novelty_meta
 from rasterio.transform import Affine
 
-from riskflow.perception import BayesianSegNet, EfficientUNet
+from riskflow.perception import BayesianSegNet, EfficientUNet, save_checkpoint
 from riskflow.synth import SYNTH_CLASSES
 
 # --- the bad inputs, one factory per table row ------------------------------------------------------
@@ -385,6 +386,11 @@ def penalty_below_dearest_class(c: Case):
 
 
 @bad
+def fallback_penalty_below_dearest_class(c: Case):
+    return c.job(planning={"fallback_penalty": 0.5})
+
+
+@bad
 def coordinate_huge(c: Case):
     return c.points(frame="crs", demands={"d1": [500060.0, 4649940.0], "d2": [1e300, 4649970.0]})
 
@@ -466,3 +472,28 @@ def point_walled_in(c: Case):
     cls, (r, col) = rare_class(c.predicted)
     return c.job(input={"labels": None}, classes=impassable_classes(cls),
                  points={**POINTS, "snap_radius_m": 0, "demands": {"d1": [120, 120], "d2": [r, col]}})
+
+
+def novelty_checkpoint(c: Case, **change) -> Path:
+    """A checkpoint with novelty statistics (identity Gaussians), `change` replacing some of their values."""
+    model = BayesianSegNet(len(SYNTH_CLASSES), width=8, depth=2)
+    meta = {"classes": [{"name": s.name, "color": [0, 0, 0]} for s in SYNTH_CLASSES],
+            "novelty": {**novelty_meta(len(SYNTH_CLASSES), 8), **change}}  # fmt: skip
+    path = c.paths["model"] = c.root / "model.pt"
+    save_checkpoint(path, model, meta)
+    return c.job()
+
+
+@bad
+def checkpoint_novelty_nan(c: Case):
+    return novelty_checkpoint(c, means=np.where(np.arange(8) == 5, np.nan, np.zeros((len(SYNTH_CLASSES), 8))).tolist())
+
+
+@bad
+def checkpoint_novelty_threshold_zero(c: Case):
+    return novelty_checkpoint(c, threshold=0.0)
+
+
+@bad
+def novelty_threshold_zero(c: Case):
+    return c.job(report={"novelty_threshold": 0})

@@ -18,9 +18,9 @@ import rasterio
 from rasterio.windows import Window
 
 from riskflow.classes import class_costs
-from riskflow.planning import cost_block, footprint_area, mode_cost
+from riskflow.planning import cost_block, crossing_cost, footprint_area, mode_cost
 
-from ..artefacts import P_IMPASSABLE, decimated, write_float_cog
+from ..artefacts import FALLBACK_COST, P_IMPASSABLE, decimated, write_float_cog
 from ..run import Run, Stage, cost_map_name, grid_tags
 
 # GDAL's statistics and QGIS's stretch skip nodata, so an impassable cell (+inf, as the planner reads it) is the nodata value.
@@ -52,6 +52,19 @@ def pricer(run: Run, lam: float):
     return price
 
 
+def fallback_pricer(run: Run):
+    """price(window) → the fallback map's cell costs (riskflow.planning.fallback), before inflation."""
+    p = run.job.planning
+    lut = class_costs(run.job.class_specs)
+    return lambda win: crossing_cost(read(run, "label.tif", win, 255)[0], read(run, P_IMPASSABLE, win, np.nan)[0], lut,
+                                     p.fallback_penalty, p.fallback_sure)  # fmt: skip
+
+
+def has_fallback(run: Run) -> bool:
+    """Whether the job plans fallback routes: planning.fallback on and impassable classes (p_impassable.tif) to cross."""
+    return run.job.planning.fallback != "none" and run.dir.file(P_IMPASSABLE).exists()
+
+
 def run(run: Run) -> tuple[list[str], dict]:
     job, grid = run.job, run.grid
     finish, halo = run.blocking.map_finish()
@@ -62,6 +75,13 @@ def run(run: Run) -> tuple[list[str], dict]:
         write_float_cog(run.dir.file(name), grid, lambda win, price=price: cost_block(price, win, grid.shape, finish, halo),
                         nodata=np.inf, tags={**grid_tags(grid), "riskflow_raster": f"cost_lambda_{lam:g}", "riskflow_impassable": IMPASSABLE})  # fmt: skip
         outs.append(name)
+    if has_fallback(run):
+        price = fallback_pricer(run)
+        write_float_cog(run.dir.file(FALLBACK_COST), grid, lambda win: cost_block(price, win, grid.shape, finish, halo),
+                        nodata=np.inf, tags={**grid_tags(grid), "riskflow_raster": "cost_fallback", "riskflow_impassable": IMPASSABLE})  # fmt: skip
+        outs.append(FALLBACK_COST)
+    else:
+        run.dir.file(FALLBACK_COST).unlink(missing_ok=True)
     return outs, {"lambdas": job.planning.lambdas, "vehicle_radius_px": run.radius_px, "mode": job.cost.mode}
 
 
@@ -75,6 +95,8 @@ def settings(run: Run) -> tuple:
         out += (job.cost.mode, job.cost.impassable_penalty if job.cost.mode == "expected" else None)
     if run.blocking.footprint and footprint_area(run.radius_px) > 1:
         out += ("footprint specks dropped",)
+    if p.fallback != "none":
+        out += ((p.fallback, p.fallback_penalty, p.fallback_sure),)
     return out
 
 

@@ -1,6 +1,9 @@
-"""The plan stage: points snapped to passable cells, then one corridor search per (demand, λ) on the scheduler."""
+"""The plan stage: points snapped to passable cells, then one corridor search per (demand, λ) on the scheduler,
+and a fallback search (riskflow.planning.fallback) for each pair that no λ's map connects."""
 
 from __future__ import annotations
+
+import dataclasses
 
 import numpy as np
 import rasterio
@@ -9,6 +12,7 @@ from rasterio.windows import Window
 from riskflow.classes import class_costs
 from riskflow.planning import (
     cost_floor,
+    crossing,
     merge_candidates,
     search_candidates,
     snap_in_raster,
@@ -17,10 +21,14 @@ from riskflow.raster import GeoError
 from riskflow.reporting import lambda_colours
 
 from ..artefacts import (
+    FALLBACK_COST,
+    LABEL,
+    P_IMPASSABLE,
     CandidatePath,
     Candidates,
     load_candidates,
     paths_feature_collection,
+    values_along,
     write_candidates,
 )
 from ..run import Run, Stage, cost_map_name, section
@@ -78,6 +86,7 @@ def run(run: Run) -> tuple[list[str], dict]:
     for (lam, d), res in zip(keys, results):
         per_lambda.setdefault(lam, {})[d] = res
     candidates, unreachable = merge_candidates(per_lambda)
+    fallbacks = fallback_routes(run, points, unreachable, candidates, min_cost, margin)
     plan = Candidates(
         points={k: {n: list(v) for n, v in pts.items()} for k, pts in points.items()},
         snapped=snapped,
@@ -94,16 +103,53 @@ def run(run: Run) -> tuple[list[str], dict]:
                 cols=c.cols.tolist(),
             )
             for i, c in enumerate(candidates)
-        ],
+        ] + [dataclasses.replace(f, id=f"p{len(candidates) + i}") for i, f in enumerate(fallbacks)],
     )
     out = write_candidates(run.dir.path, plan)
     warn(run, plan)
-    return [out], {"candidates": len(candidates), "unreachable": len(unreachable), "searches": len(items)}
+    return [out], {"candidates": len(candidates), "unreachable": len(unreachable), "searches": len(items),
+                   "fallbacks": len(fallbacks)}
+
+
+def fallback_routes(run: Run, points: dict, unreachable: list, candidates: list, min_cost: float, margin: int) -> list:
+    """One fallback route on cost/cost_fallback.tif for each (vehicle, demand) without a route at any λ (its ids unset).
+
+    Marked with what it crosses of predicted-impassable ground (riskflow.planning.fallback.crossing); its λs are
+    those whose maps had no route, its predicted cost at each is the fallback map's.
+    """
+    job, grid = run.job, run.grid
+    found = {(c.vehicle, c.demand) for c in candidates}
+    walled = [(v, d) for v, d in dict.fromkeys((v, d) for v, d, _ in unreachable) if (v, d) not in found]
+    if not walled or not run.dir.file(FALLBACK_COST).exists():
+        return []
+    lams = sorted(job.planning.lambdas)
+    impassable = ~np.isfinite(class_costs(job.class_specs))
+    out = []
+    for d in dict.fromkeys(d for _, d in walled):
+        starts = {v: points["vehicles"][v] for v, dd in walled if dd == d}
+        found_paths = search_candidates(str(run.dir.file(FALLBACK_COST)), grid.shape, points["demands"][d], starts,
+                                        job.planning.coarsen, min_cost, job.planning.search_memory_mb, margin)  # fmt: skip
+        for v, path in found_paths.items():
+            if path is None:
+                continue
+            rows, cols = np.asarray(path.rows), np.asarray(path.cols)
+            label, p_imp = values_along(run.dir.file(LABEL), rows, cols), values_along(run.dir.file(P_IMPASSABLE), rows, cols)
+            cross = crossing(rows, cols, impassable[label], p_imp, grid.pixel_size)
+            x, y = grid.xy([cross["at"][0]], [cross["at"][1]]) if cross["at"] else ([None], [None])
+            cross = {**cross, "at": None if cross["at"] is None else list(cross["at"]),
+                     "at_xy": None if x[0] is None else [round(float(x[0]), 2), round(float(y[0]), 2)]}  # fmt: skip
+            out.append(CandidatePath(
+                id="", vehicle=v, demand=d, lambdas=lams,
+                predicted_cost_m={f"{lam:g}": path.cost * grid.pixel_size for lam in lams},
+                length_m=float(np.hypot(np.diff(rows), np.diff(cols)).sum() * grid.pixel_size),
+                rows=rows.tolist(), cols=cols.tolist(), fallback=cross,
+            ))  # fmt: skip
+    return out
 
 
 def settings(run: Run) -> tuple:
     p = run.job.planning
-    return (section(run.job.points), p.corridor_margin_m, p.coarsen)
+    return (section(run.job.points), p.corridor_margin_m, p.coarsen) + ((p.fallback,) if p.fallback != "none" else ())
 
 
 def record(run: Run) -> None:

@@ -19,11 +19,14 @@ from rasterio.windows import Window
 
 from riskflow.assignment import cvar
 from riskflow.classes import palette
+from riskflow.planning import metres_on
 from riskflow.raster import Grid, read_grid
 from riskflow.reporting import (
     data_uri,
+    domain_summary,
     fig_class_xent,
     fig_demand_efficiency,
+    fig_novelty,
     fig_paths,
     fig_surprise,
     fig_total_efficiency,
@@ -43,6 +46,7 @@ from riskflow.reporting import (
 from ..artefacts import (
     LABEL,
     MOSAIC_PREVIEW,
+    NOVELTY,
     VARIANCE,
     Assignments,
     Candidates,
@@ -56,6 +60,7 @@ from ..artefacts import (
     paths_feature_collection,
     route_lines,
     route_points,
+    values_along,
 )
 from ..checks import Checked
 from ..filenames import slug
@@ -89,9 +94,37 @@ def path_stats(run: Run, plan: Candidates, s: PathSamples, assignment: Assignmen
                 "efficiency_cvar": {f"{a:g}": float(cvar(e, a)) for a in alphas},
                 "cost_cvar_upper_m": {f"{a:g}": float(-cvar(-cost, a)) for a in alphas},
                 "assigned_alphas": assigned.get(c.id, []),
+                "fallback": c.fallback,
+                "novel_m": novel_metres(run, c),
             }
         )
     return rows
+
+
+def novel_metres(run: Run, c) -> float | None:
+    """The metres of candidate c through novel ground (novelty.tif above report.novelty_threshold); None without novelty.tif."""
+    if not run.dir.file(NOVELTY).exists():
+        return None
+    rows, cols = np.asarray(c.rows), np.asarray(c.cols)
+    novelty = values_along(run.dir.file(NOVELTY), rows, cols)
+    return round(metres_on(rows, cols, novelty > run.job.report.novelty_threshold, run.grid.pixel_size), 2)
+
+
+def domain(run: Run) -> dict:
+    """summary.json's "domain": the novel share of the mosaic's valid pixels (riskflow.reporting.domain_summary)."""
+    path = run.dir.file(NOVELTY)
+    if not path.exists():
+        return {"novel_share": None, "note": "not measured: the model's checkpoint has no novelty statistics, so nothing "
+                "says whether this imagery is like its training data (add them: riskflow train JOB --fit-novelty-only)"}  # fmt: skip
+    threshold, novel, valid = run.job.report.novelty_threshold, 0, 0
+    with rasterio.open(path) as ds:
+        for _, win in ds.block_windows(1):
+            a = ds.read(1, window=win)
+            ok = np.isfinite(a)
+            valid += int(ok.sum())
+            novel += int((a[ok] > threshold).sum())
+    method = (run.dir.manifest["stages"].get("infer", {}).get("novelty") or {}).get("method")
+    return domain_summary(novel, valid, threshold, method, run.job.report.novelty_warning_share)
 
 
 def snapped_classes(run: Run, plan: Candidates) -> dict[str, str]:
@@ -126,10 +159,16 @@ def route_rows(run: Run, stats: list[dict], assignment: Assignments, evaluation:
     by_lambda = lambda_colours(run.job.planning.lambdas)
     assigned = route_colours(assignment.assigned_paths())
     truth = {p["path"]: p for p in evaluation.paths} if evaluation else {}
-    return {
-        p["id"]: route_row(p, run.job.assignment.alphas, hex_colour(assigned.get(p["id"], by_lambda[float(p["lambdas"][0])])), truth.get(p["id"]))
-        for p in stats
-    }
+    rows = {}
+    for p in stats:
+        f = p["fallback"] or {}
+        rows[p["id"]] = {
+            **route_row(p, run.job.assignment.alphas, hex_colour(assigned.get(p["id"], by_lambda[float(p["lambdas"][0])])), truth.get(p["id"])),
+            "fallback": bool(p["fallback"]),  # crosses predicted-impassable ground (planning.fallback)
+            "fallback_impassable_m": f.get("impassable_m"), "fallback_mean_p_impassable": f.get("mean_p_impassable"),
+            "novel_m": p["novel_m"],  # through ground unlike the training data (None: no novelty.tif)
+        }  # fmt: skip
+    return rows
 
 
 def write_routes_gpkg(run: Run, plan: Candidates, rows: dict[str, dict]) -> str:
@@ -174,6 +213,12 @@ def write_map(run: Run, plan: Candidates, rows: dict[str, dict]) -> str:
     scaled = np.nan_to_num(var / (np.percentile(finite, 99.5) if finite.size and finite.max() > 0 else 1.0), nan=0.0)
     heat = (colormaps["magma"](np.clip(scaled, 0, 1)) * 255).astype(np.uint8)
     heat[..., 3] = np.where(np.isfinite(var), 200, 0)
+    images = [{"name": "perception variance", "url": png(heat), "opacity": 0.8}]
+    if run.dir.file(NOVELTY).exists():
+        nov = decimated(run.dir.file(NOVELTY), MAP_PX // 2)[0]
+        shade = (colormaps["RdBu_r"](np.clip(np.nan_to_num(nov, nan=0.0) / (2 * job.report.novelty_threshold), 0, 1)) * 255).astype(np.uint8)
+        shade[..., 3] = np.where(np.isfinite(nov), 180, 0)
+        images.append({"name": "novelty (red: unlike the training data)", "url": png(shade), "opacity": 0.7})
     left, bottom, right, top = grid.bounds()
     corners = leaflet_positions(grid, np.array([[left, bottom], [left, top], [right, bottom], [right, top]]))
     bounds = [np.min(corners, axis=0).tolist(), np.max(corners, axis=0).tolist()]
@@ -188,8 +233,7 @@ def write_map(run: Run, plan: Candidates, rows: dict[str, dict]) -> str:
         "nominal": grid.nominal,
         "bounds": bounds,
         "images": [{"name": "mosaic", "url": data_uri(cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))[1].tobytes(), "image/jpeg"), "opacity": 1},
-                   {"name": "predicted labels", "url": png(palette(job.class_specs)[labels]), "opacity": 0.6},
-                   {"name": "perception variance", "url": png(heat), "opacity": 0.8}],  # fmt: skip
+                   {"name": "predicted labels", "url": png(palette(job.class_specs)[labels]), "opacity": 0.6}, *images],  # fmt: skip
         "groups": route_groups(routes, job.assignment.alphas, job.planning.lambdas),
         "points": [{"latlng": leaflet_positions(grid, np.array([xy]))[0], "properties": row} for row, xy in route_points(grid, plan)],
     }
@@ -220,6 +264,10 @@ def write_report(run: Run) -> list[str]:
          "paths.png", "Candidate paths over the mosaic, thin in their λ's colour; assigned routes thick, each in its own colour")
     var, _ = decimated(run.dir.file(VARIANCE), FIG_PX)
     save(fig_variance(var, extent, paths, points), "variance.png", "Perception uncertainty (variance) with the paths (paper Fig. 3)")
+    if run.dir.file(NOVELTY).exists():
+        nov, _ = decimated(run.dir.file(NOVELTY), FIG_PX)
+        save(fig_novelty(nov, extent, job.report.novelty_threshold, paths, points), "novelty.png",
+             "Novelty: where the imagery is unlike the model's training data (red), with the paths")  # fmt: skip
 
     assigned = assignment.paths_by_alpha()
     for d in job.points.demands:
@@ -295,6 +343,7 @@ def write_report(run: Run) -> list[str]:
         "blocking_score": evaluation.blocking if evaluation else None,
         "truth_share": {r["alpha"]: r.get("truth_share") for r in evaluation.assignment} if evaluation else None,
         "figures": figures,
+        "domain": domain(run),
     }
     write_json(run.dir.file("summary.json"), summary)
     write_text(run.dir.file("summary.md"), summary_markdown(summary))
