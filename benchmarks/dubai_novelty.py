@@ -13,7 +13,7 @@ uncertainty method for the labels and the confidence):
 Choose on tile 5, test once on tile 6:
     OMP_NUM_THREADS=1 python benchmarks/dubai_novelty.py --tile 5
     OMP_NUM_THREADS=1 python benchmarks/dubai_novelty.py --tile 6 --variants 'CHOSEN'
-Features of tiles 1–4 are cached under --cache (the fit reads them once).
+Features of tiles 1–4, and of the test tile with its prediction, are cached under --cache (delete it for another model).
 """
 
 from __future__ import annotations
@@ -100,11 +100,15 @@ def main() -> None:
     stride = s.model.feature_stride
     test = []
     for k, im in enumerate(s.images):
-        pixels, labels = im.read(0, 0, *im.shape)
-        stats = s.stats(pixels, s.seed + k)
-        z = features_of(s, pixels, adapt=True)
-        sub = (slice(None, None, stride), slice(None, None, stride))
-        test.append((z, labels[sub], stats.label[sub], stats.confidence[sub]))
+        f = args.cache / f"test_tile{args.tile}_{im.name}.npz"  # features, labels, prediction, confidence at the stride
+        if not f.exists():
+            pixels, labels = im.read(0, 0, *im.shape)
+            stats = s.stats(pixels, s.seed + k)
+            z = features_of(s, pixels, adapt=True)
+            sub = (slice(None, None, stride), slice(None, None, stride))
+            np.savez(f, z=z, y=labels[sub], label=stats.label[sub], confidence=stats.confidence[sub])
+        d = np.load(f)
+        test.append((d["z"], d["y"], d["label"], d["confidence"]))
     print(f"tile {args.tile}: {len(test)} images, {time.perf_counter() - t0:.0f} s", flush=True)
     impassable = np.zeros(256, bool)
     impassable[s.impassable] = True

@@ -230,9 +230,9 @@ def scenario(s, label, samples, obst, maps, truth_filled, truth_field, points, c
         crosses = ~np.isfinite(true)
         if mode == "variance":
             pred = path_label_costs(W, label[rows, cols], s.lut, s.pixel_size)
-            sur = surprise(true, pred)
+            sur = surprise(true[:n_planned], pred[:n_planned])
             fig9 += [{"lam": lam, "surprise": sur[k], "vehicle": c.vehicle, "demand": c.demand}
-                     for k, c in enumerate(cands) for lam in c.lambdas]
+                     for k, c in enumerate(cands[:n_planned]) for lam in c.lambdas]  # a fallback's predicted cost is +inf
         veh = np.array([VEHICLES.index(c.vehicle) for c in cands])
         dem = np.array([DEMANDS.index(c.demand) for c in cands])
         nv, nd = len(VEHICLES), len(DEMANDS)

@@ -61,7 +61,7 @@ class Novelty(Section):
     """How `riskflow train` fits the novelty statistics (riskflow.perception.novelty) at the end of training."""
 
     fit: bool = Field(default=True, description="fit them on the training images after training (and calibration)")
-    shrinkage: float = Field(default=1.0, ge=0, le=1, description="class covariances shrunk towards their diagonal (1: diagonal)")
+    shrinkage: float = Field(default=0.1, ge=0, le=1, description="class covariances shrunk towards their diagonal (1: diagonal); 0.1 chosen on Dubai tile 5")
     relative: bool = Field(default=False, description="relative Mahalanobis: minus the distance to one Gaussian over all classes")
-    smoothing: float = Field(default=0.0, ge=0, le=16, description="Gaussian σ of the score map, in feature pixels")
+    smoothing: float = Field(default=4.0, ge=0, le=16, description="Gaussian σ of the score map, in feature pixels (4 chosen on Dubai tile 5)")
     quantile: float = Field(default=0.99, gt=0.5, lt=1, description="the training pixels' quantile that novelty 1 stands for")

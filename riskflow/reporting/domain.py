@@ -23,7 +23,7 @@ def domain_markdown(domain: Mapping | None) -> list[str]:
         return []
     if domain.get("novel_share") is None:
         return [f"- Novelty: {domain.get('note', 'not measured')}"]
-    pct = f"{100 * domain['novel_share']:.0f}%"
+    pct = f"{100 * domain['novel_share']:.1f}%"
     if domain.get("warning"):
         return [f"> **WARNING: this imagery is unlike the model's training data.** {pct} of the mosaic's pixels are novel "
                 f"(novelty > {domain['threshold']:g}; more than the {100 * domain['warning_share']:.0f}% that warrants this "

@@ -43,6 +43,15 @@ def test_run_folder_has_every_output(case):
     assert not (out / "tiles").exists()
 
 
+def test_a_checkpoint_without_novelty_statistics_runs_and_says_so(case):
+    out = case[0] / "out"
+    assert not (out / "novelty.tif").exists() and not (out / "figures/novelty.png").exists()
+    domain = json.loads((out / "summary.json").read_text())["domain"]
+    assert domain["novel_share"] is None
+    lines = [x for x in (out / "summary.md").read_text().splitlines() if "novelty statistics" in x]
+    assert len(lines) == 1 and lines[0].startswith("- Novelty: not measured") and "--fit-novelty-only" in lines[0]
+
+
 def test_first_run_records_tile_previews_and_a_mosaic_preview(case):
     """The first run's record has record.tile_previews tile thumbnails; mosaic_preview.tif is the model's input."""
     from mcap.reader import make_reader

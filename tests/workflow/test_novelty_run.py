@@ -1,0 +1,43 @@
+"""Novelty through the CLI and the pipeline: `riskflow train --fit-novelty-only` adds the statistics to a checkpoint,
+and a run from it writes novelty.tif and says where people look (summary, figure, routes, MCAP)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import rasterio
+from helpers import write_job
+from mcap.reader import make_reader
+
+from riskflow.perception import load_checkpoint
+from workflow.cli import main
+
+
+def test_fit_novelty_only_then_a_run_reports_the_domain(inputs):
+    root = inputs(name="novelty")
+    pair = {"image": str(root / "scene/image.tif"), "labels": str(root / "scene/labels.tif")}
+    job = write_job(root, train={"data": [dict(pair)], "validation": [dict(pair)]}, report={"novelty_warning_share": 0.0})
+    before = load_checkpoint(root / "model.pt")[0].state_dict()
+    assert main(["train", str(job), "--fit-novelty-only", "--out", str(root)]) == 0
+    model, meta = load_checkpoint(root / "model.pt")
+    assert meta["novelty"]["threshold"] > 0 and meta["novelty"]["fitted_on"]
+    assert all(np.array_equal(v, model.state_dict()[k]) for k, v in before.items())  # weights unchanged
+
+    assert main(["run", str(job), "--quiet"]) == 0
+    out = root / "out"
+    with rasterio.open(out / "novelty.tif") as ds:
+        novelty = ds.read(1)
+    assert np.isfinite(novelty).all() and novelty.shape == (256, 256)
+    share = float((novelty > 1).mean())
+    assert 0 < share < 0.1  # the model's own training scene: about the fitted 1% above 1
+    domain = json.loads((out / "summary.json").read_text())["domain"]
+    assert domain["novel_share"] == round(share, 4) and domain["threshold"] == 1.0 and "Mahalanobis" in domain["method"]
+    lines = (out / "summary.md").read_text().splitlines()
+    assert lines[2].startswith("> **WARNING: this imagery is unlike the model's training data.**")  # share > 0 % warns
+    assert "figures/novelty.png" in lines[2] and (out / "figures/novelty.png").exists()
+    routes = [f for f in json.loads((out / "paths.geojson").read_text())["features"] if f["geometry"]["type"] == "LineString"]
+    assert routes and all(isinstance(f["properties"]["novel_m"], float) for f in routes)
+    with open(out / "run.mcap", "rb") as f:
+        topics = {c.topic for c in make_reader(f).get_summary().channels.values()}
+    assert "/maps/novelty" in topics
