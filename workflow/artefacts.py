@@ -118,7 +118,8 @@ class CandidatePath:
     length_m: float
     rows: list[int]
     cols: list[int]
-    # a fallback route (planning.fallback) across predicted-impassable ground: {impassable_m, mean_p_impassable, at, at_xy}
+    # a fallback route (planning.fallback) across predicted-impassable ground:
+    # {impassable_m, mean_p_impassable, at (row, col), at_xy (map x, y), crossed_class}
     fallback: dict | None = None
 
 

@@ -45,8 +45,9 @@ def fallback_markdown(paths: Sequence[Mapping]) -> list[str]:
             continue
         where = f" near (x {f['at_xy'][0]:g}, y {f['at_xy'][1]:g})" if f.get("at_xy") else ""
         p_txt = f" (mean p_impassable {f['mean_p_impassable']:.2f})" if f.get("mean_p_impassable") is not None else ""
+        ground = f"probable {f['crossed_class']}" if f.get("crossed_class") else "predicted-impassable ground"
         lines.append(f"- {p['demand']} from {p['vehicle']} ({p['id']}): no route on the predicted map; the best possible one "
-                     f"crosses {f['impassable_m']:.1f} m of predicted-impassable ground{p_txt}{where}, "
+                     f"crosses {f['impassable_m']:.1f} m of {ground}{p_txt}{where}, "
                      f"P(blocked) {100 * p['p_blocked']:.0f}%: verify before sending anyone")  # fmt: skip
     if not lines:
         return []

@@ -135,6 +135,8 @@ def fallback_routes(run: Run, points: dict, unreachable: list, candidates: list,
             rows, cols = np.asarray(path.rows), np.asarray(path.cols)
             label, p_imp = values_along(run.dir.file(LABEL), rows, cols), values_along(run.dir.file(P_IMPASSABLE), rows, cols)
             cross = crossing(rows, cols, impassable[label], p_imp, grid.pixel_size)
+            crossed = label[impassable[label]]  # the predicted class it crosses most, for the summary's words
+            cross["crossed_class"] = job.class_specs[int(np.bincount(crossed).argmax())].name if crossed.size else None
             x, y = grid.xy([cross["at"][0]], [cross["at"][1]]) if cross["at"] else ([None], [None])
             cross = {**cross, "at": None if cross["at"] is None else list(cross["at"]),
                      "at_xy": None if x[0] is None else [round(float(x[0]), 2), round(float(y[0]), 2)]}  # fmt: skip
