@@ -4,8 +4,10 @@ and a run from it writes novelty.tif and says where people look (summary, figure
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
+import pystac
 import rasterio
 from helpers import write_job
 from mcap.reader import make_reader
@@ -41,3 +43,10 @@ def test_fit_novelty_only_then_a_run_reports_the_domain(inputs):
     with open(out / "run.mcap", "rb") as f:
         topics = {c.topic for c in make_reader(f).get_summary().channels.values()}
     assert "/maps/novelty" in topics
+    page = (out / "map.html").read_text()
+    spec = json.loads(re.search(r'id="riskflow-data">(.*?)</script>', page, re.S).group(1).replace("<\\/", "</"))
+    images = {im["name"]: im for im in spec["images"]}
+    (novel,) = [im for name, im in images.items() if name.startswith("novelty")]
+    assert novel["bounds"] == images["predicted labels"]["bounds"] != spec["bounds"]  # warped like the other layers
+    item = pystac.Item.from_file(out / "stac/item.json")
+    assert "novelty" in item.assets
