@@ -38,7 +38,7 @@ from scipy import ndimage as ndi
 
 from riskflow.assignment import break_ties, gamma_auto, sweep, total_efficiency
 from riskflow.classes import NODATA_LABEL
-from riskflow.perception import default_passes
+from riskflow.perception import apply_lut, default_passes, grid_windows, novelty_map, stored_novelty
 from riskflow.planning import (
     crossing_cost,
     detour,
@@ -51,6 +51,8 @@ from riskflow.planning import (
     independent_sample_costs,
     inflate_obstacles,
     merge_candidates,
+    novel_samples,
+    novelty_cost,
     obstacles,
     path_weights,
     probability_obstacles,
@@ -139,6 +141,19 @@ def perceive(s, im, T: int, S: int, cache: Path | None) -> dict:
     if path:
         path.parent.mkdir(parents=True, exist_ok=True)
         np.savez(path, **out)
+    return out
+
+
+def novelty_of(s, im, image: np.ndarray, cache: Path | None) -> np.ndarray:
+    """The image's novelty (riskflow.perception.novelty, the checkpoint's statistics) as the infer stage makes it:
+    on the colour-adapted image; cached beside the passes."""
+    path = cache / f"tile{s.tile}_{Path(im.name).stem}_novelty_{hash_model(s)}.npy" if cache else None
+    if path and path.exists():
+        return np.load(path)
+    _, lut = s.adaptation(grid_windows(image), s.adapt, s.adapt_weight)
+    out = novelty_map(s.model, image if lut is None else apply_lut(image, lut), stored_novelty(s.meta))
+    if path:
+        np.save(path, out)
     return out
 
 
@@ -339,6 +354,11 @@ def main() -> None:
     ap.add_argument("--fallback", choices=("probable_crossing", "none"), default="probable_crossing", help="planning.fallback")
     ap.add_argument("--fallback-penalty", type=float, default=20.0, help="planning.fallback_penalty")
     ap.add_argument("--fallback-sure", type=float, default=0.99, help="planning.fallback_sure")
+    ap.add_argument("--novelty-weight", type=float, default=0.0,
+                    help="cost: + weight·(novelty − 1)⁺ on every map (riskflow.planning.novelty_cost)")
+    ap.add_argument("--novel-prior", action="store_true",
+                    help="path samples: a novel cell's class drawn from the training class shares (riskflow.planning.novel_samples)")
+    ap.add_argument("--novel-block", type=int, default=8, help="--novel-prior: one draw per block of this many px a side")
     ap.add_argument("--radius-m", type=float, default=1.0, help="vehicle radius (planning.vehicle_radius_m)")
     ap.add_argument("--plan", choices=("inflate", "footprint"), default="inflate",
                     help="planning map: predicted obstacles inflated, or specks < π r² dropped first")
@@ -373,13 +393,19 @@ def main() -> None:
     configs = list(dict.fromkeys(c for rule in args.rules for c in all_configs[rule]))  # S = T: one of each
     radius_px = args.radius_m / s.pixel_size
     images = s.images[: args.images]
-    cands, assigned, missing, fig9, times, tiles, timing = [], [], [], [], [], [0, 0], []
+    cands, assigned, missing, fig9, times, tiles, timing, novel_share = [], [], [], [], [], [0, 0], [], []
     t_all = time.perf_counter()
     for im in images:
-        _, truth = im.read(0, 0, *im.shape)
+        pixels, truth = im.read(0, 0, *im.shape)
         stats = perceive(s, im, T, S, args.cache)
+        nov = novelty_of(s, im, pixels, args.cache) if args.novelty_weight > 0 or args.novel_prior else None
+        samples = stats["samples"]  # the path samples' labels; the cost maps keep the network's
+        if args.novel_prior:
+            samples = novel_samples(samples, nov, stored_novelty(s.meta).counts,
+                                    numpy_rng(s.seed, "dubai_risk", "novel_prior", im.name), block_px=args.novel_block)  # fmt: skip
+        novel_share.append(None if nov is None else float((nov > 1).mean()))
         t2 = time.perf_counter()
-        obst = {rule: obstacles(stats["samples"], s.lut, radius_px, rule) for rule in ("any_pixel", "footprint")
+        obst = {rule: obstacles(samples, s.lut, radius_px, rule) for rule in ("any_pixel", "footprint")
                 if rule in args.rules or (rule == "footprint" and "detour" in args.rules)}
         if "probability" in args.rules or "probability_detour" in args.rules:
             levels = sample_levels(S, numpy_rng(s.seed, "dubai_risk", "levels", im.name))
@@ -389,6 +415,9 @@ def main() -> None:
         maps = cost_maps(s, stats, T, lambdas, args.penalty, radius_px, args.plan)
         fb_map = None if args.fallback == "none" else (footprint_cost if args.plan == "footprint" else inflate_obstacles)(
             crossing_cost(stats["label"], stats["p_imp"], s.lut, args.fallback_penalty, args.fallback_sure), radius_px)
+        if args.novelty_weight > 0:
+            maps = {m: {lam: novelty_cost(c, nov, args.novelty_weight) for lam, c in by.items()} for m, by in maps.items()}
+            fb_map = None if fb_map is None else novelty_cost(fb_map, nov, args.novelty_weight)
         truth_filled = np.where(truth == NODATA_LABEL, stats["label"], truth)
         truth_field = sample_field(truth_filled[None], footprint_obstacles(truth_filled[None], s.lut, radius_px), s.lut)[0]
         passable = np.isfinite(s.lut[truth])
@@ -396,7 +425,7 @@ def main() -> None:
         for j in range(args.scenarios):
             rng = numpy_rng(s.seed, "dubai_risk", im.name, j)
             points = pick_points(passable, len(VEHICLES) + len(DEMANDS), rng, args.min_sep, args.margin)
-            c, a, m, f9, t = scenario(s, stats["label"], stats["samples"], obst, maps, truth_filled, truth_field, points, configs,
+            c, a, m, f9, t = scenario(s, stats["label"], samples, obst, maps, truth_filled, truth_field, points, configs,
                                       args.alphas, args.delta, args.radius_m, T, (im.name, j), timing, fb_map)
             cands += c
             assigned += a
@@ -415,6 +444,9 @@ def main() -> None:
     print(f"\ntile {args.tile}: {len(images)} images × {args.scenarios} scenarios of {len(VEHICLES)} vehicles and "
           f"{len(DEMANDS)} demands ({n_scen} scenarios), {s.method} (temperature {s.temperature:.3f}, adapt {adapt_note}), T = {T}, S = {S}, vehicle radius {args.radius_m:g} m "
           f"({radius_px:g} px), planning map: {args.plan}; {seconds:.0f} s in all")
+    if args.novelty_weight > 0 or args.novel_prior:
+        print(f"novel ground: novelty weight {args.novelty_weight:g}, novel prior {'on, block ' + str(args.novel_block) + ' px' if args.novel_prior else 'off'}; "
+              f"novel share per image {', '.join(f'{v:.1%}' for v in novel_share)}")
     print(f"MC passes: T = {T} over whole images {tT:.0f} s, S = {S} {tS:.0f} s ({tS / tT:.1f}×); per-sample blocking "
           f"masks of both rules {tB:.0f} s. Candidate routes cross {tiles[0]} of {tiles[1]} {TILE_PX}² tiles "
           f"({tiles[0] / max(tiles[1], 1):.0%}): a resampling step on those only would cost ≈ "

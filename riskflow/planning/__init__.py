@@ -6,7 +6,8 @@ a bucket queue) over cost tiles read on demand, its numba kernels in least_cost_
 search_tiles (its resident tiles); candidates: one (demand, λ)'s candidate paths from the cost COG; blocking:
 when one MC sample blocks a route; detour: local re-routing of a blocked route; path_samples: each MC
 sample's cost along each path, as one sparse product; fallback: the map and the marks of fallback routes, which
-may cross predicted-impassable ground at a probability-weighted price where no λ's map connects a pair.
+may cross predicted-impassable ground at a probability-weighted price where no λ's map connects a pair; novel_ground:
+novel ground (novelty above its threshold) priced as uncertain, in the cost and in the samples.
 """
 
 import lazy_loader
@@ -30,6 +31,7 @@ __getattr__, __dir__, __all__ = lazy_loader.attach(
             'search_demand_cog', 'search_demand_exact'
         ],
         'least_cost_kernels': ['HS', 'cost_to_go_bound', 'nearest_candidates'],
+        'novel_ground': ['novel_samples', 'novelty_cost', 'novelty_excess'],
         'path_samples': ['efficiency', 'independent_sample_costs', 'p_blocked', 'path_weights', 'sample_costs'],
         'paths': [
             'PathResult', 'corridor_window', 'merge_candidates', 'search_demand', 'search_demand_windowed',
