@@ -301,6 +301,8 @@ class CostMap(Section):
     """Which uncertainty the cost maps price (riskflow.planning.cost): variance, p_impassable or expected."""
     mode: Literal["variance", "p_impassable", "expected"] = "variance"
     impassable_penalty: Positive = Field(default=10.0, description="expected mode: cost per unit impassable probability")
+    novelty_weight: Annotated[float, Field(ge=0, le=1e6), AfterValidator(_finite)] = Field(default=0.0, description=(
+        "every map + this · (novelty − report.novelty_threshold)⁺ where novelty.tif is (riskflow.planning.novel_ground)"))
 
 
 class Assignment(Section):

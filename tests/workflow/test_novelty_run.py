@@ -50,3 +50,16 @@ def test_fit_novelty_only_then_a_run_reports_the_domain(inputs):
     assert novel["bounds"] == images["predicted labels"]["bounds"] != spec["bounds"]  # warped like the other layers
     item = pystac.Item.from_file(out / "stac/item.json")
     assert "novelty" in item.assets
+
+    # cost.novelty_weight: the cost stage reruns and every map gains weight · (novelty − 1)⁺, walls kept
+    before = {p.name: rasterio.open(p).read(1) for p in (out / "cost").glob("cost_lambda_*.tif")}
+    job = write_job(root, train={"data": [dict(pair)], "validation": [dict(pair)]}, report={"novelty_warning_share": 0.0},
+                    cost={"novelty_weight": 3.0})  # fmt: skip
+    assert main(["run", str(job), "--quiet"]) == 0
+    excess = np.clip(novelty - 1, 0, None)
+    assert (excess > 0).any()
+    for name, old in before.items():
+        with rasterio.open(out / "cost" / name) as ds:
+            new = ds.read(1)
+        assert np.array_equal(np.isnan(new), np.isnan(old)), name
+        assert np.allclose(new[~np.isnan(new)], (old + 3.0 * excess)[~np.isnan(old)], rtol=1e-5), name

@@ -19,9 +19,9 @@ import rasterio
 from rasterio.windows import Window
 
 from riskflow.classes import class_costs
-from riskflow.planning import cost_block, crossing_cost, footprint_area, mode_cost, stored_cost
+from riskflow.planning import cost_block, crossing_cost, footprint_area, mode_cost, novelty_cost, stored_cost
 
-from ..artefacts import FALLBACK_COST, P_IMPASSABLE, decimated, write_float_cog
+from ..artefacts import FALLBACK_COST, NOVELTY, P_IMPASSABLE, decimated, write_float_cog
 from ..run import Run, Stage, cost_map_name, grid_tags
 
 # GDAL's statistics and QGIS's stretch skip nodata, so an impassable cell (+inf to the planner) is the nodata value.
@@ -50,15 +50,24 @@ def pricer(run: Run, lam: float):
 
         return mode_cost(job.cost.mode, raster, lut, len(job.class_specs), lam, job.cost.impassable_penalty)
 
-    return price
+    return priced_novelty(run, price)
+
+
+def priced_novelty(run: Run, price):
+    """price plus cost.novelty_weight · (novelty − report.novelty_threshold)⁺ (riskflow.planning.novelty_cost) where
+    the weight is > 0 and the run has novelty.tif; else price."""
+    weight, threshold = run.job.cost.novelty_weight, run.job.report.novelty_threshold
+    if not (weight > 0 and run.dir.file(NOVELTY).exists()):
+        return price
+    return lambda win: novelty_cost(price(win), read(run, NOVELTY, win, np.nan)[0], weight, threshold)
 
 
 def fallback_pricer(run: Run):
     """price(window) → the fallback map's cell costs (riskflow.planning.fallback), before inflation."""
     p = run.job.planning
     lut = class_costs(run.job.class_specs)
-    return lambda win: crossing_cost(read(run, "label.tif", win, 255)[0], read(run, P_IMPASSABLE, win, np.nan)[0], lut,
-                                     p.fallback_penalty, p.fallback_sure)  # fmt: skip
+    return priced_novelty(run, lambda win: crossing_cost(read(run, "label.tif", win, 255)[0], read(run, P_IMPASSABLE, win, np.nan)[0],
+                                                         lut, p.fallback_penalty, p.fallback_sure))  # fmt: skip
 
 
 def has_fallback(run: Run) -> bool:
@@ -83,7 +92,10 @@ def run(run: Run) -> tuple[list[str], dict]:
         outs.append(FALLBACK_COST)
     else:
         run.dir.file(FALLBACK_COST).unlink(missing_ok=True)
-    return outs, {"lambdas": job.planning.lambdas, "vehicle_radius_px": run.radius_px, "mode": job.cost.mode}
+    novelty = job.cost.novelty_weight if job.cost.novelty_weight > 0 and run.dir.file(NOVELTY).exists() else None
+    if job.cost.novelty_weight > 0 and novelty is None:
+        run.rec.log("cost", "warning", "cost.novelty_weight is set but the model's checkpoint has no novelty statistics: not priced")
+    return outs, {"lambdas": job.planning.lambdas, "vehicle_radius_px": run.radius_px, "mode": job.cost.mode, "novelty_weight": novelty}
 
 
 def settings(run: Run) -> tuple:
@@ -98,6 +110,8 @@ def settings(run: Run) -> tuple:
         out += ("footprint specks dropped",)
     if p.fallback != "none":
         out += ((p.fallback, p.fallback_penalty, p.fallback_sure),)
+    if job.cost.novelty_weight > 0:
+        out += (("novelty", job.cost.novelty_weight, job.report.novelty_threshold),)
     return out
 
 
