@@ -97,13 +97,13 @@ def resolve_device(device: str) -> str:
 def worker_model(spec: InferSpec):
     """(inference-ready model, its temperature for spec.uncertainty, its novelty statistics or None), loaded once per
     worker process."""
-    from riskflow.perception import feature_count, inference_model, load_checkpoint, stored_novelty, stored_temperature
+    from riskflow.perception import inference_model, load_checkpoint, stored_novelty, stored_temperature
 
     key = (spec.checkpoint, os.path.getmtime(spec.checkpoint), spec.device, spec.precision, spec.uncertainty)
     if key not in _MODELS:
         model, meta = load_checkpoint(spec.checkpoint, classes=list(spec.class_names), device=spec.device)
         _MODELS.clear()
-        novelty = stored_novelty(meta, feature_count(model))
+        novelty = stored_novelty(meta, model)
         _MODELS[key] = inference_model(model, spec.device, spec.precision), stored_temperature(meta, spec.uncertainty), novelty
     return _MODELS[key]
 

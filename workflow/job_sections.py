@@ -65,3 +65,4 @@ class Novelty(Section):
     relative: bool = Field(default=False, description="relative Mahalanobis: minus the distance to one Gaussian over all classes")
     smoothing: float = Field(default=4.0, ge=0, le=16, description="Gaussian σ of the score map, in feature pixels (4 chosen on Dubai tile 5)")
     quantile: float = Field(default=0.99, gt=0.5, lt=1, description="the training pixels' quantile that novelty 1 stands for")
+    layer: str = Field(default="classifier", description="whose features: the classifier's input, or a SegNet block's output (enc1…, dec4…, dec1)")

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import torch
 
-from riskflow.perception import CheckpointError, NoveltyError, feature_count, load_checkpoint, stored_novelty
+from riskflow.perception import CheckpointError, NoveltyError, load_checkpoint, stored_novelty
 
 from .job import Job, JobError
 
@@ -52,7 +52,7 @@ def check_checkpoint(path: Path, classes: list[str] | None) -> dict:
     if problem:
         raise CheckpointError(f"{path}: {problem}")
     try:
-        stored_novelty(meta, feature_count(model))
+        stored_novelty(meta, model)
     except NoveltyError as e:
         raise CheckpointError(f"{path}: {e} (refit them: riskflow train JOB --fit-novelty-only)") from None
     if model.arch["in_channels"] != 3:

@@ -51,6 +51,8 @@ def train_job(job: Job, job_path: Path, out_dir: Path, *, quiet: bool = False) -
             imagenet_encoder_state(EfficientUNet(len(job.classes)).encoder)
         except EncoderWeightsError as e:
             raise JobError(f"{job_path}: train.arch.pretrained: {e}") from None
+    if t.novelty.fit:  # before any data is read: the network has the layer novelty is to be fitted on
+        check_novelty_layer(job, job_path)
     train_sources = _sources(job, t.data, "data", job_path)
     val_sources = _sources(job, t.validation, "validation", job_path)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -109,6 +111,20 @@ def train_job(job: Job, job_path: Path, out_dir: Path, *, quiet: bool = False) -
     return metrics
 
 
+def check_novelty_layer(job: Job, job_path: Path) -> None:
+    """train.novelty.layer names a layer of the network train.arch builds (built on the meta device: no memory)."""
+    import torch
+
+    from riskflow.perception import NoveltyError, build_model, feature_count
+
+    with torch.device("meta"):
+        model = build_model(job.train.arch.name, len(job.classes), **job.train.arch.keywords())
+    try:
+        feature_count(model, job.train.novelty.layer)
+    except NoveltyError as e:
+        raise JobError(f"{job_path}: train.novelty.layer: {e}") from None
+
+
 def fit_novelty(job: Job, checkpoint: Path, sources: list, device: str, precision: str) -> dict:
     """Fit the novelty statistics on the training `sources` into `checkpoint`; what metrics.json records of them."""
     from riskflow.perception import fit_novelty_checkpoint
@@ -117,7 +133,7 @@ def fit_novelty(job: Job, checkpoint: Path, sources: list, device: str, precisio
     t0 = time.perf_counter()
     stats = fit_novelty_checkpoint(
         checkpoint, sources, device=device, precision=precision, half=job.train.half,
-        shrinkage=n.shrinkage, relative=n.relative, smoothing=n.smoothing, quantile=n.quantile,
+        shrinkage=n.shrinkage, relative=n.relative, smoothing=n.smoothing, quantile=n.quantile, layer=n.layer,
     )  # fmt: skip
     return {"method": stats.method, "threshold": stats.threshold, "quantile": stats.quantile,
             "images": len(stats.fitted_on), "seconds": round(time.perf_counter() - t0, 1)}  # fmt: skip
@@ -125,12 +141,12 @@ def fit_novelty(job: Job, checkpoint: Path, sources: list, device: str, precisio
 
 def fit_novelty_only(job: Job, job_path: Path, out_dir: Path) -> dict:
     """`riskflow train JOB --fit-novelty-only`: novelty statistics for out_dir/model.pt, trained as it is."""
-    from riskflow.perception import CheckpointError, load_checkpoint
+    from riskflow.perception import CheckpointError, NoveltyError, feature_count, load_checkpoint
 
     checkpoint = out_dir / "model.pt"
     try:
-        load_checkpoint(checkpoint, classes=[c.name for c in job.classes])
-    except CheckpointError as e:
+        feature_count(load_checkpoint(checkpoint, classes=[c.name for c in job.classes])[0], job.train.novelty.layer)
+    except (CheckpointError, NoveltyError) as e:
         raise JobError(f"{job_path}: --fit-novelty-only: {e}") from None
     sources = _sources(job, job.train.data, "data", job_path)
     device = resolve_device(job.model.device if job.model else "auto")

@@ -37,9 +37,9 @@ __getattr__, __dir__, __all__ = lazy_loader.attach(
             'VIEWS', 'default_passes', 'deterministic_predict', 'first_argmax', 'inference_model', 'mc_dropout',
             'resolve_precision', 'sample_generators', 'unview', 'view'
         ],
-        'networks': ['DeepEnsemble', 'ensemble_of'],
+        'networks': ['DeepEnsemble', 'build_model', 'ensemble_of'],
         'novelty': [
-            'NoveltyError', 'NoveltyStatistics', 'classifier_features', 'feature_count', 'fit_novelty',
+            'NoveltyError', 'NoveltyStatistics', 'classifier_features', 'feature_count', 'feature_stride', 'fit_novelty',
             'fit_novelty_checkpoint', 'novelty_map', 'smoothed', 'stored_novelty', 'whitening'
         ],
         'scores': ['Scores'],

@@ -2,7 +2,8 @@
 
 Feature-density uncertainty in the manner of DDU (Mukhoti et al. 2021): per class c a Gaussian
 N(μ_c, Σ_c) over the classifier's input features (dropout off) of the training pixels whose ground
-truth is c. A pixel's raw score is its smallest squared Mahalanobis distance over the classes, or
+truth is c — or, with `layer`, over one block's output (a SegNet's "dec4", say: a network that
+collapses an unseen surface onto a known class by its last layer may still tell it apart earlier). A pixel's raw score is its smallest squared Mahalanobis distance over the classes, or
 with `relative` that distance minus the one to a single Gaussian over all training pixels (relative
 Mahalanobis, Ren et al. 2021), which discounts directions in which every class varies. Σ_c is shrunk
 towards its diagonal by `shrinkage` (1: diagonal, 0: full). The score map is smoothed by a Gaussian of
@@ -30,6 +31,7 @@ from riskflow.classes import NODATA_LABEL
 from riskflow.perception.mc_dropout import model_input
 
 METHOD = "class-conditional Gaussians on the classifier's input features"
+CLASSIFIER = "classifier"  # the layer whose features are the classifier's input
 FIT_TILE, FIT_HALO = 512, 32
 
 
@@ -50,13 +52,15 @@ class NoveltyStatistics:
     shrinkage: float
     smoothing: float  # Gaussian σ in feature pixels
     quantile: float
+    layer: str = CLASSIFIER  # whose features: the classifier's input, or a block of the network (block_features)
     threshold: float = 1.0  # raw (smoothed) score at `quantile` of the training pixels
     fitted_on: list[str] = field(default_factory=list)
 
     @property
     def method(self) -> str:
         kind = "relative Mahalanobis" if self.relative else "Mahalanobis"
-        return f"{kind} distance to {METHOD} (shrinkage {self.shrinkage:g}, smoothing {self.smoothing:g} px)"
+        on = METHOD if self.layer == CLASSIFIER else f"class-conditional Gaussians on block {self.layer}'s features"
+        return f"{kind} distance to {on} (shrinkage {self.shrinkage:g}, smoothing {self.smoothing:g} px)"
 
     def to_meta(self) -> dict:
         """Plain JSON for the checkpoint's metadata."""
@@ -71,13 +75,15 @@ class NoveltyStatistics:
             "shrinkage": self.shrinkage,
             "smoothing": self.smoothing,
             "quantile": self.quantile,
+            "layer": self.layer,
             "threshold": self.threshold,
             "fitted_on": list(self.fitted_on),
         }
 
     @classmethod
-    def from_meta(cls, meta: dict, features: int | None = None) -> NoveltyStatistics:
-        """The statistics in a checkpoint's meta["novelty"], checked: shapes, finite values, threshold > 0."""
+    def from_meta(cls, meta: dict, model: nn.Module | None = None) -> NoveltyStatistics:
+        """The statistics in a checkpoint's meta["novelty"], checked: shapes, finite values, threshold > 0, and with
+        `model` that the network has their layer and its feature count."""
         try:
             means = np.asarray(meta["means"], dtype=np.float64)
             whiten = np.asarray(meta["whiten"], dtype=np.float64)
@@ -91,6 +97,7 @@ class NoveltyStatistics:
                 shrinkage=float(meta["shrinkage"]),
                 smoothing=float(meta["smoothing"]),
                 quantile=float(meta["quantile"]),
+                layer=str(meta.get("layer", CLASSIFIER)),
                 threshold=float(meta["threshold"]),
                 fitted_on=list(meta.get("fitted_on", [])),
             )
@@ -99,8 +106,8 @@ class NoveltyStatistics:
         c, d = means.shape if means.ndim == 2 else (0, 0)
         if not d or whiten.shape != (c, d, d) or stats.background_mean.shape != (d,) or stats.background_whiten.shape != (d, d):
             raise NoveltyError(f"novelty statistics have inconsistent shapes (means {means.shape}, whiten {whiten.shape})")
-        if features is not None and d != features:
-            raise NoveltyError(f"novelty statistics are for {d} features, the network's classifier sees {features}")
+        if model is not None and d != (features := feature_count(model, stats.layer)):
+            raise NoveltyError(f"novelty statistics are for {d} features, the network's {stats.layer} has {features}")
         fitted = stats.counts > 0
         for name, value in (("means", means[fitted]), ("whiten", whiten[fitted]), ("background_mean", stats.background_mean),
                             ("background_whiten", stats.background_whiten)):  # fmt: skip
@@ -115,28 +122,46 @@ class NoveltyStatistics:
         return stats
 
 
-def stored_novelty(meta: dict, features: int | None = None) -> NoveltyStatistics | None:
-    """The checkpoint's novelty statistics (checked), or None when it has none."""
-    return None if meta.get("novelty") is None else NoveltyStatistics.from_meta(meta["novelty"], features)
+def stored_novelty(meta: dict, model: nn.Module | None = None) -> NoveltyStatistics | None:
+    """The checkpoint's novelty statistics (checked, against `model` when given), or None when it has none."""
+    return None if meta.get("novelty") is None else NoveltyStatistics.from_meta(meta["novelty"], model)
 
 
-def feature_count(model: nn.Module) -> int:
-    """D: the number of channels the classifier sees."""
-    classifier = model.members[0].classifier if hasattr(model, "members") else model.classifier
-    return int(classifier.in_channels)
+def _network(model: nn.Module, layer: str) -> nn.Module:
+    """The network whose features novelty measures (an ensemble's first member), checked to have `layer`."""
+    net = model.members[0] if hasattr(model, "members") else model
+    if layer != CLASSIFIER and layer not in getattr(net, "names", ()):
+        have = ", ".join([CLASSIFIER, *getattr(net, "names", ())])
+        raise NoveltyError(f"novelty layer {layer!r}: this network has no such block (it has {have})")
+    return net
+
+
+def feature_count(model: nn.Module, layer: str = CLASSIFIER) -> int:
+    """D: the number of channels the classifier sees, or block `layer` puts out."""
+    net = _network(model, layer)
+    if layer == CLASSIFIER:
+        return int(net.classifier.in_channels)
+    return int([m for m in net.blocks[layer].modules() if isinstance(m, nn.Conv2d)][-1].out_channels)
+
+
+def feature_stride(model: nn.Module, layer: str = CLASSIFIER) -> int:
+    """The stride of `layer`'s features relative to the image."""
+    net = _network(model, layer)
+    return net.feature_stride if layer == CLASSIFIER else net.block_stride(layer)
 
 
 @torch.inference_mode()
-def classifier_features(model: nn.Module, image: np.ndarray) -> np.ndarray:
-    """(D, h, w) float32 classifier-input features of a (C, H, W) image at the network's feature stride.
+def classifier_features(model: nn.Module, image: np.ndarray, layer: str = CLASSIFIER) -> np.ndarray:
+    """(D, h, w) float32 classifier-input features (or block `layer`'s) of a (C, H, W) image at their stride.
 
     `model` is an inference-prepared network (mc_dropout.inference_model): eval mode, dropout off.
     """
     x = model_input(model, image)
     device, precision = model.inference
+    net = _network(model, layer)
     with torch.autocast(device.type, dtype=torch.bfloat16, enabled=device.type == "cuda" and precision == "bf16"):
-        z = model.classifier_input(x)[0].float()
-    s = model.feature_stride
+        z = (net.classifier_input(x) if layer == CLASSIFIER else net.block_features(x, layer))[0].float()
+    s = feature_stride(model, layer)
     h, w = -(-image.shape[1] // s), -(-image.shape[2] // s)
     return z[:, :h, :w].cpu().numpy()
 
@@ -176,8 +201,8 @@ def novelty_map(model: nn.Module, image: np.ndarray, stats: NoveltyStatistics) -
 
     Smoothing runs over the whole image: give it the tile with its halo and crop the core.
     """
-    s = model.feature_stride
-    score = smoothed(stats, classifier_features(model, image)) / stats.threshold
+    s = feature_stride(model, stats.layer)
+    score = smoothed(stats, classifier_features(model, image, stats.layer)) / stats.threshold
     h, w = image.shape[1:]
     if s > 1:
         t = torch.from_numpy(np.ascontiguousarray(score, dtype=np.float32))[None, None]
@@ -214,20 +239,21 @@ def fit_novelty(
     shrinkage: float = 0.0,
     smoothing: float = 0.0,
     quantile: float = 0.99,
+    layer: str = CLASSIFIER,
     step: int = 2,
 ) -> NoveltyStatistics:
     """Fit the Gaussians on labelled `images` (riskflow.perception.datasets), every `step`-th feature pixel, then
     the threshold: the `quantile` of the smoothed score over those pixels. `model` is inference-prepared."""
     if not 0 <= shrinkage <= 1 or not 0 < quantile < 1 or smoothing < 0:
         raise ValueError(f"need 0 ≤ shrinkage ≤ 1, 0 < quantile < 1, smoothing ≥ 0 (got {shrinkage}, {quantile}, {smoothing})")
-    s = model.feature_stride
-    d = feature_count(model)
+    s = feature_stride(model, layer)
+    d = feature_count(model, layer)
     n = np.zeros(num_classes, np.int64)
     total = np.zeros((num_classes, d))
     scatter = np.zeros((num_classes, d, d))
     for im in images:
         for pixels, labels, core in _image_tiles(im):
-            z, y = _paired(classifier_features(model, pixels), labels, core, s, step)
+            z, y = _paired(classifier_features(model, pixels, layer), labels, core, s, step)
             z = z.reshape(d, -1).astype(np.float64)
             y = y.reshape(-1)
             for c in np.unique(y[y != NODATA_LABEL]):
@@ -246,13 +272,13 @@ def fit_novelty(
     background = whitening(scatter.sum(0) / n.sum() - np.outer(all_mean, all_mean), shrinkage)
     counts = np.where(n > 1, n, 0)
     stats = NoveltyStatistics(
-        means, whiten, all_mean, background, counts, relative, float(shrinkage), float(smoothing), float(quantile),
+        means, whiten, all_mean, background, counts, relative, float(shrinkage), float(smoothing), float(quantile), layer,
         fitted_on=[im.name for im in images],
     )  # fmt: skip
     scores = []
     for im in images:
         for pixels, labels, core in _image_tiles(im):
-            score, y = _paired(smoothed(stats, classifier_features(model, pixels))[None], labels, core, s, step)
+            score, y = _paired(smoothed(stats, classifier_features(model, pixels, layer))[None], labels, core, s, step)
             scores.append(score[0][y != NODATA_LABEL])
     threshold = float(np.quantile(np.concatenate(scores), quantile))
     if not threshold > 0:

@@ -312,6 +312,18 @@ class BayesianSegNet(nn.Module):
         """The features the classifier sees, at stride `feature_stride`, for input `x` (what novelty measures)."""
         return self.decode(self.prefix(x)).h
 
+    def block_features(self, x: torch.Tensor, name: str) -> torch.Tensor:
+        """Block `name`'s output (an encoder's before pooling), dropout off, at stride `block_stride(name)`."""
+        i = self.names.index(name)
+        f = Features(((x.float() - self.mean.float()) / self.std.float()).to(self.classifier.weight.dtype), [])
+        for j in range(i):
+            f = self._block(j, f)
+        return self.blocks[name](f.h) if name.startswith("enc") else self._block(i, f).h
+
+    def block_stride(self, name: str) -> int:
+        """The stride of block `name`'s output: 2**(k − 1) for enc k and dec k."""
+        return 2 ** (int(name[3:]) - 1)
+
     def forward(self, x: torch.Tensor, generators: list[torch.Generator] | None = None) -> torch.Tensor:
         """Logits (B, num_classes, H, W) for pixel values 0..255."""
         return self.suffix(self.prefix(x), generators)

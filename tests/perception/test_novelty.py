@@ -13,6 +13,7 @@ from riskflow.perception import (
     NoveltyError,
     NoveltyStatistics,
     feature_count,
+    feature_stride,
     fit_novelty,
     fit_novelty_checkpoint,
     inference_model,
@@ -39,7 +40,7 @@ def test_round_trip_through_the_checkpoint(trained, tmp_path):
     before = load_checkpoint(copy)[0].state_dict()
     fitted = fit_novelty_checkpoint(copy, [source], precision="fp32", shrinkage=0.5, smoothing=1.0, quantile=0.95)
     model, meta = load_checkpoint(copy)
-    stats = stored_novelty(meta, feature_count(model))
+    stats = stored_novelty(meta, model)
     for name in ("means", "whiten", "background_mean", "background_whiten", "counts"):
         a, b = getattr(stats, name), getattr(fitted, name)
         assert np.array_equal(a, b, equal_nan=True), name
@@ -86,6 +87,29 @@ def test_bad_statistics_are_refused_in_one_line(change, message):
     assert str(e.value) == message
 
 
-def test_statistics_for_another_network_are_refused():
-    with pytest.raises(NoveltyError, match="are for 4 features, the network's classifier sees 8"):
-        NoveltyStatistics.from_meta(novelty_meta(3, 4), features=8)
+def test_statistics_for_another_network_are_refused(trained):
+    model = load_checkpoint(trained[0])[0]  # width 8
+    with pytest.raises(NoveltyError, match="are for 4 features, the network's classifier has 8"):
+        NoveltyStatistics.from_meta(novelty_meta(3, 4), model)
+
+
+def test_a_block_layer_round_trips_and_the_last_block_is_the_classifier_input(trained, tmp_path):
+    path, source = trained
+    copy = tmp_path / "model.pt"
+    copy.write_bytes(path.read_bytes())
+    fitted = fit_novelty_checkpoint(copy, [source], precision="fp32", shrinkage=0.5, layer="enc2")
+    model, meta = load_checkpoint(copy)
+    stats = stored_novelty(meta, model)
+    assert stats.layer == "enc2" and "block enc2" in stats.method and stats.threshold == fitted.threshold
+    net = inference_model(model, "cpu", "fp32")
+    assert feature_stride(net, "enc2") == 2 and feature_count(net, "enc2") == 8
+    novelty = novelty_map(net, source.read(0, 0, *source.shape)[0], stats)
+    assert novelty.shape == source.shape and 0.0 < (novelty > 1).mean() < 0.12
+    x = torch.rand(1, 3, 64, 64) * 255
+    assert torch.allclose(net.block_features(x, "dec1"), net.classifier_input(x))
+
+
+def test_a_layer_the_network_lacks_is_refused_in_one_line(trained):
+    model, meta = load_checkpoint(trained[0])
+    with pytest.raises(NoveltyError, match="novelty layer 'dec9': this network has no such block"):
+        stored_novelty({**meta, "novelty": {**novelty_meta(len(SYNTH_CLASSES), 8), "layer": "dec9"}}, model)
