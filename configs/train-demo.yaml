@@ -32,3 +32,6 @@ train:
   window: 128
   windows_per_epoch: 400
   lr: 0.01
+  # novelty on enc3's features (stride 4), chosen on a second flood scene (riskflow synth --seed 2 --shift): the
+  # classifier's input cannot see the flood, which the network has collapsed onto building by then (data/README.md)
+  novelty: {layer: enc3}

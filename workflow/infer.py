@@ -94,6 +94,19 @@ def resolve_device(device: str) -> str:
     return device
 
 
+def novelty_within(model, image: np.ndarray, valid: np.ndarray, stats) -> np.ndarray:
+    """riskflow.perception.novelty_map over the bounding box of a tile's valid pixels, NaN outside it: the boundless
+    read's fill beyond the mosaic is not imagery, and its features would read as novel well into the tile."""
+    from riskflow.perception import novelty_map
+
+    rows, cols = np.flatnonzero(valid.any(axis=1)), np.flatnonzero(valid.any(axis=0))
+    out = np.full(valid.shape, np.nan, np.float32)
+    if rows.size:
+        box = (slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1))
+        out[box] = novelty_map(model, image[(slice(None), *box)], stats)
+    return out
+
+
 def worker_model(spec: InferSpec):
     """(inference-ready model, its temperature for spec.uncertainty, its novelty statistics or None), loaded once per
     worker process."""
@@ -169,7 +182,7 @@ def infer_tile(spec: InferSpec, tile: Tile, preview: bool = False) -> dict:
     """
     import torch
 
-    from riskflow.perception import apply_lut, mc_dropout, novelty_map
+    from riskflow.perception import apply_lut, mc_dropout
 
     out = tile_path(spec.tile_dir, tile)
     if out.exists():
@@ -202,7 +215,7 @@ def infer_tile(spec: InferSpec, tile: Tile, preview: bool = False) -> dict:
     )
     extra = {}
     if spec.novelty and novelty is not None:  # smoothed over the whole tile, kept for the core
-        extra["novelty"] = novelty_map(model, seen, novelty)[rs, cs]
+        extra["novelty"] = novelty_within(model, seen, valid, novelty)[rs, cs]
     valid = valid[rs, cs]
     (tr, tc), _ = thumbnail_slices(tile.core, spec.height, spec.width, spec.thumb_factor)
     arrays = {"thumb": image[:3, rs, cs][:, tr, tc].copy()}

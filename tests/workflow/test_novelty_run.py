@@ -63,3 +63,24 @@ def test_fit_novelty_only_then_a_run_reports_the_domain(inputs):
             new = ds.read(1)
         assert np.array_equal(np.isnan(new), np.isnan(old)), name
         assert np.allclose(new[~np.isnan(new)], (old + 3.0 * excess)[~np.isnan(old)], rtol=1e-5), name
+
+
+def test_novelty_of_a_tile_at_the_mosaic_edge_ignores_the_fill_beyond_it(tmp_path):
+    """The infer stage's tiles read boundless: beyond the mosaic is fill, not imagery; novelty is NaN there and,
+    inside, what it is on the mosaic's part of the tile alone."""
+    from helpers import make_model, make_scene, novelty_meta
+
+    from riskflow.perception import GeoTiffPair, NoveltyStatistics, inference_model, novelty_map
+    from workflow.infer import novelty_within
+
+    scene = make_scene(tmp_path / "scene", size=64, seed=3)
+    model = inference_model(load_checkpoint(make_model(tmp_path / "model.pt"))[0], "cpu", "fp32")
+    stats = NoveltyStatistics.from_meta({**novelty_meta(12, 8), "smoothing": 2.0})
+    image = np.zeros((3, 96, 96), np.uint8)  # the mosaic's 64 × 64 at the tile's top left, fill beyond
+    image[:, :64, :64] = GeoTiffPair(scene / "image.tif", scene / "labels.tif").read(0, 0, 64, 64)[0]
+    valid = np.zeros((96, 96), bool)
+    valid[:64, :64] = True
+    got = novelty_within(model, image, valid, stats)
+    assert np.isnan(got[~valid]).all()
+    assert np.allclose(got[:64, :64], novelty_map(model, image[:, :64, :64], stats))
+    assert not np.allclose(got[:64, :64], novelty_map(model, image, stats)[:64, :64])  # the fill would have leaked in
