@@ -1,5 +1,5 @@
-"""Job-file building blocks: the strict section base, the scheduler entry (a name, an address or a local cluster)
-and the adapt section."""
+"""Job-file building blocks: the strict section base, the scheduler entry (a name, an address or a local cluster),
+the adapt section and train.novelty."""
 
 from __future__ import annotations
 
@@ -73,3 +73,14 @@ class Adapt(Section):
     self_training: bool = Field(default=False, description="also train on the starting model's confident predictions (class-balanced)")
     self_training_share: float = Field(default=0.2, gt=0, le=1, description="per class and batch, the most confident share pseudo-labelled")
     self_training_weight: float = Field(default=0.5, gt=0, description="weight of the pseudo-label loss")
+
+
+class Novelty(Section):
+    """How `riskflow train` fits the novelty statistics (riskflow.perception.novelty) at the end of training."""
+
+    fit: bool = Field(default=True, description="fit them on the training images after training (and calibration)")
+    shrinkage: float = Field(default=0.1, ge=0, le=1, description="class covariances shrunk towards their diagonal (1: diagonal); 0.1 chosen on Dubai tile 5")
+    relative: bool = Field(default=False, description="relative Mahalanobis: minus the distance to one Gaussian over all classes")
+    smoothing: float = Field(default=4.0, ge=0, le=16, description="Gaussian σ of the score map, in feature pixels (4 chosen on Dubai tile 5)")
+    quantile: float = Field(default=0.99, gt=0.5, lt=1, description="the training pixels' quantile that novelty 1 stands for")
+    layer: str = Field(default="classifier", description="whose features: the classifier's input, or a SegNet block's output (enc1…, dec4…, dec1)")

@@ -1,6 +1,6 @@
 """Checks of the model before work: a checkpoint that loads, fits its architecture and the job, is of sane size,
-holds only finite weights and sane metadata (temperatures, colour statistics); a CUDA device where the job asks
-for one; as many distinct passes as the job's inference.samples.
+holds only finite weights, sane metadata (temperatures, colour statistics) and usable novelty statistics (if
+any); a CUDA device where the job asks for one; as many distinct passes as the job's inference.samples.
 
 The architecture is built on torch's meta device (shapes, no memory), so a
 checkpoint whose architecture would need terabytes is refused from its shapes
@@ -18,7 +18,7 @@ from pathlib import Path
 
 import torch
 
-from riskflow.perception import VIEWS, CheckpointError, load_checkpoint
+from riskflow.perception import VIEWS, CheckpointError, NoveltyError, load_checkpoint, stored_novelty
 
 from .job import Job, JobError
 
@@ -52,6 +52,10 @@ def check_checkpoint(path: Path, classes: list[str] | None) -> tuple[dict, int]:
         problem = state_dict_problem(payload["state_dict"])
     if problem:
         raise CheckpointError(f"{path}: {problem}")
+    try:
+        stored_novelty(meta, model)
+    except NoveltyError as e:
+        raise CheckpointError(f"{path}: {e} (refit them: riskflow train JOB --fit-novelty-only)") from None
     if model.arch["in_channels"] != 3:
         raise CheckpointError(f"{path}: the model takes {model.arch['in_channels']} input bands; riskflow feeds it RGB (3)")
     problem = meta_problem(meta)

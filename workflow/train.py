@@ -1,4 +1,5 @@
-"""`riskflow train`: a segmentation network from the job's training sources into DIR/model.pt, then calibrated."""
+"""`riskflow train`: a segmentation network from the job's training sources into DIR/model.pt, then calibrated and
+given its novelty statistics (fitted on the training images); `--fit-novelty-only` adds those to an existing one."""
 
 from __future__ import annotations
 
@@ -50,6 +51,8 @@ def train_job(job: Job, job_path: Path, out_dir: Path, *, quiet: bool = False) -
             imagenet_encoder_state(EfficientUNet(len(job.classes)).encoder)
         except EncoderWeightsError as e:
             raise JobError(f"{job_path}: train.arch.pretrained: {e}") from None
+    if t.novelty.fit:  # before any data is read: the network has the layer novelty is to be fitted on
+        check_novelty_layer(job, job_path)
     train_sources = _sources(job, t.data, "data", job_path)
     val_sources = _sources(job, t.validation, "validation", job_path)
     if t.calibrate:
@@ -103,6 +106,8 @@ def train_job(job: Job, job_path: Path, out_dir: Path, *, quiet: bool = False) -
             out_dir / "model.pt", val_sources, t.calibrate, samples=job.inference.samples if job.inference else 20,
             seed=job.seed, device=device, precision=precision, half=t.half,
         )  # fmt: skip
+    if t.novelty.fit:
+        metrics["novelty"] = fit_novelty(job, out_dir / "model.pt", train_sources, device, precision)
     metrics = {"seconds": round(time.perf_counter() - t0, 1), **metrics}
     write_json(out_dir / "metrics.json", metrics)
     return metrics
@@ -122,6 +127,48 @@ def check_calibration_labels(job: Job, val_sources: list, job_path: Path) -> Non
         files = ", ".join(str(p) for s in job.train.validation for p in (s.labels, s.masks) if p is not None)
         raise JobError(f"{job_path}: train.calibrate: the validation labels ({files}) have no labelled pixel "
                        "(all 255 or colours outside train.mask_colors) to fit a temperature on; label some or drop train.calibrate")
+
+
+def check_novelty_layer(job: Job, job_path: Path) -> None:
+    """train.novelty.layer names a layer of the network train.arch builds (built on the meta device: no memory)."""
+    import torch
+
+    from riskflow.perception import NoveltyError, build_model, feature_count
+
+    with torch.device("meta"):
+        model = build_model(job.train.arch.name, len(job.classes), **job.train.arch.keywords())
+    try:
+        feature_count(model, job.train.novelty.layer)
+    except NoveltyError as e:
+        raise JobError(f"{job_path}: train.novelty.layer: {e}") from None
+
+
+def fit_novelty(job: Job, checkpoint: Path, sources: list, device: str, precision: str) -> dict:
+    """Fit the novelty statistics on the training `sources` into `checkpoint`; what metrics.json records of them."""
+    from riskflow.perception import fit_novelty_checkpoint
+
+    n = job.train.novelty
+    t0 = time.perf_counter()
+    stats = fit_novelty_checkpoint(
+        checkpoint, sources, device=device, precision=precision, half=job.train.half,
+        shrinkage=n.shrinkage, relative=n.relative, smoothing=n.smoothing, quantile=n.quantile, layer=n.layer,
+    )  # fmt: skip
+    return {"method": stats.method, "threshold": stats.threshold, "quantile": stats.quantile,
+            "images": len(stats.fitted_on), "seconds": round(time.perf_counter() - t0, 1)}  # fmt: skip
+
+
+def fit_novelty_only(job: Job, job_path: Path, out_dir: Path) -> dict:
+    """`riskflow train JOB --fit-novelty-only`: novelty statistics for out_dir/model.pt, trained as it is."""
+    from riskflow.perception import CheckpointError, NoveltyError, feature_count, load_checkpoint
+
+    checkpoint = out_dir / "model.pt"
+    try:
+        feature_count(load_checkpoint(checkpoint, classes=[c.name for c in job.classes])[0], job.train.novelty.layer)
+    except (CheckpointError, NoveltyError) as e:
+        raise JobError(f"{job_path}: --fit-novelty-only: {e}") from None
+    sources = _sources(job, job.train.data, "data", job_path)
+    device = resolve_device(job.model.device if job.model else "auto")
+    return fit_novelty(job, checkpoint, sources, device, job.model.precision if job.model else "auto")
 
 
 def combine_members(paths: list[Path], out: Path, runs: list[dict], *, half: bool) -> dict:

@@ -286,6 +286,17 @@ class BayesianSegNet(nn.Module):
         to what the logits there depend on — the same values, less work when
         a tile's halo only serves as context.
         """
+        f = self.decode(f, generators, window)
+        logits = self.classifier(f.h)  # pointwise: crop after, the cheaper tensor to copy
+        if window is None:
+            return logits
+        (r0, r1), (c0, c1) = window
+        return logits[..., r0 - f.offset[0] : r1 - f.offset[0], c0 - f.offset[1] : c1 - f.offset[1]]
+
+    feature_stride = 1  # the classifier's input is at the input resolution
+
+    def decode(self, f: Features, generators: list[torch.Generator] | None = None, window: Span | None = None) -> Features:
+        """From the split point to the classifier's input features (dropout and `window` as in `suffix`)."""
         if generators is not None and f.h.shape[0] != len(generators):
             f = f.shared()
         f = self._dropout(self.split, f, generators)
@@ -295,11 +306,23 @@ class BayesianSegNet(nn.Module):
         for i in range(self.split + 1, len(self.names)):
             span = spans[i - self.depth] if i >= self.depth else None
             f = self._dropout(i, self._block(i, f, span), generators)
-        logits = self.classifier(f.h)  # pointwise: crop after, the cheaper tensor to copy
-        if window is None:
-            return logits
-        (r0, r1), (c0, c1) = window
-        return logits[..., r0 - f.offset[0] : r1 - f.offset[0], c0 - f.offset[1] : c1 - f.offset[1]]
+        return f
+
+    def classifier_input(self, x: torch.Tensor) -> torch.Tensor:
+        """The features the classifier sees, at stride `feature_stride`, for input `x` (what novelty measures)."""
+        return self.decode(self.prefix(x)).h
+
+    def block_features(self, x: torch.Tensor, name: str) -> torch.Tensor:
+        """Block `name`'s output (an encoder's before pooling), dropout off, at stride `block_stride(name)`."""
+        i = self.names.index(name)
+        f = Features(((x.float() - self.mean.float()) / self.std.float()).to(self.classifier.weight.dtype), [])
+        for j in range(i):
+            f = self._block(j, f)
+        return self.blocks[name](f.h) if name.startswith("enc") else self._block(i, f).h
+
+    def block_stride(self, name: str) -> int:
+        """The stride of block `name`'s output: 2**(k − 1) for enc k and dec k."""
+        return 2 ** (int(name[3:]) - 1)
 
     def forward(self, x: torch.Tensor, generators: list[torch.Generator] | None = None) -> torch.Tensor:
         """Logits (B, num_classes, H, W) for pixel values 0..255."""

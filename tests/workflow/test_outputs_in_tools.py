@@ -54,11 +54,14 @@ def test_cost_maps_hold_the_impassable_cells_as_nan_nodata_for_gdal_and_rasterio
     with rasterio.open(case / "label.tif") as ds:
         walls = ds.read(1) == person
     assert 0 < walls.sum() < walls.size
+    with rasterio.open(case / "p_impassable.tif") as ds:
+        sure = ds.read(1) >= 0.99  # planning.fallback_sure: the fallback map's walls
     for path in sorted((case / "cost").glob("*.tif")):
         with rasterio.open(path) as ds:
             a = ds.read(1, masked=True)
             (stats,) = ds.stats(approx=False)
-        assert np.isnan(ds.nodata) and np.array_equal(a.mask, walls) and np.array_equal(np.isnan(a.data), walls), path.name
+        expect = sure if path.name == "cost_fallback.tif" else walls
+        assert np.isnan(ds.nodata) and np.array_equal(a.mask, expect) and np.array_equal(np.isnan(a.data), expect), path.name
         assert stats.mean == pytest.approx(float(a.mean()), rel=1e-5) and stats.max == pytest.approx(float(a.max()))
 
 
@@ -70,7 +73,8 @@ def test_qgis_gives_cost_maps_finite_statistics_over_the_passable_cells(case, tm
         with rasterio.open(case / "cost" / name) as ds:
             a = ds.read(1)
         passable = a[np.isfinite(a)]
-        assert stats["valid"] and stats["count"] == passable.size < a.size, (name, stats)
+        assert stats["valid"] and stats["count"] == passable.size, (name, stats)
+        assert passable.size < a.size or name == "cost_fallback.tif", (name, stats)  # its walls: only where p ≥ 0.99
         assert stats["mean"] == pytest.approx(float(passable.mean(dtype=np.float64)), rel=1e-5), (name, stats)
         assert stats["max"] == pytest.approx(float(passable.max()))
     # The control: the same cells stored as +inf with nodata +inf (the old cost maps) give QGIS an infinite mean.
@@ -96,7 +100,7 @@ def test_qgis_applies_the_geopackages_stored_styles(case):
         (i,) = np.flatnonzero(drawn)  # each route is drawn by exactly one rule
         rule = routes["rules"][i]
         assert rule["colour"] == (row["colour"] if row["assigned"] else by_lambda[row["lambda"]]), (row, rule)
-        assert (rule["width"] > 1) == row["assigned"] and rule["dashed"] == (row["p_blocked"] >= 0.5)
+        assert (rule["width"] > 1) == row["assigned"] and rule["dashed"] == (row["p_blocked"] >= 0.5 or row["fallback"])
     assert points["renderer"] == "categorizedSymbol" and points["categories"] == POINT_COLOURS
     assert points["labels"] and points["label_field"] == "name"
     assert routes["sld"]["loaded"] and routes["sld"]["rules"] == len(routes["rules"]), routes["sld"]
@@ -116,6 +120,7 @@ def test_stac_item_and_catalog_validate_and_point_at_the_outputs(case):
     assert item.datetime.isoformat() == "2026-02-03T06:30:00+00:00"  # the imagery's (input.acquired), in UTC as STAC wants
     assert item.properties["riskflow:datetime_of"] == "imagery" and item.properties["riskflow:run_finished"].startswith("20")
     assert {"label", "variance", "cost_lambda_0", "cost_lambda_50", "routes_gpkg", "routes_geojson", "record", "map", "summary"} <= set(item.assets)
+    assert ("cost_fallback" in item.assets) and (("novelty" in item.assets) == (case / "novelty.tif").is_file())
     label = item.assets["label"].to_dict()
     assert [(c["value"], c["name"], c["color_hint"], c["description"]) for c in label["classification:classes"]] == [
         (i, c["name"], c["color"].lstrip("#").upper(), "cost inf" if c["name"] == "person" else f"cost {c['cost']:g}")

@@ -21,12 +21,15 @@ from rasterio.windows import Window
 from riskflow import __version__
 from riskflow.assignment import cvar
 from riskflow.classes import palette
+from riskflow.planning import metres_on
 from riskflow.raster import Grid, read_grid
 from riskflow.reporting import (
     AssetSpec,
     data_uri,
+    domain_summary,
     fig_class_xent,
     fig_demand_efficiency,
+    fig_novelty,
     fig_paths,
     fig_surprise,
     fig_total_efficiency,
@@ -55,8 +58,10 @@ from riskflow.reporting import (
 from ..artefacts import (
     ASSIGNMENT,
     CANDIDATES,
+    FALLBACK_COST,
     LABEL,
     MOSAIC_PREVIEW,
+    NOVELTY,
     SAMPLES,
     VARIANCE,
     Assignments,
@@ -71,6 +76,7 @@ from ..artefacts import (
     paths_feature_collection,
     route_lines,
     route_points,
+    values_along,
 )
 from ..checks import Checked
 from ..filenames import slug
@@ -105,9 +111,37 @@ def path_stats(run: Run, plan: Candidates, s: PathSamples, assignment: Assignmen
                 "efficiency_cvar": {f"{a:g}": float(cvar(e, a)) for a in alphas},
                 "cost_cvar_upper_m": {f"{a:g}": float(-cvar(-cost, a)) for a in alphas},
                 "assigned_alphas": assigned.get(c.id, []),
+                "fallback": c.fallback,
+                "novel_m": novel_metres(run, c),
             }
         )
     return rows
+
+
+def novel_metres(run: Run, c) -> float | None:
+    """The metres of candidate c through novel ground (novelty.tif above report.novelty_threshold); None without novelty.tif."""
+    if not run.dir.file(NOVELTY).exists():
+        return None
+    rows, cols = np.asarray(c.rows), np.asarray(c.cols)
+    novelty = values_along(run.dir.file(NOVELTY), rows, cols)
+    return round(metres_on(rows, cols, novelty > run.job.report.novelty_threshold, run.grid.pixel_size), 2)
+
+
+def domain(run: Run) -> dict:
+    """summary.json's "domain": the novel share of the mosaic's valid pixels (riskflow.reporting.domain_summary)."""
+    path = run.dir.file(NOVELTY)
+    if not path.exists():
+        return {"novel_share": None, "note": "not measured: the model's checkpoint has no novelty statistics, so nothing "
+                "says whether this imagery is like its training data (add them: riskflow train JOB --fit-novelty-only)"}  # fmt: skip
+    threshold, novel, valid = run.job.report.novelty_threshold, 0, 0
+    with rasterio.open(path) as ds:
+        for _, win in ds.block_windows(1):
+            a = ds.read(1, window=win)
+            ok = np.isfinite(a)
+            valid += int(ok.sum())
+            novel += int((a[ok] > threshold).sum())
+    method = (run.dir.manifest["stages"].get("infer", {}).get("novelty") or {}).get("method")
+    return domain_summary(novel, valid, threshold, method, run.job.report.novelty_warning_share)
 
 
 def snapped_classes(run: Run, plan: Candidates) -> dict[str, str]:
@@ -142,10 +176,16 @@ def route_rows(run: Run, stats: list[dict], assignment: Assignments, evaluation:
     by_lambda = lambda_colours(run.job.planning.lambdas)
     assigned = route_colours(assignment.assigned_paths())
     truth = {p["path"]: p for p in evaluation.paths} if evaluation else {}
-    return {
-        p["id"]: route_row(p, run.job.assignment.alphas, hex_colour(assigned.get(p["id"], by_lambda[float(p["lambdas"][0])])), truth.get(p["id"]))
-        for p in stats
-    }
+    rows = {}
+    for p in stats:
+        f = p["fallback"] or {}
+        rows[p["id"]] = {
+            **route_row(p, run.job.assignment.alphas, hex_colour(assigned.get(p["id"], by_lambda[float(p["lambdas"][0])])), truth.get(p["id"])),
+            "fallback": bool(p["fallback"]),  # crosses predicted-impassable ground (planning.fallback)
+            "fallback_impassable_m": f.get("impassable_m"), "fallback_mean_p_impassable": f.get("mean_p_impassable"),
+            "novel_m": p["novel_m"],  # through ground unlike the training data (None: no novelty.tif)
+        }  # fmt: skip
+    return rows
 
 
 def write_routes_gpkg(run: Run, plan: Candidates, rows: dict[str, dict]) -> str:
@@ -191,7 +231,7 @@ def leaflet_positions(grid: Grid, xy: np.ndarray) -> list:
 
 
 def write_map(run: Run, plan: Candidates, rows: dict[str, dict]) -> str:
-    """map.html: mosaic, labels and variance as image layers (warped to Web Mercator on a real grid), routes per λ
+    """map.html: mosaic, labels, variance and novelty (where novelty.tif is) as image layers (warped to Web Mercator on a real grid), routes per λ
     and per α, popups (riskflow.reporting.web_map)."""
     job, grid = run.job, run.grid
     rgb, t_rgb = decimated(run.dir.file(MOSAIC_PREVIEW), MAP_PX, band=None)
@@ -206,6 +246,11 @@ def write_map(run: Run, plan: Candidates, rows: dict[str, dict]) -> str:
     bounds = [np.min(corners, axis=0).tolist(), np.max(corners, axis=0).tolist()]
     images = [("mosaic", np.moveaxis(rgb, 0, -1), t_rgb, "bilinear", 1), ("predicted labels", palette(job.class_specs)[labels], t_labels, "nearest", 0.6),
               ("perception variance", heat, t_var, "nearest", 0.8)]  # fmt: skip
+    if run.dir.file(NOVELTY).exists():
+        nov, t_nov = decimated(run.dir.file(NOVELTY), MAP_PX // 2)
+        shade = (colormaps["RdBu_r"](np.clip(np.nan_to_num(nov, nan=0.0) / (2 * job.report.novelty_threshold), 0, 1)) * 255).astype(np.uint8)
+        shade[..., 3] = np.where(np.isfinite(nov), 180, 0)
+        images.append(("novelty (red: unlike the training data)", shade, t_nov, "nearest", 0.7))
     layers = []
     for name, image, t, resampling, opacity in images:
         placed, where = (image, bounds) if grid.nominal else web_mercator(image, t, grid.crs, resampling)
@@ -252,6 +297,10 @@ def write_report(run: Run) -> list[str]:
          "paths.png", "Candidate paths over the mosaic, thin in their λ's colour; assigned routes thick, each in its own colour")
     var, _ = decimated(run.dir.file(VARIANCE), FIG_PX)
     save(fig_variance(var, extent, paths, points), "variance.png", "Perception uncertainty (variance) with the paths (paper Fig. 3)")
+    if run.dir.file(NOVELTY).exists():
+        nov, _ = decimated(run.dir.file(NOVELTY), FIG_PX)
+        save(fig_novelty(nov, extent, job.report.novelty_threshold, paths, points), "novelty.png",
+             "Novelty: where the imagery is unlike the model's training data (red), with the paths")  # fmt: skip
 
     assigned = assignment.paths_by_alpha()
     for d in job.points.demands:
@@ -327,6 +376,7 @@ def write_report(run: Run) -> list[str]:
         "blocking_score": evaluation.blocking if evaluation else None,
         "truth_share": {r["alpha"]: r.get("truth_share") for r in evaluation.assignment} if evaluation else None,
         "figures": figures,
+        "domain": domain(run),
     }
     write_json(run.dir.file("summary.json"), summary)
     write_text(run.dir.file("summary.md"), summary_markdown(summary))
@@ -341,6 +391,11 @@ def write_stac(run: Run, outs: list[str]) -> list[str]:
              AssetSpec("variance", VARIANCE, "perception variance (MC samples)", ("data", "uncertainty"))]  # fmt: skip
     specs += [AssetSpec(f"cost_lambda_{lam:g}".replace(".", "_"), cost_map_name(lam), f"cost map at λ = {lam:g} (impassable: nodata)", ("data", "cost"))
               for lam in job.planning.lambdas]  # fmt: skip
+    if run.dir.file(FALLBACK_COST).exists():
+        specs.append(AssetSpec("cost_fallback", FALLBACK_COST, "fallback cost map: predicted-impassable ground at a price growing with its "
+                               "p_impassable (planning.fallback; ground it is sure of: nodata)", ("data", "cost")))  # fmt: skip
+    if run.dir.file(NOVELTY).exists():
+        specs.append(AssetSpec("novelty", NOVELTY, f"novelty: above {job.report.novelty_threshold:g}, unlike the training data", ("data", "uncertainty")))
     named = {ROUTES_GPKG: ("routes_gpkg", "routes and points, styled (QGIS)", ("data", "vector")),
              "paths.geojson": ("routes_geojson", "routes and points (RFC 7946)", ("data", "vector")),
              "paths_nominal_grid.json": ("routes_json", "routes and points in the nominal grid's local metres", ("data", "vector")),
