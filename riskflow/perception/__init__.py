@@ -3,7 +3,9 @@
 segnet: the paper's MC-dropout Bayesian SegNet; efficientnet and efficient_unet: a U-Net on an
 ImageNet-pretrained EfficientNet-Lite0 encoder; networks: the one registry of every network a checkpoint
 may hold, deep ensembles included; checkpoint: saving and loading them; mc_dropout: T stochastic passes
-(MC dropout, test-time augmentation, ensemble members) reduced to per-pixel statistics; calibration:
+(MC dropout, test-time augmentation, ensemble members) reduced to per-pixel statistics; onednn: a conv and
+its activation as one oneDNN call at inference; precision: fp32 or bf16, whichever a short probe measures
+faster for the prepared network (precision auto); calibration:
 temperature scaling; adaptation: label-free adaptation to the mosaic (colour moments, AdaBN); datasets:
 labelled training images and their windows; training: fitting a network; scores: IoU, calibration and
 cross-entropy against ground truth.
@@ -37,6 +39,8 @@ __getattr__, __dir__, __all__ = lazy_loader.attach(
             'resolve_precision', 'sample_generators', 'unview', 'view'
         ],
         'networks': ['DeepEnsemble', 'ensemble_of'],
+        'onednn': ['ConvAct'],
+        'precision': ['PRECISIONS', 'check_precision', 'measured_precision', 'native_bf16', 'probe_key', 'probe_timings'],
         'scores': ['Scores'],
         'segnet': ['BayesianSegNet', 'Features'],
         'training': ['file_sha256', 'median_frequency_weights', 'segmentation_metrics', 'train'],

@@ -28,8 +28,10 @@ from torch.nn.utils.fusion import fuse_conv_bn_eval
 from riskflow.perception.efficientnet import (
     LEVEL_ENDS,
     EfficientNetLite0,
+    fold_batch_norms,
     imagenet_encoder_state,
 )
+from riskflow.perception.onednn import ConvAct
 from riskflow.perception.segnet import Span, checked_arch, dropout_mask
 
 ARCH_NAME = "efficientnet_lite0_unet"
@@ -63,11 +65,13 @@ class DecoderBlock(nn.Module):
         super().__init__()
         self.conv = nn.Conv2d(cin + cskip, cout, 3, padding=1, bias=False)
         self.bn = nn.BatchNorm2d(cout)
+        self.act = True  # False once `EfficientUNet.fused` has moved the ReLU into the conv
 
     def forward(self, h: torch.Tensor, skip: torch.Tensor) -> torch.Tensor:
         up = F.interpolate(h, size=skip.shape[-2:], mode="bilinear", align_corners=False)
         x = torch.cat([up, _expand(skip, up.shape[0]).to(up.dtype)], 1)
-        return F.relu(self.bn(self.conv(x)))
+        h = self.bn(self.conv(x))
+        return F.relu(h) if self.act else h
 
 
 class EfficientUNet(nn.Module):
@@ -144,7 +148,7 @@ class EfficientUNet(nn.Module):
         """Normalise and run the encoder up to the first dropout point (mask-independent: once per tile)."""
         if x.shape[-2] % self.multiple or x.shape[-1] % self.multiple:
             raise ValueError(f"input {tuple(x.shape[-2:])} is not a multiple of {self.multiple}")
-        dtype = self.classifier.weight.dtype  # normalise in fp32, then run in the weights' precision
+        dtype = self.mean.dtype  # normalise in fp32, then run in the weights' precision
         h = ((x.float() - self.mean.float()) / self.std.float()).to(dtype)
         return self._encode(EncoderFeatures({}, h, 0), 16 if "enc16" in self.drop_at else 32)
 
@@ -178,10 +182,13 @@ class EfficientUNet(nn.Module):
         return self.suffix(self.prefix(x), generators)
 
     def fused(self) -> EfficientUNet:
-        """An eval-mode copy with every batch norm folded into its convolution (for inference only)."""
+        """An eval-mode copy for inference only: every batch norm folded into its conv, and on the CPU every conv one
+        oneDNN call with its activation as a post-op (riskflow.perception.onednn)."""
         m = copy.deepcopy(self).eval()
-        for mod in m.modules():
-            if hasattr(mod, "conv") and isinstance(getattr(mod, "bn", None), nn.BatchNorm2d):
-                mod.conv = fuse_conv_bn_eval(mod.conv, mod.bn)
-                mod.bn = nn.Identity()
+        fold_batch_norms(m.encoder)
+        for block in m.decoder:
+            block.conv = ConvAct(fuse_conv_bn_eval(block.conv, block.bn), "relu")
+            block.bn = nn.Identity()
+            block.act = None
+        m.classifier = ConvAct(m.classifier)
         return m

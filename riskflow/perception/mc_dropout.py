@@ -27,6 +27,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from riskflow.classes import NODATA_LABEL
+from riskflow.perception.precision import check_precision, measured_precision
 from riskflow.perception.segnet import Span
 from riskflow.seeding import torch_generator
 
@@ -68,13 +69,20 @@ def resolve_precision(precision: str, device: str | torch.device) -> str:
 def inference_model(
     model: nn.Module, device: str | torch.device = "cpu", precision: str = "auto"
 ) -> nn.Module:
-    """A copy ready for fast inference: eval, batch norm folded, channels_last, on `device`.
+    """A copy ready for fast inference: eval, batch norm folded, convs fused with their activation, channels_last.
 
-    On the CPU bf16 casts the weights (AMX); on CUDA the weights stay fp32 and
-    the passes run under autocast. Prepare once and reuse over many tiles;
-    `mc_dropout` prepares an unprepared model itself.
+    `precision` auto takes whichever of fp32 and bf16 runs this network faster on `device`, measured once per
+    process (riskflow.perception.precision); bf16 on a CPU without native bf16 warns. On the CPU bf16 casts the
+    weights; on CUDA the weights stay fp32 and the passes run under autocast. Prepare once and reuse over many
+    tiles; `mc_dropout` prepares an unprepared model itself.
     """
-    precision = resolve_precision(precision, device)
+    check_precision(precision, device)
+    if precision == "auto":
+        precision = measured_precision(model, device, _prepare)
+    return _prepare(model, device, precision)
+
+
+def _prepare(model: nn.Module, device: str | torch.device, precision: str) -> nn.Module:
     device = torch.device(device)
     m = model.fused().to(device=device, memory_format=torch.channels_last)
     if precision == "bf16" and device.type == "cpu":
@@ -85,13 +93,16 @@ def inference_model(
 
 
 def _prepared(model: nn.Module, device: str | torch.device, precision: str) -> nn.Module:
-    """The model itself if `inference_model` prepared it for (device, precision), else a prepared copy."""
-    key = (torch.device(device), resolve_precision(precision, device))
+    """The model itself if `inference_model` prepared it for (device, precision), else a prepared copy.
+
+    A prepared model serves `auto` in whatever precision auto chose for it.
+    """
     done = getattr(model, "inference", None)
     if done is None:
-        return inference_model(model, *key)
-    if done != key:
-        raise ValueError(f"the model was prepared for {done[0]} {done[1]}, not {key[0]} {key[1]}")
+        return inference_model(model, device, precision)
+    device = torch.device(device)
+    if done[0] != device or precision not in ("auto", done[1]):
+        raise ValueError(f"the model was prepared for {done[0]} {done[1]}, not {device} {precision}")
     return model
 
 

@@ -27,6 +27,8 @@ import torch.nn.functional as F
 from torch import nn
 from torch.nn.utils.fusion import fuse_conv_bn_eval
 
+from riskflow.perception.onednn import ConvAct
+
 DEFAULT_MEAN = (127.5, 127.5, 127.5)
 DEFAULT_STD = (64.0, 64.0, 64.0)
 MASK_LEVELS = 256  # dropout masks come from uint8 random bits: keep iff bits < round(keep·256)
@@ -143,12 +145,6 @@ def dropout_mask(
     return mask.view(len(generators), h, w, c).permute(0, 3, 1, 2).to(device, non_blocking=True)
 
 
-# oneDNN convolution with a fused post-op (what torch.compile emits on the CPU); None where unavailable
-_POINTWISE = (
-    getattr(torch.ops.mkldnn, "_convolution_pointwise", None) if torch.backends.mkldnn.is_available() else None
-)
-
-
 def checked_arch(
     blocks: list[str], dropout_blocks, network: str, in_channels: int, mean, std, dropout: float
 ) -> list[str]:
@@ -166,22 +162,15 @@ def checked_arch(
     return [n for n in blocks if n in set(dropout_blocks)]
 
 
-class ConvReLU(nn.Module):
-    """A conv followed by ReLU; on the CPU at inference one oneDNN call with ReLU as a post-op.
+class ConvReLU(ConvAct):
+    """A conv followed by ReLU; on the CPU at inference one oneDNN call with ReLU as a post-op (riskflow.perception.onednn).
 
     Eager PyTorch runs ReLU as a separate pass, which in bf16 costs about as
     much as the AMX convolution itself.
     """
 
     def __init__(self, conv: nn.Conv2d):
-        super().__init__()
-        self.conv = conv
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        c = self.conv
-        if _POINTWISE is not None and x.device.type == "cpu" and not torch.is_grad_enabled():
-            return _POINTWISE(x, c.weight, c.bias, c.padding, c.stride, c.dilation, c.groups, "relu", [], "")
-        return F.relu(c(x))
+        super().__init__(conv, "relu")
 
 
 class BayesianSegNet(nn.Module):

@@ -1,0 +1,97 @@
+"""The prepared inference path against a plain PyTorch loop, and precision auto chosen by a measured probe."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+import torch
+
+from riskflow.perception import (
+    BayesianSegNet,
+    ConvAct,
+    EfficientUNet,
+    inference_model,
+    mc_dropout,
+    native_bf16,
+    probe_key,
+    probe_timings,
+    unview,
+    view,
+)
+
+torch.set_num_threads(1)
+
+
+def tiny_unet() -> EfficientUNet:
+    torch.manual_seed(0)
+    m = EfficientUNet(4, decoder=(16, 12, 8, 8))
+    for mod in m.modules():  # non-trivial batch-norm statistics, as after training
+        if isinstance(mod, torch.nn.BatchNorm2d):
+            mod.running_mean.uniform_(-0.2, 0.2)
+            mod.running_var.uniform_(0.5, 1.5)
+    return m.eval()
+
+
+def centred(m: EfficientUNet, image: np.ndarray) -> EfficientUNet:
+    """`m` with its classifier centred on `image` and scaled: every class wins somewhere, most pixels clearly."""
+    with torch.no_grad():
+        logits = m(torch.from_numpy(image.astype(np.float32))[None])
+        m.classifier.bias.sub_(logits.mean((0, 2, 3))).div_(logits.std((0, 2, 3)))
+        m.classifier.weight.div_(logits.std((0, 2, 3)).view(-1, 1, 1, 1)).mul_(3)
+        m.classifier.bias.mul_(3)
+    return m
+
+
+@torch.inference_mode()
+def naive_tta(model, image: np.ndarray) -> torch.Tensor:
+    """The reference: unprepared fp32 network, NCHW, batch 1, the 8 views one after another; (8, C, H, W) softmax."""
+    x = torch.from_numpy(image.astype(np.float32))[None]
+    return torch.stack([torch.softmax(unview(model(view(x, d)), d), 1)[0] for d in range(8)])
+
+
+def test_prepared_tta_matches_the_naive_fp32_loop():
+    rng = np.random.default_rng(1)
+    image = np.kron(rng.integers(0, 256, (3, 6, 8)), np.ones((16, 16))).astype(np.uint8)  # 16² patches of colour
+    m = centred(tiny_unet(), image)
+    probs = naive_tta(m, image)
+    ref = probs.mean(0)
+    prepared = inference_model(m, "cpu", "fp32")
+    assert any(isinstance(mod, ConvAct) for mod in prepared.modules())
+    assert not any(isinstance(mod, torch.nn.BatchNorm2d) for mod in prepared.modules())
+    stats = mc_dropout(prepared, image, 8, seed=0, method="tta", impassable=[0, 1, 2, 3])
+    got_conf = torch.from_numpy(stats.confidence)
+    assert float((got_conf - ref.amax(0)).abs().max()) < 1e-3
+    np.testing.assert_allclose(stats.p_impassable, 1.0, atol=1e-5)  # all classes: the mean probabilities sum to 1
+    samples = probs.argmax(1).numpy()
+    votes = np.stack([(samples == c).sum(0) for c in range(4)])
+    labels = votes.argmax(0)  # the mode of the 8 views' labels, ties → the smallest class
+    assert (stats.samples == samples).mean() >= 0.999 and (stats.label == labels).mean() >= 0.999
+    assert len(np.unique(labels)) == 4  # the comparison is not trivially one class everywhere
+
+
+@pytest.mark.parametrize("net", [tiny_unet, lambda: BayesianSegNet(3, width=8, depth=3).eval()])
+def test_auto_never_picks_a_precision_slower_than_fp32(net):
+    m = net()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # auto probes bf16 without the forced-bf16 warning
+        prepared = inference_model(m, "cpu", "auto")
+    chosen = prepared.inference[1]
+    t = probe_timings().get(probe_key(m, "cpu"))
+    assert t is not None, "auto ran no probe"
+    assert set(t) == {"fp32", "bf16"} and all(v > 0 for v in t.values())
+    assert chosen == "fp32" or t["bf16"] < t["fp32"]  # never the slower of the two as measured
+    if not native_bf16():
+        assert chosen == "fp32"  # emulated bf16 loses by far wherever it is measured
+    before = dict(probe_timings())
+    assert inference_model(m, "cpu", "auto").inference[1] == chosen
+    assert probe_timings() == before  # cached: the second preparation measures nothing
+
+
+def test_forced_bf16_without_native_bf16_warns_in_one_line():
+    if native_bf16():
+        pytest.skip("this CPU has native bf16")
+    with pytest.warns(RuntimeWarning, match="no native bf16") as record:
+        inference_model(BayesianSegNet(3, width=8, depth=3), "cpu", "bf16")
+    assert "\n" not in str(record[0].message)
