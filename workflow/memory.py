@@ -1,4 +1,4 @@
-"""The driver's memory between stages: hand freed heap back to the OS, and report peak RSS.
+"""The driver's memory: hand freed heap back to the OS between stages, keep it for reuse during inference, report peak RSS.
 
 glibc keeps memory freed by the dask worker threads in their own arenas; the
 next stage allocates from the main thread's arena on top of it, so without a
@@ -14,6 +14,8 @@ import ctypes
 import ctypes.util
 import resource
 import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 
 def _libc():
@@ -32,6 +34,33 @@ _LIBC = _libc()
 def release_free_heap() -> None:
     """Return every arena's free pages to the OS (glibc malloc_trim); a no-op elsewhere."""
     if _LIBC is not None:
+        _LIBC.malloc_trim(0)
+
+
+M_TRIM_THRESHOLD, M_MMAP_MAX = -1, -4  # glibc mallopt parameters
+DEFAULT_TRIM, DEFAULT_MMAP_MAX = 128 * 1024, 65536  # glibc's defaults
+
+
+@contextmanager
+def heap_reuse() -> Iterator[None]:
+    """While inside, freed memory stays in the heap for the next allocation (no mmap, no automatic trim); on exit
+    glibc's defaults return and the free heap goes back to the OS.
+
+    A network pass allocates and frees activations of up to tens of MB; glibc serves each above its mmap
+    threshold (32 MB at most) with a fresh mmap, whose every page then faults on first touch — for the
+    U-Net's TTA ≈ 10⁵ faults and a third of a tile's CPU time (benchmarks/README.md, perception). Process-wide:
+    it reaches the threads of the threads scheduler, not other processes' workers.
+    """
+    if _LIBC is None:
+        yield
+        return
+    _LIBC.mallopt(M_MMAP_MAX, 0)
+    _LIBC.mallopt(M_TRIM_THRESHOLD, 1 << 30)
+    try:
+        yield
+    finally:
+        _LIBC.mallopt(M_MMAP_MAX, DEFAULT_MMAP_MAX)
+        _LIBC.mallopt(M_TRIM_THRESHOLD, DEFAULT_TRIM)
         _LIBC.malloc_trim(0)
 
 

@@ -19,7 +19,7 @@ from riskflow.reporting import write_label_styles
 
 from .. import infer as infer_mod
 from ..artefacts import LABEL, MOSAIC_PREVIEW, decimated
-from ..memory import release_free_heap
+from ..memory import heap_reuse, release_free_heap
 from ..run import Run, Stage, grid_tags
 from ..rundir import write_text
 
@@ -82,9 +82,10 @@ def run(run: Run) -> tuple[list[str], dict]:
             results.append(result)
 
     resources = {"GPU": 1} if device == "cuda" and run.sched.distributed else None
-    run.sched.map(
-        infer_mod.infer_tile, [(spec, t, i in with_preview) for i, t in enumerate(todo)], on_done=on_done, name="infer-tile", resources=resources
-    )
+    with heap_reuse():  # activations reuse freed heap instead of faulting in fresh pages (workflow.memory)
+        run.sched.map(
+            infer_mod.infer_tile, [(spec, t, i in with_preview) for i, t in enumerate(todo)], on_done=on_done, name="infer-tile", resources=resources
+        )
     run.progress.finish()
     seconds = time.perf_counter() - t0
     if job.record.mcap:
