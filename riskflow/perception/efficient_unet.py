@@ -67,11 +67,43 @@ class DecoderBlock(nn.Module):
         self.bn = nn.BatchNorm2d(cout)
         self.act = True  # False once `EfficientUNet.fused` has moved the ReLU into the conv
 
-    def forward(self, h: torch.Tensor, skip: torch.Tensor) -> torch.Tensor:
-        up = F.interpolate(h, size=skip.shape[-2:], mode="bilinear", align_corners=False)
+    def forward(self, h: torch.Tensor, skip: torch.Tensor, at: tuple[int, int] = (0, 0), region: Span | None = None) -> torch.Tensor:
+        """The block's output, or its part over `region` ((r0, r1), (c0, c1)) of the skip's level, the same values.
+
+        `h` covers its level from `at` (all of it without a region); over a region it must cover
+        `block_input(region, skip size)`.
+        """
+        if region is None:
+            up = F.interpolate(h, size=skip.shape[-2:], mode="bilinear", align_corners=False)
+            return self._conv(up, skip)
+        grown = tuple((max(a - 1, 0), min(b + 1, n)) for (a, b), n in zip(region, skip.shape[-2:]))  # the 3×3 conv's input
+        (lr, hr), (lc, hc) = (upsampled_from(a, b, n // 2) for (a, b), n in zip(grown, skip.shape[-2:]))
+        part = h[..., lr - at[0] : hr - at[0], lc - at[1] : hc - at[1]]
+        up = F.interpolate(part, size=(2 * (hr - lr), 2 * (hc - lc)), mode="bilinear", align_corners=False)
+        (g0, g1), (k0, k1) = grown
+        out = self._conv(up[..., g0 - 2 * lr : g1 - 2 * lr, k0 - 2 * lc : k1 - 2 * lc], skip[..., g0:g1, k0:k1])
+        (r0, r1), (c0, c1) = region
+        return out[..., r0 - g0 : r1 - g0, c0 - k0 : c1 - k0]  # exact here: a ring of border cells is dropped
+
+    def _conv(self, up: torch.Tensor, skip: torch.Tensor) -> torch.Tensor:
         x = torch.cat([up, _expand(skip, up.shape[0]).to(up.dtype)], 1)
         h = self.bn(self.conv(x))
         return F.relu(h) if self.act else h
+
+
+def upsampled_from(a: int, b: int, n: int) -> tuple[int, int]:
+    """The rows of an n-row input that rows [a, b) of its bilinear ×2 upsampling (align_corners False) depend on.
+
+    Upsampled from just these rows, rows a..b-1 come out the same: only the
+    first and last upsampled rows, which clamp at the part's edge, differ.
+    """
+    return max((a - 1) // 2, 0), min(b // 2 + 1, n)
+
+
+def block_input(region: Span, size: tuple[int, int]) -> Span:
+    """What a decoder block's `h` must cover for its output over `region` of a level of `size` (the skip's)."""
+    grown = ((max(a - 1, 0), min(b + 1, n)) for (a, b), n in zip(region, size))
+    return tuple(upsampled_from(a, b, n // 2) for (a, b), n in zip(grown, size))
 
 
 class EfficientUNet(nn.Module):
@@ -168,14 +200,34 @@ class EfficientUNet(nn.Module):
         else:
             h, skips = f.h, f.skips
         h = _expand(self._drop("enc32", h, generators), n)
-        for stride, block in zip(DECODER_STRIDES, self.decoder):
-            h = self._drop(f"dec{stride}", block(h, skips[stride]), generators)
-        size = (h.shape[-2] * 2, h.shape[-1] * 2)
-        logits = F.interpolate(self.classifier(h), size=size, mode="bilinear", align_corners=False)
+        regions = self._regions(window, skips[2].shape[-2:], generators is not None)
+        at = (0, 0)
+        for stride, block, region in zip(DECODER_STRIDES, self.decoder, regions):
+            h = self._drop(f"dec{stride}", block(h, skips[stride], at, region), generators)
+            at = (region[0][0], region[1][0]) if region is not None else (0, 0)
+        logits = F.interpolate(self.classifier(h), size=(h.shape[-2] * 2, h.shape[-1] * 2), mode="bilinear", align_corners=False)
         if window is None:
             return logits
         (r0, r1), (c0, c1) = window
-        return logits[..., r0:r1, c0:c1]
+        return logits[..., r0 - 2 * at[0] : r1 - 2 * at[0], c0 - 2 * at[1] : c1 - 2 * at[1]]
+
+    def _regions(self, window: Span | None, size2: tuple[int, int], masked: bool) -> list[Span | None]:
+        """Per decoder block, the part of its output that the logits over `window` depend on (None: all of it).
+
+        From the last block back, up to one whose output takes dropout masks (drawn over the whole level).
+        """
+        regions: list[Span | None] = [None] * len(DECODER_STRIDES)
+        if window is None:
+            return regions
+        need = tuple(upsampled_from(a, b, n) for (a, b), n in zip(window, size2))  # the classifier's input
+        for i in reversed(range(len(DECODER_STRIDES))):
+            stride = DECODER_STRIDES[i]
+            if masked and f"dec{stride}" in self.drop_at and self.dropout_p > 0:
+                break
+            regions[i] = need
+            level = tuple(n * 2 // stride for n in size2)
+            need = block_input(need, level)
+        return regions
 
     def forward(self, x: torch.Tensor, generators: list[torch.Generator] | None = None) -> torch.Tensor:
         """Logits (B, num_classes, H, W) for pixel values 0..255."""

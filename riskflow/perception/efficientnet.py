@@ -70,27 +70,39 @@ class FoldedConvBN(nn.Module):
     """A ConvBN for inference: batch norm folded into the conv, ReLU6 fused into it (riskflow.perception.onednn).
 
     At stride 1 'SAME' padding is symmetric, (k − 1)/2 a side, so the conv pads
-    itself instead of an F.pad copy of its input; at stride 2 the extra pixel
-    after makes it asymmetric and the input is padded as in training.
+    itself instead of an F.pad copy of its input. At stride 2 an even side pads
+    (k − 2)/2 before and k/2 after: a depthwise conv there runs with its kernel
+    grown to k + 1 by a zero row and column before it and k/2 a side, the same
+    sums without copying its input (depthwise convolutions are bound by memory,
+    not arithmetic); otherwise the input is padded as in training.
     """
 
     def __init__(self, m: ConvBN):
         super().__init__()
         conv = fuse_conv_bn_eval(m.conv.eval(), m.bn.eval())
         k, s = conv.kernel_size[0], conv.stride[0]
+        act = "relu6" if m.act else None
         self.stride_one = s == 1
         if self.stride_one:
             conv.padding = ((k - 1) // 2, (k - 1) // 2)
-        self.conv = ConvAct(conv, "relu6" if m.act else None)
+        self.conv = ConvAct(conv, act)
+        self.even = None
+        if s == 2 and conv.groups == conv.in_channels:
+            grown = nn.Conv2d(conv.in_channels, conv.out_channels, k + 1, 2, padding=k // 2, groups=conv.groups)
+            grown.weight.data = F.pad(conv.weight.data, (1, 0, 1, 0))
+            grown.bias.data = conv.bias.data.clone()
+            self.even = ConvAct(grown, act)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if not self.stride_one:
-            c = self.conv.conv
-            k, s = c.kernel_size[0], c.stride[0]
-            top, bottom = same_padding(x.shape[-2], k, s)
-            left, right = same_padding(x.shape[-1], k, s)
-            x = F.pad(x, (left, right, top, bottom))
-        return self.conv(x)
+        if self.stride_one:
+            return self.conv(x)
+        if self.even is not None and x.shape[-2] % 2 == 0 and x.shape[-1] % 2 == 0:
+            return self.even(x)
+        c = self.conv.conv
+        k, s = c.kernel_size[0], c.stride[0]
+        top, bottom = same_padding(x.shape[-2], k, s)
+        left, right = same_padding(x.shape[-1], k, s)
+        return self.conv(F.pad(x, (left, right, top, bottom)))
 
 
 def fold_batch_norms(module: nn.Module) -> None:

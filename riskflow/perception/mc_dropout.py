@@ -152,6 +152,15 @@ def unview(x: torch.Tensor, d: int) -> torch.Tensor:
     return x.flip(-1) if d >= 4 else x
 
 
+def view_span(span: Span, d: int, size: tuple[int, int]) -> Span:
+    """Where `span` ((r0, r1), (c0, c1)) of an image of `size` lies in its view d."""
+    (r0, r1), (c0, c1) = span
+    inside = torch.zeros(size, dtype=torch.bool)
+    inside[r0:r1, c0:c1] = True
+    rows, cols = (torch.nonzero(a)[:, 0] for a in (view(inside, d).any(1), view(inside, d).any(0)))
+    return (int(rows[0]), int(rows[-1]) + 1), (int(cols[0]), int(cols[-1]) + 1)
+
+
 def check_method(method: str, samples: int, members: int = 1) -> None:
     """`method` is one of METHODS; without dropout there are 8 distinct passes per member under "tta", 1 under "none"."""
     if method not in METHODS:
@@ -187,7 +196,7 @@ def pass_logits(
     `x` is the prepared model's (1, C, H, W) input. Pass t runs member t mod M
     of an ensemble (M = 1 otherwise), view (t div M) mod 8 under TTA, and the
     dropout generator (seed, "dropout", t) under MC dropout; each member's
-    encoder runs once per view.
+    encoder runs once per view, its decoder over `window` as that view sees it.
     """
     members = list(getattr(model, "members", [model]))
     m_count = member_count(model)
@@ -201,15 +210,11 @@ def pass_logits(
         if not ts:
             continue
         features = net.prefix(view(x, d)).shared()
+        seen = view_span(window, d, x.shape[-2:]) if window is not None else None
         for i in range(0, len(ts), chunk if dropout else 1):
             part = ts[i : i + chunk]
             g = [gens[t] for t in part] if dropout else None
-            logits = net.suffix(features, g, window=window if d == 0 else None)
-            if d:
-                logits = unview(logits, d)
-                if window is not None:
-                    (r0, r1), (c0, c1) = window
-                    logits = logits[..., r0:r1, c0:c1]
+            logits = unview(net.suffix(features, g, window=seen), d)
             yield part, logits.to(torch.float32, memory_format=torch.contiguous_format)
 
 
