@@ -69,6 +69,10 @@ def test_prepared_tta_matches_the_naive_fp32_loop():
     labels = votes.argmax(0)  # the mode of the 8 views' labels, ties → the smallest class
     assert (stats.samples == samples).mean() >= 0.999 and (stats.label == labels).mean() >= 0.999
     assert len(np.unique(labels)) == 4  # the comparison is not trivially one class everywhere
+    rows, cols = slice(5, 90), slice(17, 120)  # off-centre on a non-square tile: each view's decoder sees it moved
+    part = mc_dropout(prepared, image, 8, seed=0, method="tta", window=(rows, cols))
+    np.testing.assert_allclose(part.confidence, stats.confidence[rows, cols], atol=1e-5)
+    assert (part.samples == stats.samples[:, rows, cols]).mean() >= 0.999
 
 
 @pytest.mark.parametrize("net", [tiny_unet, lambda: BayesianSegNet(3, width=8, depth=3).eval()])
