@@ -10,6 +10,11 @@ waited-for child, the same number /usr/bin/time -v prints).
     python benchmarks/bench_scale.py workers 2048            # LocalCluster of 1 vs 2 workers
     python benchmarks/bench_scale.py resume 2048             # killed at 50% of inference, resumed, vs full
     python benchmarks/bench_scale.py spread 16384            # 10 vehicles, 5 demands over the whole mosaic
+    python benchmarks/bench_scale.py dubai 8192              # the Dubai model and settings on a mirrored Dubai image
+
+`dubai` runs configs/dubai.yaml's model, inference, classes, points, planning and assignment on
+data/dubai/images/image_part_001.jpg mirrored out to N² (bench_infer_stage.mosaic; no ground truth), and
+prints CPU s (the child's user + system) beside wall and each stage's seconds from the manifest.
 """
 
 from __future__ import annotations
@@ -67,7 +72,7 @@ def measure(args: list[str], *, kill_at: float | None = None, tiles: Path | None
             time.sleep(0.05)
         proc.send_signal(signal.SIGKILL)
     _, status, usage = os.wait4(proc.pid, 0)
-    return {"seconds": time.perf_counter() - t0, "peak_rss_mb": usage.ru_maxrss / 1024, "status": status}
+    return {"seconds": time.perf_counter() - t0, "cpu_s": usage.ru_utime + usage.ru_stime, "peak_rss_mb": usage.ru_maxrss / 1024, "status": status}
 
 
 def sizes(values: list[int]) -> None:
@@ -141,6 +146,26 @@ def resume(values: list[int]) -> None:
           f"resume / full = {resumed['seconds'] / full['seconds']:.2f} (infer stage {info['seconds'] / full_infer['seconds']:.2f})")
 
 
+def dubai(values: list[int]) -> None:
+    from bench_infer_stage import mosaic  # the same mirrored Dubai mosaic
+
+    base = yaml.safe_load((ROOT / "configs/dubai.yaml").read_text())
+    inf = base["inference"]
+    print(f"Dubai model and settings ({inf}), threads scheduler; wall, CPU s (user + system of the child), per stage s, peak RSS")
+    for n in values:
+        name = f"dubai_scale_{n}"
+        j = {**{k: base[k] for k in ("seed", "inference", "classes", "points", "planning", "assignment", "scheduler")},
+             "name": name, "input": {"mosaic": str(mosaic(n, BENCH / f"dubai_{n}")), "nominal_grid": base["input"]["nominal_grid"]},
+             "model": {**base["model"], "checkpoint": str(ROOT / "data/dubai/model.pt")}, "output": str(BENCH / name)}  # fmt: skip
+        path = BENCH / f"{name}.yaml"
+        path.write_text(yaml.safe_dump(j, sort_keys=False))
+        r = measure(["run", str(path), "--quiet", "--force"])
+        stages = json.loads((BENCH / name / "manifest.json").read_text())["stages"]
+        per = " ".join(f"{k} {v['seconds']:.1f}" for k, v in stages.items() if "seconds" in v)
+        print(f"{n}²: {n * n / 1e6:.1f} MP, {stages['infer'].get('tiles')} tiles; wall {r['seconds']:.1f} s, CPU {r['cpu_s']:.1f} s, "
+              f"peak RSS {r['peak_rss_mb']:.0f} MB, exit {r['status']}; stages (s): {per}", flush=True)  # fmt: skip
+
+
 if __name__ == "__main__":
     mode, *rest = sys.argv[1:]
-    {"sizes": sizes, "workers": workers, "resume": resume, "spread": spread}[mode]([int(v) for v in rest])
+    {"sizes": sizes, "workers": workers, "resume": resume, "spread": spread, "dubai": dubai}[mode]([int(v) for v in rest])

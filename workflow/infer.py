@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 import os
 import shutil
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -80,6 +81,7 @@ class InferSpec:
 
 
 _MODELS: dict[tuple, object] = {}
+_LOADING = threading.Lock()  # the threads scheduler's workers load (and probe) the model once between them
 
 
 def resolve_device(device: str) -> str:
@@ -97,11 +99,12 @@ def worker_model(spec: InferSpec):
     from riskflow.perception import inference_model, load_checkpoint, stored_temperature
 
     key = (spec.checkpoint, os.path.getmtime(spec.checkpoint), spec.device, spec.precision, spec.uncertainty)
-    if key not in _MODELS:
-        model, meta = load_checkpoint(spec.checkpoint, classes=list(spec.class_names), device=spec.device)
-        _MODELS.clear()
-        _MODELS[key] = inference_model(model, spec.device, spec.precision), stored_temperature(meta, spec.uncertainty)
-    return _MODELS[key]
+    with _LOADING:
+        if key not in _MODELS:
+            model, meta = load_checkpoint(spec.checkpoint, classes=list(spec.class_names), device=spec.device)
+            _MODELS.clear()
+            _MODELS[key] = inference_model(model, spec.device, spec.precision), stored_temperature(meta, spec.uncertainty)
+        return _MODELS[key]
 
 
 def scale_to_byte(data: np.ndarray, scale: tuple[float, float] | None) -> np.ndarray:
