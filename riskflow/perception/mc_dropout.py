@@ -27,6 +27,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from riskflow.classes import NODATA_LABEL
+from riskflow.perception.precision import check_precision, measured_precision
 from riskflow.perception.segnet import Span
 from riskflow.seeding import torch_generator
 
@@ -68,13 +69,20 @@ def resolve_precision(precision: str, device: str | torch.device) -> str:
 def inference_model(
     model: nn.Module, device: str | torch.device = "cpu", precision: str = "auto"
 ) -> nn.Module:
-    """A copy ready for fast inference: eval, batch norm folded, channels_last, on `device`.
+    """A copy ready for fast inference: eval, batch norm folded, convs fused with their activation, channels_last.
 
-    On the CPU bf16 casts the weights (AMX); on CUDA the weights stay fp32 and
-    the passes run under autocast. Prepare once and reuse over many tiles;
-    `mc_dropout` prepares an unprepared model itself.
+    `precision` auto takes whichever of fp32 and bf16 runs this network faster on `device`, measured once per
+    process (riskflow.perception.precision); bf16 on a CPU without native bf16 warns. On the CPU bf16 casts the
+    weights; on CUDA the weights stay fp32 and the passes run under autocast. Prepare once and reuse over many
+    tiles; `mc_dropout` prepares an unprepared model itself.
     """
-    precision = resolve_precision(precision, device)
+    check_precision(precision, device)
+    if precision == "auto":
+        precision = measured_precision(model, device, _prepare)
+    return _prepare(model, device, precision)
+
+
+def _prepare(model: nn.Module, device: str | torch.device, precision: str) -> nn.Module:
     device = torch.device(device)
     m = model.fused().to(device=device, memory_format=torch.channels_last)
     if precision == "bf16" and device.type == "cpu":
@@ -85,13 +93,16 @@ def inference_model(
 
 
 def _prepared(model: nn.Module, device: str | torch.device, precision: str) -> nn.Module:
-    """The model itself if `inference_model` prepared it for (device, precision), else a prepared copy."""
-    key = (torch.device(device), resolve_precision(precision, device))
+    """The model itself if `inference_model` prepared it for (device, precision), else a prepared copy.
+
+    A prepared model serves `auto` in whatever precision auto chose for it.
+    """
     done = getattr(model, "inference", None)
     if done is None:
-        return inference_model(model, *key)
-    if done != key:
-        raise ValueError(f"the model was prepared for {done[0]} {done[1]}, not {key[0]} {key[1]}")
+        return inference_model(model, device, precision)
+    device = torch.device(device)
+    if done[0] != device or precision not in ("auto", done[1]):
+        raise ValueError(f"the model was prepared for {done[0]} {done[1]}, not {device} {precision}")
     return model
 
 
@@ -141,6 +152,15 @@ def unview(x: torch.Tensor, d: int) -> torch.Tensor:
     return x.flip(-1) if d >= 4 else x
 
 
+def view_span(span: Span, d: int, size: tuple[int, int]) -> Span:
+    """Where `span` ((r0, r1), (c0, c1)) of an image of `size` lies in its view d."""
+    (r0, r1), (c0, c1) = span
+    inside = torch.zeros(size, dtype=torch.bool)
+    inside[r0:r1, c0:c1] = True
+    rows, cols = (torch.nonzero(a)[:, 0] for a in (view(inside, d).any(1), view(inside, d).any(0)))
+    return (int(rows[0]), int(rows[-1]) + 1), (int(cols[0]), int(cols[-1]) + 1)
+
+
 def check_method(method: str, samples: int, members: int = 1) -> None:
     """`method` is one of METHODS; without dropout there are 8 distinct passes per member under "tta", 1 under "none"."""
     if method not in METHODS:
@@ -176,7 +196,7 @@ def pass_logits(
     `x` is the prepared model's (1, C, H, W) input. Pass t runs member t mod M
     of an ensemble (M = 1 otherwise), view (t div M) mod 8 under TTA, and the
     dropout generator (seed, "dropout", t) under MC dropout; each member's
-    encoder runs once per view.
+    encoder runs once per view, its decoder over `window` as that view sees it.
     """
     members = list(getattr(model, "members", [model]))
     m_count = member_count(model)
@@ -190,15 +210,11 @@ def pass_logits(
         if not ts:
             continue
         features = net.prefix(view(x, d)).shared()
+        seen = view_span(window, d, x.shape[-2:]) if window is not None else None
         for i in range(0, len(ts), chunk if dropout else 1):
             part = ts[i : i + chunk]
             g = [gens[t] for t in part] if dropout else None
-            logits = net.suffix(features, g, window=window if d == 0 else None)
-            if d:
-                logits = unview(logits, d)
-                if window is not None:
-                    (r0, r1), (c0, c1) = window
-                    logits = logits[..., r0:r1, c0:c1]
+            logits = unview(net.suffix(features, g, window=seen), d)
             yield part, logits.to(torch.float32, memory_format=torch.contiguous_format)
 
 
