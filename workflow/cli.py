@@ -2,7 +2,8 @@
 
 Exit status 0 on success; 2 on bad input, 1 when the work itself fails (a full
 disk, a failed write); either way one line on stderr naming the file, key or
-point at fault (a traceback only with --debug).
+point at fault (a traceback only with --debug). Ctrl-C: status 130 and one line,
+`riskflow CMD: interrupted`; finished work is kept for the rerun.
 """
 
 from __future__ import annotations
@@ -10,7 +11,9 @@ from __future__ import annotations
 import argparse
 import errno
 import os
+import signal
 import sys
+import threading
 import warnings
 from pathlib import Path
 
@@ -21,6 +24,7 @@ from .job import JobError, load_job
 
 EXIT_BAD_INPUT = 2
 EXIT_FAILED = 1
+EXIT_INTERRUPTED = 130  # 128 + SIGINT, as a shell reports a command stopped by Ctrl-C
 SPACE_ERRNOS = (errno.ENOSPC, errno.EFBIG, errno.EDQUOT)
 
 
@@ -266,21 +270,45 @@ def main(argv: list[str] | None = None) -> int:
     warnings.simplefilter("ignore", NotGeoreferencedWarning)
     parser = build_parser()
     args = parser.parse_args(argv)
+    interrupts: list[int] = []
+    previous = _note_interrupts(interrupts)
+    error = None  # the one line of a failure
     try:
-        return args.func(args)
-    except (JobError, GeoError, ValueError, FileNotFoundError) as e:
-        if args.debug:
-            raise
-        print(f"riskflow {args.command}: error: {_first_line(e)}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+        status = args.func(args)
     except KeyboardInterrupt:
-        print(f"riskflow {args.command}: interrupted", file=sys.stderr)
-        return 130
-    except Exception as e:  # a full disk, a failed write, a bug: still one line, the traceback with --debug
-        if args.debug:
+        status = EXIT_INTERRUPTED
+    except (JobError, GeoError, ValueError, FileNotFoundError) as e:
+        if args.debug and not interrupts:
             raise
-        print(f"riskflow {args.command}: error: {_failure(e)}", file=sys.stderr)
-        return EXIT_FAILED
+        status, error = EXIT_BAD_INPUT, _first_line(e)
+    except Exception as e:  # a full disk, a failed write, a bug: still one line, the traceback with --debug
+        if args.debug and not interrupts:
+            raise
+        status, error = EXIT_FAILED, _failure(e)
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
+    if interrupts or status == EXIT_INTERRUPTED:  # never ignored, whatever became of the KeyboardInterrupt
+        print(f"riskflow {args.command}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    if error is not None:
+        print(f"riskflow {args.command}: error: {error}", file=sys.stderr)
+    return status
+
+
+def _note_interrupts(interrupts: list[int]):
+    """SIGINT raises KeyboardInterrupt, as Python's default does, and is noted in `interrupts`: a command
+    interrupted exits 130 even where the exception was swallowed on the way or surfaced as another
+    error (a worker stopped by it). The previous handler, or None off the main thread or where SIGINT is
+    ignored (a background job of a script, nohup: it stays ignored)."""
+    if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+        return None
+
+    def on_sigint(signum, frame):
+        interrupts.append(signum)
+        raise KeyboardInterrupt
+
+    return signal.signal(signal.SIGINT, on_sigint)
 
 
 if __name__ == "__main__":

@@ -4,13 +4,22 @@ Tasks are plain top-level functions of picklable arguments; each reads its own
 inputs by path, so no pixels pass through the scheduler. The driver learns of
 each finished task through `on_done` (dask's local callbacks, or distributed's
 `as_completed`), which is how progress and the MCAP record are fed.
+
+Ctrl-C reaches the driver alone: a process pool's workers start with SIGINT
+blocked (a terminal sends it to the whole process group; a worker caught by it
+while importing, idle or mid-task printed its traceback), and on the driver's
+KeyboardInterrupt they are terminated at once, as a kill would, which every
+task's atomic writes survive.
 """
 
 from __future__ import annotations
 
 import os
+import signal
 import socket
 from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing.context import SpawnContext, SpawnProcess
 from typing import Any
 from urllib.parse import urlsplit
 
@@ -64,6 +73,49 @@ def _worker_setup(threads: int) -> None:
         torch.set_num_threads(threads)
     except ImportError:  # pragma: no cover - torch is a dependency
         pass
+
+
+def _pool_worker_setup(threads: int) -> None:
+    """A process pool worker: SIGINT ignored (it started blocked, see _QuietProcess), threads pinned."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+    _worker_setup(threads)
+
+
+class _QuietProcess(SpawnProcess):
+    """A spawned process that starts with SIGINT blocked (the mask is inherited through exec), so a Ctrl-C
+    during its start-up never reaches it; the driver's own SIGINT is only deferred to the end of start()."""
+
+    def start(self) -> None:
+        old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        try:
+            super().start()
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+class _PoolContext(SpawnContext):
+    """multiprocessing's spawn with _QuietProcess, remembering every process so that an interrupt can stop them."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.processes: list[SpawnProcess] = []
+
+    def Process(self, *args, **kwargs) -> SpawnProcess:  # noqa: N802 - multiprocessing's name
+        p = _QuietProcess(*args, **kwargs)
+        self.processes.append(p)
+        return p
+
+
+def _stop_pool(pool: ProcessPoolExecutor, ctx: _PoolContext) -> None:
+    """Cancel what is queued and terminate the workers now (SIGTERM: no traceback), not after their tasks."""
+    pool.shutdown(wait=False, cancel_futures=True)
+    started = [p for p in ctx.processes if p.pid is not None]
+    for p in started:
+        if p.exitcode is None:
+            p.terminate()
+    for p in started:
+        p.join(10)
 
 
 class Scheduler:
@@ -167,16 +219,19 @@ class Scheduler:
                 on_done(key_index[key], result)
 
         kwargs: dict[str, Any] = {"scheduler": scheduler}
+        pool = None
         if scheduler == "processes":
-            import concurrent.futures
-            from multiprocessing import get_context
-
-            kwargs["pool"] = concurrent.futures.ProcessPoolExecutor(
-                max_workers=os.cpu_count() or 1, mp_context=get_context("spawn"), initializer=_worker_setup, initargs=(1,)
+            ctx = _PoolContext()
+            pool = kwargs["pool"] = ProcessPoolExecutor(
+                max_workers=os.cpu_count() or 1, mp_context=ctx, initializer=_pool_worker_setup, initargs=(1,)
             )
         try:
             with Callback(posttask=posttask):
                 return list(dask.compute(*tasks, **kwargs))
+        except (KeyboardInterrupt, SystemExit):  # Ctrl-C, or SIGTERM through the recorder: stop the workers now
+            if pool is not None:
+                _stop_pool(pool, ctx)
+            raise
         finally:
-            if "pool" in kwargs:
-                kwargs["pool"].shutdown()
+            if pool is not None:
+                pool.shutdown()

@@ -5,7 +5,8 @@ writing, and in a chain of runs during stitching and every later stage (the
 plan stage's searches run in a process pool: the group kill takes those too);
 two runs started into one folder half a second apart; a file-size limit (RLIMIT_FSIZE, what a full disk does to a
 write) during inference and while a finished run's figures are rewritten; a
-dask worker process killed on a LocalCluster. Killing during inference is in
+dask worker process killed on a LocalCluster; Ctrl-C (SIGINT to the process group) under `processes` and in the
+coarse planner's process pool under `threads`. Killing during inference is in
 tests/workflow/test_resume.py. Each "during X" is found by polling for what marks the
 phase: a COG being written from `.assemble/` for COG finishing, `.assemble/`
 for stitching, a stage's start in run.log for that stage, the manifest's stages
@@ -353,3 +354,83 @@ def test_two_runs_into_one_folder_half_a_second_apart(root):
     since = log_size(run)
     assert main(args) == 0
     assert skipped(run, since) == set(whole(run))
+
+
+def interrupt_when(proc: subprocess.Popen, ready, delay: float, timeout: float = 180) -> tuple[int, list[str]]:
+    """SIGINT to the process group (what Ctrl-C in a terminal does) `delay` s after ready() holds: (status, stderr lines)."""
+    deadline = time.monotonic() + timeout
+    while not ready():
+        if proc.poll() is not None:
+            pytest.fail(f"the run ended (status {proc.returncode}) before the interrupt: {proc.stderr.read()}")
+        if time.monotonic() > deadline:
+            os.killpg(proc.pid, signal.SIGKILL)
+            pytest.fail("the phase never came")
+        time.sleep(0.002)
+    time.sleep(delay)
+    os.killpg(proc.pid, signal.SIGINT)
+    try:
+        err = proc.communicate(timeout=60)[1]
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        pytest.fail(f"still running 60 s after Ctrl-C: {proc.communicate()[1]}")
+    assert not left_in_group(proc.pid), "a worker outlived the interrupted run"
+    return proc.returncode, err.strip().splitlines()
+
+
+def left_in_group(pgid: int) -> list[str]:
+    """The live processes (zombies aside: an orphan's reaper may be slow) of a process group."""
+    psutil = pytest.importorskip("psutil")
+    left = []
+    for p in psutil.process_iter(["pid", "status", "cmdline"]):
+        try:
+            if os.getpgid(p.info["pid"]) == pgid and p.info["status"] != psutil.STATUS_ZOMBIE:
+                left.append(" ".join(p.info["cmdline"] or []))
+        except ProcessLookupError:
+            pass
+    return left
+
+
+def tiles_done(run: Path, n: int):
+    return lambda: (run / "tiles").is_dir() and len(list((run / "tiles").glob("*.npz"))) >= n
+
+
+def test_ctrl_c_under_processes_exits_130_with_one_line_and_the_rerun_completes(root):
+    """Ctrl-C in inference, then four times in the plan stage at different moments (worker start-up, mid-search):
+    every time status 130, one line, no worker traceback, the stage not recorded; the rerun equals an unbroken run."""
+    run = root / "ctrl-c"
+    args = ["run", str(job(root, "ctrl-c", scheduler="processes", record={"mcap": False})), "--quiet"]
+    tries = [(tiles_done(run, 2), 0.0, "infer")] + [(None, delay, "plan") for delay in (0.0, 0.3, 0.8, 1.5)]
+    for ready, delay, stage in tries:
+        since = log_size(run)
+        status, err = interrupt_when(start(args, root), ready or (lambda: started(run, stage, since)), delay)
+        assert status == 130 and err == ["riskflow run: interrupted"], (stage, delay, status, err)
+        assert stage not in whole(run), (stage, delay)
+    since = log_size(run)
+    assert main(args) == 0
+    assert skipped(run, since) == {"infer", "cost"}
+    same_outputs(root / "baseline", run)
+    no_temporaries(run)
+
+
+def plan_fingerprint(run: Path) -> str:
+    return json.loads((run / "manifest.json").read_text())["stages"]["plan"]["fingerprint"]
+
+
+def test_ctrl_c_in_the_coarse_planners_process_pool_under_threads(root):
+    """planning.coarsen > 1 under `threads` runs the searches in a process pool: Ctrl-C there is the same one line."""
+    coarse = {"scheduler": "threads", "planning": {"coarsen": 2}, "record": {"mcap": False}}
+    for out in ("coarse-ref", "coarse"):  # the baseline's inference is reused: only the plan and later stages run
+        shutil.copytree(root / "baseline", root / out)
+    assert main(["run", str(job(root, "coarse-ref", **coarse)), "--quiet"]) == 0
+    run = root / "coarse"
+    args = ["run", str(job(root, "coarse", **coarse)), "--quiet"]
+    for delay in (0.0, 0.5):
+        since = log_size(run)
+        status, err = interrupt_when(start(args, root), lambda: started(run, "plan", since), delay)
+        assert status == 130 and err == ["riskflow run: interrupted"], (delay, status, err)
+        assert plan_fingerprint(run) == plan_fingerprint(root / "baseline"), "the interrupted plan is not recorded"
+        whole(run)
+    since = log_size(run)
+    assert main(args) == 0
+    assert {"infer", "cost"} <= skipped(run, since)
+    same_outputs(root / "coarse-ref", run)
