@@ -87,11 +87,14 @@ class _QuietProcess(SpawnProcess):
     during its start-up never reaches it; the driver's own SIGINT is only deferred to the end of start()."""
 
     def start(self) -> None:
-        old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        # pthread_sigmask runs pending handlers: a KeyboardInterrupt from it must still leave the mask as it was
+        was_blocked = signal.SIGINT in signal.pthread_sigmask(signal.SIG_BLOCK, ())
         try:
+            signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
             super().start()
         finally:
-            signal.pthread_sigmask(signal.SIG_SETMASK, old)
+            if not was_blocked:
+                signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
 
 
 class _PoolContext(SpawnContext):
