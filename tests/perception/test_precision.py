@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -99,3 +100,31 @@ def test_forced_bf16_without_native_bf16_warns_in_one_line():
     with pytest.warns(RuntimeWarning, match="no native bf16") as record:
         inference_model(BayesianSegNet(3, width=8, depth=3), "cpu", "bf16")
     assert "\n" not in str(record[0].message)
+
+
+def test_the_dubai_job_matches_the_naive_fp32_loop_on_real_imagery():
+    """configs/dubai.yaml's network, precision (auto) and TTA, with the decoder windowed to the core, on a real window."""
+    import cv2
+    import yaml
+
+    from riskflow.perception import load_checkpoint, stored_temperature
+
+    root = Path(__file__).resolve().parents[2]
+    job = yaml.safe_load((root / "configs/dubai.yaml").read_text())
+    model, meta = load_checkpoint(root / "data/dubai/model.pt")
+    rgb = cv2.cvtColor(cv2.imread(str(root / "data/dubai/images/image_part_001.jpg")), cv2.COLOR_BGR2RGB)
+    halo = job["inference"]["halo"]
+    image = np.ascontiguousarray(rgb[300:556, 200:456].transpose(2, 0, 1))  # 192² core + the job's 32 halo
+    core = (slice(halo, 256 - halo), slice(halo, 256 - halo))
+    temperature = stored_temperature(meta, "tta")
+    x = torch.from_numpy(image.astype(np.float32))[None]
+    with torch.inference_mode():
+        probs = torch.stack([torch.softmax(unview(model(view(x, d)), d) / temperature, 1)[0] for d in range(8)])
+    probs = probs[:, :, core[0], core[1]]
+    prepared = inference_model(model, "cpu", job["model"].get("precision", "auto"))
+    stats = mc_dropout(prepared, image, 8, seed=0, method="tta", window=core, temperature=temperature)
+    assert float((torch.from_numpy(stats.confidence) - probs.mean(0).amax(0)).abs().max()) < 1e-3  # 4e-7 on AMD EPYC
+    samples = probs.argmax(1).numpy()
+    labels = np.stack([(samples == c).sum(0) for c in range(probs.shape[1])]).argmax(0)
+    assert (stats.label == labels).mean() >= 0.999 and (stats.samples == samples).mean() >= 0.999
+    assert len(np.unique(labels)) >= 3  # a real scene, not one class everywhere (3 of the 5 classes here)
