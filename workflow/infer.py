@@ -52,6 +52,10 @@ RASTERS = {
     "nll": ("float32", np.nan, "average"),
 }
 ASSEMBLE = ".assemble"  # the stitching's work folder in the run folder: never reused, removed at the start of a run
+# The stitching's working GeoTIFFs, read once by the COG copy and deleted: ZSTD level 1 instead of deflate (the
+# final COGs keep cog_options). 1536² Dubai run's 8 rasters, write + COG copy: 3.75 → 2.99 CPU s, work files
+# 32.3 → 32.9 MB (benchmarks/README.md, issue 28).
+WORK_COMPRESSION = {"compress": "zstd", "zstd_level": 1}
 PREVIEW_PX = 64  # a side of the tile thumbnails on /infer/tile_preview
 MOSAIC_PREVIEW_PX = 2048  # longer side of mosaic_preview.tif, enough for the record and the figures
 
@@ -262,7 +266,7 @@ def assemble(
             dtype, nodata, _ = RASTERS[n]
             dsts[n] = rasterio.open(
                 work / f"{n}.tif", "w", width=width, height=height, count=samples if n == "samples" else 1, nodata=nodata,
-                crs=grid_crs, transform=grid_transform, **gtiff_options(dtype), **ALL_CORES,
+                crs=grid_crs, transform=grid_transform, **{**gtiff_options(dtype), **WORK_COMPRESSION}, **ALL_CORES,
             )
         f = thumb_factor
         thumb = np.zeros((3, height // f, width // f), np.uint8)
@@ -287,7 +291,7 @@ def assemble(
                 d.close()
         with rasterio.open(
             work / MOSAIC_PREVIEW, "w", width=thumb.shape[2], height=thumb.shape[1], count=3, crs=grid_crs,
-            transform=grid_transform * Affine.scale(f), photometric="RGB", **gtiff_options("uint8"),
+            transform=grid_transform * Affine.scale(f), photometric="RGB", **{**gtiff_options("uint8"), **WORK_COMPRESSION},
         ) as d:
             d.write(thumb)
             d.update_tags(**tags, riskflow_raster="mosaic_preview", riskflow_decimation=str(f))
