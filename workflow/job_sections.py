@@ -60,7 +60,7 @@ def scheduler_address(value: str) -> str:
 class Adapt(Section):
     """Fine-tuning the job's checkpoint on input.sparse_labels (riskflow.perception.fine_tuning), the adapt stage."""
 
-    steps: int = Field(default=100, ge=1, le=100_000, description="optimiser steps (100 of 4 × 256²: 818 CPU s for the Dubai U-Net, fp32 on a 2-core AMD EPYC)")
+    steps: int = Field(default=100, ge=1, le=100_000, description="optimiser steps (100 of 4 × 256²: 128 CPU s, 66 s wall for the Dubai U-Net, fp32 on a quiet 2-core AMD EPYC)")
     batch_size: int = Field(default=4, ge=1, le=1024)
     window: int = Field(default=256, ge=32, le=4096, description="side of the windows centred on labelled pixels")
     lr: float = Field(default=3e-4, gt=0, allow_inf_nan=False)
