@@ -36,7 +36,9 @@ from riskflow.reporting import format_lambdas, paths_geojson, point_row
 from .rundir import write_json
 
 BLOCK = 1024  # pixels a side of the windows that whole-raster stages work through (memory ∝ BLOCK², not mosaic)
-GDAL_ENV = {"GDAL_CACHEMAX": 128, "GDAL_NUM_THREADS": 1}  # per task; the driver's own writes compress on every core
+# per task; the driver's own writes compress on every core. rasterio.Env hands an integer GDAL_CACHEMAX to
+# GDALSetCacheMax64, in bytes (not MB as the environment variable): 128 alone meant a 128-byte block cache
+GDAL_ENV = {"GDAL_CACHEMAX": 128 << 20, "GDAL_NUM_THREADS": 1}
 ALL_CORES = {"num_threads": "ALL_CPUS"}  # stitching and cost maps run in the driver, which is idle otherwise
 
 # The run folder's files, each named once here (README, "The run folder"): what every stage reads and writes.

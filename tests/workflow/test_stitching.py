@@ -60,3 +60,14 @@ def test_p_impassable_raster_from_tiles_under_tta(tmp_path):
     inner = (slice(32, -32), slice(32, -32))
     np.testing.assert_allclose(got[inner], whole.p_impassable[inner], atol=1e-5)
     assert 0 < got.mean() < 1
+
+
+def test_the_stages_gdal_environment_keeps_a_block_cache():
+    """rasterio.Env gives GDAL_CACHEMAX to GDALSetCacheMax64 in bytes: a 128-byte cache re-decoded every block per
+    output row (a 3072² raster's decimated preview took 12 s, 0.05 s with the cache)."""
+    from rasterio.env import get_gdal_config
+
+    from workflow.artefacts import GDAL_ENV
+
+    with rasterio.Env(**GDAL_ENV):
+        assert get_gdal_config("GDAL_CACHEMAX") >= 64 << 20
