@@ -64,16 +64,21 @@ def start(args: list[str], root: Path, **kw) -> subprocess.Popen:
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, **kw)
 
 
-def kill_when(proc: subprocess.Popen, ready, timeout: float = 180) -> None:
-    """SIGKILL the process group as soon as ready() holds; fail if the run ends first."""
+def wait_until(proc: subprocess.Popen, ready, timeout: float, before: str) -> None:
+    """Poll ready() until it holds; fail if the run ends first (naming what it ended `before`) or the phase never comes."""
     deadline = time.monotonic() + timeout
     while not ready():
         if proc.poll() is not None:
-            pytest.fail(f"the run ended (status {proc.returncode}) before the fault: {proc.stderr.read()}")
+            pytest.fail(f"the run ended (status {proc.returncode}) before the {before}: {proc.stderr.read()}")
         if time.monotonic() > deadline:
             os.killpg(proc.pid, signal.SIGKILL)
             pytest.fail("the phase never came")
         time.sleep(0.002)
+
+
+def kill_when(proc: subprocess.Popen, ready, timeout: float = 180) -> None:
+    """SIGKILL the process group as soon as ready() holds; fail if the run ends first."""
+    wait_until(proc, ready, timeout, "fault")
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
     proc.stderr.close()
@@ -358,14 +363,7 @@ def test_two_runs_into_one_folder_half_a_second_apart(root):
 
 def interrupt_when(proc: subprocess.Popen, ready, delay: float, timeout: float = 180) -> tuple[int, list[str]]:
     """SIGINT to the process group (what Ctrl-C in a terminal does) `delay` s after ready() holds: (status, stderr lines)."""
-    deadline = time.monotonic() + timeout
-    while not ready():
-        if proc.poll() is not None:
-            pytest.fail(f"the run ended (status {proc.returncode}) before the interrupt: {proc.stderr.read()}")
-        if time.monotonic() > deadline:
-            os.killpg(proc.pid, signal.SIGKILL)
-            pytest.fail("the phase never came")
-        time.sleep(0.002)
+    wait_until(proc, ready, timeout, "interrupt")
     time.sleep(delay)
     os.killpg(proc.pid, signal.SIGINT)
     try:

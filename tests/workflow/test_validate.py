@@ -44,6 +44,29 @@ def test_broken_copies_name_the_fault(tmp_path, old, new, words):
     assert len(r.stderr.strip().splitlines()) == 1
 
 
+def tiled_demo_mosaic(tmp_path: Path, compress: str):
+    """The demo image as a 256²-tiled GeoTIFF; its pixels, bytes, and block (1, 2)'s byte offset and size in them."""
+    import rasterio
+
+    with rasterio.open(REPO / "data/demo/image.tif") as src:
+        rgb, profile = src.read(), src.profile
+    mosaic = tmp_path / "mosaic.tif"
+    profile.update(driver="GTiff", tiled=True, blockxsize=256, blockysize=256, compress=compress, interleave="pixel")
+    with rasterio.open(mosaic, "w", **profile) as dst:
+        dst.write(rgb)
+    with rasterio.open(mosaic) as ds:
+        offset, size = (int(ds.get_tag_item(f"BLOCK_{k}_2_1", "TIFF", bidx=1)) for k in ("OFFSET", "SIZE"))
+    return mosaic, rgb, bytearray(mosaic.read_bytes()), offset, size
+
+
+def demo_job_on(mosaic: Path, tmp_path: Path) -> tuple[str, Path]:
+    """configs/demo.yaml on another mosaic, written to tmp_path/job.yaml: its text and its path."""
+    text = DEMO.read_text().replace("../data/demo/image.tif", str(mosaic)).replace("../data/demo/", str(REPO / "data/demo") + "/")
+    job = tmp_path / "job.yaml"
+    job.write_text(text)
+    return text, job
+
+
 def test_deep_validation_finds_a_damaged_deflate_block_that_gdal_reads_as_garbage(tmp_path, capfd):
     """A few bytes flipped inside one DEFLATE block: GDAL decodes it without an error, --deep names the block."""
     import numpy as np
@@ -51,23 +74,13 @@ def test_deep_validation_finds_a_damaged_deflate_block_that_gdal_reads_as_garbag
 
     from workflow.cli import main
 
-    with rasterio.open(REPO / "data/demo/image.tif") as src:
-        rgb, profile = src.read(), src.profile
-    mosaic = tmp_path / "mosaic.tif"
-    profile.update(driver="GTiff", tiled=True, blockxsize=256, blockysize=256, compress="deflate", interleave="pixel")
-    with rasterio.open(mosaic, "w", **profile) as dst:
-        dst.write(rgb)
-    with rasterio.open(mosaic) as ds:
-        offset, size = (int(ds.get_tag_item(f"BLOCK_{k}_2_1", "TIFF", bidx=1)) for k in ("OFFSET", "SIZE"))
-    data = bytearray(mosaic.read_bytes())
+    mosaic, rgb, data, offset, size = tiled_demo_mosaic(tmp_path, "deflate")
     for i in range(offset + size // 2, offset + size // 2 + 64):
         data[i] ^= 0x5A
     mosaic.write_bytes(bytes(data))
     with rasterio.open(mosaic) as ds:
         assert not np.array_equal(ds.read(), rgb), "the damage changes pixels without any GDAL error"
-    text = DEMO.read_text().replace("../data/demo/image.tif", str(mosaic)).replace("../data/demo/", str(REPO / "data/demo") + "/")
-    job = tmp_path / "job.yaml"
-    job.write_text(text)
+    text, job = demo_job_on(mosaic, tmp_path)
     assert main(["validate", str(job)]) == 0
     capfd.readouterr()
     assert main(["validate", "--deep", str(job)]) == 2
@@ -86,22 +99,12 @@ def test_deep_validation_counts_gdal_warnings_as_failures(tmp_path, capfd):
 
     from workflow.cli import main
 
-    with rasterio.open(REPO / "data/demo/image.tif") as src:
-        rgb, profile = src.read(), src.profile
-    mosaic = tmp_path / "mosaic.tif"
-    profile.update(driver="GTiff", tiled=True, blockxsize=256, blockysize=256, compress="jpeg", interleave="pixel")
-    with rasterio.open(mosaic, "w", **profile) as dst:
-        dst.write(rgb)
-    with rasterio.open(mosaic) as ds:
-        offset, size = (int(ds.get_tag_item(f"BLOCK_{k}_2_1", "TIFF", bidx=1)) for k in ("OFFSET", "SIZE"))
-    data = bytearray(mosaic.read_bytes())
+    mosaic, rgb, data, offset, size = tiled_demo_mosaic(tmp_path, "jpeg")
     data[offset + size // 3 : offset + size] = np.random.default_rng(0).integers(0, 256, size - size // 3, dtype=np.uint8).tobytes()
     mosaic.write_bytes(bytes(data))
     with rasterio.open(mosaic) as ds:
         ds.read()  # no exception: only a warning
-    text = DEMO.read_text().replace("../data/demo/image.tif", str(mosaic)).replace("../data/demo/", str(REPO / "data/demo") + "/")
-    job = tmp_path / "job.yaml"
-    job.write_text(text)
+    text, job = demo_job_on(mosaic, tmp_path)
     capfd.readouterr()
     assert main(["validate", "--deep", str(job)]) == 2
     err = capfd.readouterr().err.strip().splitlines()
