@@ -106,12 +106,21 @@ def novelty_within(model, image: np.ndarray, valid: np.ndarray, stats) -> np.nda
     read's fill beyond the mosaic is not imagery, and its features would read as novel well into the tile."""
     from riskflow.perception import novelty_map
 
-    rows, cols = np.flatnonzero(valid.any(axis=1)), np.flatnonzero(valid.any(axis=0))
     out = np.full(valid.shape, np.nan, np.float32)
-    if rows.size:
-        box = (slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1))
+    box = valid_box(valid)
+    if box is not None:
         out[box] = novelty_map(model, image[(slice(None), *box)], stats)
     return out
+
+
+def _whole(a: np.ndarray) -> tuple[slice, slice]:
+    return slice(0, a.shape[0]), slice(0, a.shape[1])
+
+
+def valid_box(valid: np.ndarray) -> tuple[slice, slice] | None:
+    """The bounding box of a tile's valid pixels (None when it has none)."""
+    rows, cols = np.flatnonzero(valid.any(axis=1)), np.flatnonzero(valid.any(axis=0))
+    return (slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1)) if rows.size else None
 
 
 def worker_model(spec: InferSpec):
@@ -191,7 +200,7 @@ def infer_tile(spec: InferSpec, tile: Tile, preview: bool = False) -> dict:
     """
     import torch
 
-    from riskflow.perception import apply_lut, mc_dropout
+    from riskflow.perception import CLASSIFIER, apply_lut, mc_dropout, novelty_from_prefix
 
     out = tile_path(spec.tile_dir, tile)
     if out.exists():
@@ -208,6 +217,13 @@ def infer_tile(spec: InferSpec, tile: Tile, preview: bool = False) -> dict:
     seen = image  # the model's input; the thumbnail keeps the mosaic's own colours
     if spec.colour_lut is not None:  # valid pixels only: the boundless fill stays what it is without adaptation
         seen = np.where(valid, apply_lut(image, np.asarray(spec.colour_lut, np.uint8)), image)
+    extra = {}
+    # where the valid box is the whole tile, the identity view's encoder pass serves novelty too
+    shared = spec.novelty and novelty is not None and novelty.layer == CLASSIFIER and valid_box(valid) == _whole(valid)
+
+    def novelty_of_pass(net, features):
+        extra["novelty"] = novelty_from_prefix(net, features, image.shape[1:], novelty)[rs, cs]
+
     stats = mc_dropout(
         model,
         seen,
@@ -221,9 +237,9 @@ def infer_tile(spec: InferSpec, tile: Tile, preview: bool = False) -> dict:
         method=spec.uncertainty,
         temperature=temperature,
         impassable=spec.impassable or None,
+        on_prefix=novelty_of_pass if shared else None,
     )
-    extra = {}
-    if spec.novelty and novelty is not None:  # smoothed over the whole tile, kept for the core
+    if spec.novelty and novelty is not None and "novelty" not in extra:  # smoothed over the whole tile, kept for the core
         extra["novelty"] = novelty_within(model, seen, valid, novelty)[rs, cs]
     valid = valid[rs, cs]
     (tr, tc), _ = thumbnail_slices(tile.core, spec.height, spec.width, spec.thumb_factor)

@@ -43,8 +43,8 @@ __getattr__, __dir__, __all__ = lazy_loader.attach(
         ],
         'networks': ['DeepEnsemble', 'build_model', 'ensemble_of'],
         'novelty': [
-            'NoveltyError', 'NoveltyStatistics', 'classifier_features', 'feature_count', 'feature_stride', 'fit_novelty',
-            'fit_novelty_checkpoint', 'novelty_map', 'smoothed', 'stored_novelty', 'whitening'
+            'CLASSIFIER', 'NoveltyError', 'NoveltyStatistics', 'classifier_features', 'feature_count', 'feature_stride', 'fit_novelty',
+            'fit_novelty_checkpoint', 'novelty_from_prefix', 'novelty_map', 'smoothed', 'stored_novelty', 'whitening'
         ],
         'onednn': ['ConvAct'],
         'precision': ['PRECISIONS', 'check_precision', 'measured_precision', 'native_bf16', 'probe_key', 'probe_timings'],

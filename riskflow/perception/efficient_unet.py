@@ -223,7 +223,11 @@ class EfficientUNet(nn.Module):
 
     def classifier_input(self, x: torch.Tensor) -> torch.Tensor:
         """The features the classifier sees, at stride `feature_stride`, for input `x` (what novelty measures)."""
-        return self.decode(self.prefix(x))[0]
+        return self.classifier_input_of(self.prefix(x))
+
+    def classifier_input_of(self, f: EncoderFeatures) -> torch.Tensor:
+        """`classifier_input` from the prefix's features of the input (dropout off), so a pass can share them."""
+        return self.decode(f)[0]
 
     def _regions(self, window: Span | None, size2: tuple[int, int], masked: bool) -> list[Span | None]:
         """Per decoder block, the part of its output that the logits over `window` depend on (None: all of it).

@@ -18,7 +18,7 @@ masks for the same seed on any device, chunk size or schedule.
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -190,6 +190,7 @@ def pass_logits(
     method: str = "mc_dropout",
     chunk: int = 4,
     window: Span | None = None,
+    on_prefix: Callable | None = None,
 ) -> Iterator[tuple[list[int], torch.Tensor]]:
     """(pass indices, fp32 logits (k, C, h, w) over `window`) for every pass of `method`, in chunks of ≤ `chunk`.
 
@@ -197,6 +198,8 @@ def pass_logits(
     of an ensemble (M = 1 otherwise), view (t div M) mod 8 under TTA, and the
     dropout generator (seed, "dropout", t) under MC dropout; each member's
     encoder runs once per view, its decoder over `window` as that view sees it.
+    `on_prefix(net, features)` is handed the first member's prefix features of the unrotated input, once
+    (what novelty reads, without an encoder pass of its own).
     """
     members = list(getattr(model, "members", [model]))
     m_count = member_count(model)
@@ -210,6 +213,8 @@ def pass_logits(
         if not ts:
             continue
         features = net.prefix(view(x, d)).shared()
+        if on_prefix is not None and m == 0 and d == 0:
+            on_prefix(net, features)
         seen = view_span(window, d, x.shape[-2:]) if window is not None else None
         for i in range(0, len(ts), chunk if dropout else 1):
             part = ts[i : i + chunk]
@@ -233,6 +238,7 @@ def mc_dropout(
     method: str = "mc_dropout",
     temperature: float = 1.0,
     impassable: Sequence[int] | None = None,
+    on_prefix: Callable | None = None,
 ) -> TileStats:
     """T = `samples` stochastic passes of `method` (METHODS) over one (C, H, W) tile of pixel values 0..255.
 
@@ -243,7 +249,7 @@ def mc_dropout(
     limits the statistics to that part of the tile and the decoder to what
     they depend on (≈ 1.4× faster for a 32-pixel halo on 256² tiles); the
     network still sees the whole tile. `impassable` class indices add
-    `p_impassable`; logits are divided by `temperature`.
+    `p_impassable`; logits are divided by `temperature`. `on_prefix` as in `pass_logits`.
     """
     if samples < 1 or chunk < 1:
         raise ValueError(f"samples and chunk must be ≥ 1, got {samples} and {chunk}")
@@ -271,7 +277,7 @@ def mc_dropout(
         tgt, valid = _target(target, num_classes, (h, w), dev)
         sum_nll = torch.zeros(h, w, device=dev)
     with _autocast(model):
-        for ts, logits in pass_logits(model, x, samples, seed, method, chunk, span):
+        for ts, logits in pass_logits(model, x, samples, seed, method, chunk, span, on_prefix):
             # fp32 statistics; NCHW, where reductions over the classes run fastest
             k = len(ts)
             if temperature != 1.0:

@@ -201,9 +201,28 @@ def novelty_map(model: nn.Module, image: np.ndarray, stats: NoveltyStatistics) -
 
     Smoothing runs over the whole image: give it the tile with its halo and crop the core.
     """
+    return _novelty_of(model, classifier_features(model, image, stats.layer), image.shape[1:], stats)
+
+
+@torch.inference_mode()
+def novelty_from_prefix(net: nn.Module, features, size: tuple[int, int], stats: NoveltyStatistics) -> np.ndarray:
+    """`novelty_map` of an image of `size` from the prefix features `net` (the first member) computed of it.
+
+    What mc_dropout's `on_prefix` hands over: the identity view's encoder pass serves novelty too. Only the
+    classifier-input layer can be read this way.
+    """
+    if stats.layer != CLASSIFIER:
+        raise NoveltyError(f"novelty layer {stats.layer!r}: only {CLASSIFIER!r} can be read from a pass's prefix")
+    s = net.feature_stride
+    z = net.classifier_input_of(features)[0].float()[:, : -(-size[0] // s), : -(-size[1] // s)].cpu().numpy()
+    return _novelty_of(net, z, size, stats)
+
+
+def _novelty_of(model: nn.Module, z: np.ndarray, size: tuple[int, int], stats: NoveltyStatistics) -> np.ndarray:
+    """Features (D, h, w) of an image of `size` → its (H, W) float32 novelty (smoothed score / threshold)."""
     s = feature_stride(model, stats.layer)
-    score = smoothed(stats, classifier_features(model, image, stats.layer)) / stats.threshold
-    h, w = image.shape[1:]
+    score = smoothed(stats, z) / stats.threshold
+    h, w = size
     if s > 1:
         t = torch.from_numpy(np.ascontiguousarray(score, dtype=np.float32))[None, None]
         score = F.interpolate(t, scale_factor=s, mode="bilinear", align_corners=False)[0, 0].numpy()

@@ -299,7 +299,11 @@ class BayesianSegNet(nn.Module):
 
     def classifier_input(self, x: torch.Tensor) -> torch.Tensor:
         """The features the classifier sees, at stride `feature_stride`, for input `x` (what novelty measures)."""
-        return self.decode(self.prefix(x)).h
+        return self.classifier_input_of(self.prefix(x))
+
+    def classifier_input_of(self, f: Features) -> torch.Tensor:
+        """`classifier_input` from the prefix's features of the input (dropout off), so a pass can share them."""
+        return self.decode(f).h
 
     def block_features(self, x: torch.Tensor, name: str) -> torch.Tensor:
         """Block `name`'s output (an encoder's before pooling), dropout off, at stride `block_stride(name)`."""

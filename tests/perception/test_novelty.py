@@ -113,3 +113,24 @@ def test_a_layer_the_network_lacks_is_refused_in_one_line(trained):
     model, meta = load_checkpoint(trained[0])
     with pytest.raises(NoveltyError, match="novelty layer 'dec9': this network has no such block"):
         stored_novelty({**meta, "novelty": {**novelty_meta(len(SYNTH_CLASSES), 8), "layer": "dec9"}}, model)
+
+
+@pytest.mark.parametrize("kind", ["segnet", "unet"])
+def test_a_pass_shares_its_prefix_with_novelty(trained, kind):
+    """The novelty read from mc_dropout's identity-view prefix (on_prefix) is the novelty of a pass of its own."""
+    from riskflow.perception import EfficientUNet, mc_dropout, novelty_from_prefix
+
+    path, source = trained
+    if kind == "segnet":
+        net, method, samples = load_checkpoint(path)[0], "mc_dropout", 3
+    else:
+        torch.manual_seed(0)
+        net, method, samples = EfficientUNet(len(SYNTH_CLASSES), decoder=(16, 12, 8, 8), dropout=0.2).eval(), "tta", 4
+    model = inference_model(net, "cpu", "fp32")
+    image = source.read(0, 0, *source.shape)[0]
+    stats = NoveltyStatistics.from_meta(novelty_meta(len(SYNTH_CLASSES), feature_count(net)), net)
+    got = []
+    mc_dropout(model, image, samples, 7, method=method, window=(slice(16, 112), slice(16, 112)),
+               on_prefix=lambda net, f: got.append(novelty_from_prefix(net, f, image.shape[1:], stats)))  # fmt: skip
+    assert len(got) == 1
+    assert np.allclose(got[0], novelty_map(model, image, stats), rtol=1e-5, atol=1e-6)
