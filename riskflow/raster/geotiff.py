@@ -17,6 +17,10 @@ def gtiff_options(dtype: str) -> dict:
 
 
 def cog_options(overview_resampling: str) -> dict:
-    """Options of rasterio.shutil.copy that finish a working GeoTIFF as a COG with overviews."""
-    return dict(driver="COG", compress="DEFLATE", predictor="YES", blocksize=512, overview_resampling=overview_resampling,
-                bigtiff="IF_SAFER")  # fmt: skip
+    """Options of rasterio.shutil.copy that finish a working GeoTIFF as a COG with overviews.
+
+    DEFLATE (every GIS reads it) at level 1: the float rasters of a 1536² Dubai run come out 2 % larger than at
+    GDAL's default level 6 and take 0.6× the CPU time (benchmarks/README.md, issue 28).
+    """
+    return dict(driver="COG", compress="DEFLATE", level=1, predictor="YES", blocksize=512,
+                overview_resampling=overview_resampling, bigtiff="IF_SAFER")  # fmt: skip
