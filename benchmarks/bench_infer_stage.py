@@ -52,8 +52,9 @@ def mosaic(size: int, folder: Path) -> Path:
     return path
 
 
-def job_file(image: Path, folder: Path) -> Path:
+def job_file(image: Path, folder: Path, scheduler: str) -> Path:
     job = yaml.safe_load(JOB.read_text())
+    job["scheduler"] = scheduler
     job["input"] = {"mosaic": str(image), "nominal_grid": job["input"]["nominal_grid"]}
     job["model"]["checkpoint"] = str((JOB.parent / job["model"]["checkpoint"]).resolve())
     job["output"] = str(folder / "run")
@@ -99,11 +100,13 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--size", type=int, default=1536)
     ap.add_argument("--rounds", type=int, default=2)
+    ap.add_argument("--scheduler", default="threads", choices=["threads", "synchronous"],
+                    help="riskflow's scheduler: threads (the job's, both cores) or synchronous (one thread, as the naive loop)")
     args = ap.parse_args()
     torch.set_num_threads(1)
     folder = ROOT / "outputs/bench" / f"dubai_{args.size}"
     image = mosaic(args.size, folder)
-    job_path = job_file(image, folder)
+    job_path = job_file(image, folder, args.scheduler)
     times = {"naive": [], "riskflow infer": []}
     walls = {"naive": [], "riskflow infer": []}
     for r in range(args.rounds):
