@@ -1,6 +1,6 @@
 """`riskflow infer` with the Dubai settings against a naive PyTorch loop over the same tiles, side by side, CPU s.
 
-    python benchmarks/bench_infer_stage.py [--size 1536] [--rounds 2]
+    python benchmarks/bench_infer_stage.py [--size 1536] [--rounds 2] [--scheduler threads|synchronous]
 
 The mosaic: data/dubai/images/image_part_001.jpg mirrored out to --size² (a plain TIFF on the job's nominal
 grid), under outputs/bench/dubai_<size>/. riskflow: `python -m workflow.cli infer` of configs/dubai.yaml pointed

@@ -109,7 +109,7 @@ def pooled(parts: list[dict], n: int) -> Scores:
 
 
 def run(args) -> None:
-    s = setup(args.data, tile=args.tile)
+    s = setup(args.data, checkpoint=args.checkpoint, tile=args.tile)
     a = Adapt(**json.loads(args.adapt or "{}"))
     images = [im for im in s.images if int(im.name.split("_")[-1].split(".")[0]) in args.images] if args.images else s.images
     nominal = NominalGrid(pixel_size=s.pixel_size)
@@ -192,6 +192,7 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--radius", type=int, default=8, help="disk radius, pixels")
     ap.add_argument("--method", default="none", help="uncertainty method scored (none: dropout off, one pass)")
+    ap.add_argument("--checkpoint", type=Path, help="another model than configs/dubai.yaml's (e.g. the Lite2 U-Net)")
     ap.add_argument("--adapt", help='JSON of adapt settings (job keys), e.g. \'{"steps": 100, "self_training": true}\'')
     ap.add_argument("--variant", default="adapt", help="the name of this configuration in the table")
     ap.add_argument("--folder", type=Path, default=Path("/tmp/scribbles"), help="where the scribble files go")

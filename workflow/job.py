@@ -306,11 +306,11 @@ class TrainSource(Section):
 class Architecture(Section):
     """The network to train; keys left out take the architecture's defaults."""
 
-    name: Literal["bayesian_segnet", "efficientnet_lite0_unet"] = "bayesian_segnet"
-    pretrained: bool = Field(default=False, description="start the encoder from ImageNet (efficientnet_lite0_unet)")
+    name: Literal["bayesian_segnet", "efficientnet_lite0_unet", "efficientnet_lite2_unet"] = "bayesian_segnet"
+    pretrained: bool = Field(default=False, description="start the encoder from ImageNet (the efficientnet U-Nets)")
     width: int | None = Field(default=None, ge=4, le=512, description="bayesian_segnet: channels")
     depth: int | None = Field(default=None, ge=2, le=6, description="bayesian_segnet: encoder blocks")
-    decoder: list[int] | None = Field(default=None, description="efficientnet_lite0_unet: decoder widths, strides 16..2")
+    decoder: list[int] | None = Field(default=None, description="efficientnet U-Nets: decoder widths, strides 16..2")
     dropout: float | None = Field(default=None, ge=0, lt=1)
     dropout_blocks: list[str] | None = None
 

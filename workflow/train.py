@@ -39,16 +39,12 @@ def train_job(job: Job, job_path: Path, out_dir: Path, *, quiet: bool = False) -
 
     t = job.train
     if t.arch.pretrained:  # before any data is read: the weights package is there and its tensors fit
-        from riskflow.perception import (
-            EfficientUNet,
-            EncoderWeightsError,
-            imagenet_encoder_state,
-        )
+        from riskflow.perception import EncoderWeightsError, build_model, imagenet_encoder_state
 
-        if t.arch.name != "efficientnet_lite0_unet":
-            raise JobError(f"{job_path}: train.arch.pretrained: only efficientnet_lite0_unet has ImageNet weights")
+        if not t.arch.name.startswith("efficientnet_"):
+            raise JobError(f"{job_path}: train.arch.pretrained: only the efficientnet U-Nets have ImageNet weights")
         try:
-            imagenet_encoder_state(EfficientUNet(len(job.classes)).encoder)
+            imagenet_encoder_state(build_model(t.arch.name, len(job.classes)).encoder)
         except EncoderWeightsError as e:
             raise JobError(f"{job_path}: train.arch.pretrained: {e}") from None
     if t.novelty.fit:  # before any data is read: the network has the layer novelty is to be fitted on

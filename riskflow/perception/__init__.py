@@ -31,10 +31,10 @@ __getattr__, __dir__, __all__ = lazy_loader.attach(
             'APPEARANCE_EFFECTS', 'GeoTiffPair', 'MaskFolder', 'MaskImage', 'RandomWindows', 'ValidationTiles',
             'decode_color_mask', 'labelled_images', 'pixel_statistics', 'shift_appearance', 'split_by_image'
         ],
-        'efficient_unet': ['EfficientUNet'],
+        'efficient_unet': ['EfficientLite2UNet', 'EfficientUNet'],
         'fine_tuning': ['adaptation_loss', 'fine_tune', 'held_out_features', 'held_out_scores'],
         'efficientnet': [
-            'EfficientNetLite0', 'EncoderWeightsError', 'imagenet_encoder_state', 'imagenet_weights_path',
+            'EfficientNetLite', 'EncoderWeightsError', 'VARIANTS', 'imagenet_encoder_state', 'imagenet_weights_path',
             'map_encoder_keys', 'same_padding'
         ],
         'mc_dropout': [

@@ -1,4 +1,4 @@
-"""A U-Net on an ImageNet-pretrained EfficientNet-Lite0 encoder, with MC dropout where the encoder ends.
+"""A U-Net on an ImageNet-pretrained EfficientNet-Lite0 (or -Lite2) encoder, with MC dropout where the encoder ends.
 
 The encoder gives features at strides 2, 4, 8, 16 and 32; the decoder
 upsamples the deepest by 2 (bilinear), concatenates the next skip and applies
@@ -25,16 +25,12 @@ import torch.nn.functional as F
 from torch import nn
 from torch.nn.utils.fusion import fuse_conv_bn_eval
 
-from riskflow.perception.efficientnet import (
-    LEVEL_ENDS,
-    EfficientNetLite0,
-    fold_batch_norms,
-    imagenet_encoder_state,
-)
+from riskflow.perception.efficientnet import EfficientNetLite, fold_batch_norms, imagenet_encoder_state
 from riskflow.perception.onednn import ConvAct
 from riskflow.perception.segnet import Span, checked_arch, dropout_mask
 
 ARCH_NAME = "efficientnet_lite0_unet"
+LITE2_ARCH_NAME = "efficientnet_lite2_unet"
 IMAGENET_MEAN = (127.0, 127.0, 127.0)  # EfficientNet-Lite's input scaling: (x − 127) / 128
 IMAGENET_STD = (128.0, 128.0, 128.0)
 DROPOUT_POINTS = ("enc16", "enc32", "dec16", "dec8", "dec4", "dec2")
@@ -109,6 +105,8 @@ def block_input(region: Span, size: tuple[int, int]) -> Span:
 class EfficientUNet(nn.Module):
     """EfficientNet-Lite0 encoder + U-Net decoder with MC dropout; `arch` round-trips through the constructor."""
 
+    variant = "lite0"  # the encoder (riskflow.perception.efficientnet.VARIANTS)
+
     def __init__(
         self,
         num_classes: int,
@@ -122,7 +120,7 @@ class EfficientUNet(nn.Module):
         super().__init__()
         if dropout_blocks is None:
             dropout_blocks = ("enc32", "dec16", "dec8")
-        dropout_blocks = checked_arch(DROPOUT_POINTS, dropout_blocks, f"dropout points of {ARCH_NAME}", in_channels, mean, std, dropout)
+        dropout_blocks = checked_arch(DROPOUT_POINTS, dropout_blocks, f"dropout points of efficientnet_{self.variant}_unet", in_channels, mean, std, dropout)
         if len(decoder) != len(DECODER_STRIDES):
             raise ValueError(f"decoder needs {len(DECODER_STRIDES)} widths (strides {DECODER_STRIDES}), got {list(decoder)}")
         self.arch = {
@@ -138,7 +136,7 @@ class EfficientUNet(nn.Module):
         self.drop_at = set(self.arch["dropout_blocks"])
         self.register_buffer("mean", torch.tensor(self.arch["mean"]).view(1, -1, 1, 1))
         self.register_buffer("std", torch.tensor(self.arch["std"]).view(1, -1, 1, 1))
-        self.encoder = EfficientNetLite0(in_channels)
+        self.encoder = EfficientNetLite(in_channels, self.variant)
         cin = self.encoder.channels(32)
         blocks = []
         for stride, cout in zip(DECODER_STRIDES, decoder):
@@ -167,8 +165,9 @@ class EfficientUNet(nn.Module):
         """Run the encoder from where `f` stands to stride `until`, keeping the skips."""
         skips = dict(f.skips)
         h, at = f.h, f.at
-        first = LEVEL_ENDS[at] + 1 if at else -1
-        for stride, end in LEVEL_ENDS.items():
+        ends = self.encoder.level_ends
+        first = ends[at] + 1 if at else -1
+        for stride, end in ends.items():
             if stride <= at or stride > until:
                 continue
             h = self.encoder.run(h, first, end)
@@ -209,7 +208,7 @@ class EfficientUNet(nn.Module):
         n = len(generators) if generators is not None else f.h.shape[0]
         if f.at == 16:
             h16 = self._drop("enc16", f.h, generators)
-            h = self.encoder.run(h16, LEVEL_ENDS[16] + 1, LEVEL_ENDS[32])
+            h = self.encoder.run(h16, self.encoder.level_ends[16] + 1, self.encoder.level_ends[32])
             skips = {**f.skips, 16: h16}
         else:
             h, skips = f.h, f.skips
@@ -262,3 +261,9 @@ class EfficientUNet(nn.Module):
             block.act = None
         m.classifier = ConvAct(m.classifier)
         return m
+
+
+class EfficientLite2UNet(EfficientUNet):
+    """The same U-Net on the EfficientNet-Lite2 encoder (≈ 1.5× Lite0's encoder FLOPs): `efficientnet_lite2_unet`."""
+
+    variant = "lite2"

@@ -1,8 +1,8 @@
 """Every segmentation network a checkpoint may hold, by the name its `arch` records: the one registry.
 
 The single networks: `bayesian_segnet`, the paper's network (trained from
-scratch, fast), and `efficientnet_lite0_unet`, a U-Net on an ImageNet-pretrained
-encoder. Both split at their first dropout into `prefix` and `suffix`, which is
+scratch, fast), and `efficientnet_lite0_unet` / `efficientnet_lite2_unet`, a
+U-Net on an ImageNet-pretrained encoder. Both split at their first dropout into `prefix` and `suffix`, which is
 all the MC statistics need. `deep_ensemble` (Lakshminarayanan et al. 2017)
 holds M of them trained from different seeds: pass t of the tile statistics
 runs member t mod M (riskflow.perception.mc_dropout), so ensembling combines
@@ -20,10 +20,14 @@ import math
 from torch import nn
 
 from riskflow.perception.efficient_unet import ARCH_NAME as EFFICIENT_UNET
-from riskflow.perception.efficient_unet import EfficientUNet
+from riskflow.perception.efficient_unet import LITE2_ARCH_NAME, EfficientLite2UNet, EfficientUNet
 from riskflow.perception.segnet import BayesianSegNet
 
-NETWORKS: dict[str, type[nn.Module]] = {"bayesian_segnet": BayesianSegNet, EFFICIENT_UNET: EfficientUNet}
+NETWORKS: dict[str, type[nn.Module]] = {
+    "bayesian_segnet": BayesianSegNet,
+    EFFICIENT_UNET: EfficientUNet,
+    LITE2_ARCH_NAME: EfficientLite2UNet,
+}
 
 
 def registered_name(model: nn.Module, registry: dict[str, type[nn.Module]]) -> str:

@@ -281,7 +281,7 @@ def test_train_job_refuses_an_unknown_appearance_effect(tmp_path):
 
 def test_pretrained_unet_fine_tunes_above_a_frozen_stem_and_stops_early(tmp_path):
     from riskflow.perception import (
-        EfficientNetLite0,
+        EfficientNetLite,
         EfficientUNet,
         imagenet_encoder_state,
     )
@@ -300,7 +300,7 @@ def test_pretrained_unet_fine_tunes_above_a_frozen_stem_and_stops_early(tmp_path
     assert metrics["stopped_early"] == (len(mious) < 6) and (len(mious) == 6 or mious[-1] <= max(mious[:-1]))
     model, meta = load_checkpoint(out, classes=["grass", "soil", "water"])
     assert isinstance(model, EfficientUNet) and meta["training"]["freeze_blocks"] == 3
-    imagenet = imagenet_encoder_state(EfficientNetLite0())
+    imagenet = imagenet_encoder_state(EfficientNetLite())
     tuned = model.encoder.state_dict()
     for key in ("stem.conv.weight", "blocks.2.depthwise.bn.running_mean", "stem.bn.running_var"):
         torch.testing.assert_close(tuned[key], imagenet[key].half().float())  # frozen; fp16 storage
