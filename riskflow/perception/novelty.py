@@ -139,8 +139,8 @@ def _network(model: nn.Module, layer: str) -> nn.Module:
 def feature_count(model: nn.Module, layer: str = CLASSIFIER) -> int:
     """D: the number of channels the classifier sees, or block `layer` puts out."""
     net = _network(model, layer)
-    if layer == CLASSIFIER:
-        return int(net.classifier.in_channels)
+    if layer == CLASSIFIER:  # an inference-prepared network's classifier is a ConvAct around its conv
+        return int(getattr(net.classifier, "conv", net.classifier).in_channels)
     return int([m for m in net.blocks[layer].modules() if isinstance(m, nn.Conv2d)][-1].out_channels)
 
 

@@ -134,3 +134,18 @@ def test_a_pass_shares_its_prefix_with_novelty(trained, kind):
                on_prefix=lambda net, f: got.append(novelty_from_prefix(net, f, image.shape[1:], stats)))  # fmt: skip
     assert len(got) == 1
     assert np.allclose(got[0], novelty_map(model, image, stats), rtol=1e-5, atol=1e-6)
+
+
+def test_statistics_fit_on_a_prepared_u_net(trained, tmp_path):
+    """fit_novelty_checkpoint prepares the network (its classifier fused with the activation) before it counts the
+    features: a U-Net checkpoint, as `riskflow train` fits it after training, gets its statistics."""
+    from riskflow.perception import EfficientUNet, save_checkpoint
+
+    _, source = trained
+    torch.manual_seed(0)
+    net = EfficientUNet(len(SYNTH_CLASSES), decoder=(16, 12, 8, 8)).eval()
+    path = tmp_path / "unet.pt"
+    save_checkpoint(path, net, {"classes": [{"name": c.name, "color": list(c.color)} for c in SYNTH_CLASSES]})
+    stats = fit_novelty_checkpoint(path, [source], precision="fp32", shrinkage=1.0)
+    assert stats.means.shape == (len(SYNTH_CLASSES), 8) and stats.threshold > 0
+    assert stored_novelty(load_checkpoint(path)[1]) is not None
