@@ -113,10 +113,6 @@ def novelty_within(model, image: np.ndarray, valid: np.ndarray, stats) -> np.nda
     return out
 
 
-def _whole(a: np.ndarray) -> tuple[slice, slice]:
-    return slice(0, a.shape[0]), slice(0, a.shape[1])
-
-
 def valid_box(valid: np.ndarray) -> tuple[slice, slice] | None:
     """The bounding box of a tile's valid pixels (None when it has none)."""
     rows, cols = np.flatnonzero(valid.any(axis=1)), np.flatnonzero(valid.any(axis=0))
@@ -219,7 +215,8 @@ def infer_tile(spec: InferSpec, tile: Tile, preview: bool = False) -> dict:
         seen = np.where(valid, apply_lut(image, np.asarray(spec.colour_lut, np.uint8)), image)
     extra = {}
     # where the valid box is the whole tile, the identity view's encoder pass serves novelty too
-    shared = spec.novelty and novelty is not None and novelty.layer == CLASSIFIER and valid_box(valid) == _whole(valid)
+    whole = (slice(0, valid.shape[0]), slice(0, valid.shape[1]))
+    shared = spec.novelty and novelty is not None and novelty.layer == CLASSIFIER and valid_box(valid) == whole
 
     def novelty_of_pass(net, features):
         extra["novelty"] = novelty_from_prefix(net, features, image.shape[1:], novelty)[rs, cs]

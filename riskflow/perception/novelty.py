@@ -160,10 +160,13 @@ def classifier_features(model: nn.Module, image: np.ndarray, layer: str = CLASSI
     device, precision = model.inference
     net = _network(model, layer)
     with torch.autocast(device.type, dtype=torch.bfloat16, enabled=device.type == "cuda" and precision == "bf16"):
-        z = (net.classifier_input(x) if layer == CLASSIFIER else net.block_features(x, layer))[0].float()
-    s = feature_stride(model, layer)
-    h, w = -(-image.shape[1] // s), -(-image.shape[2] // s)
-    return z[:, :h, :w].cpu().numpy()
+        z = net.classifier_input(x) if layer == CLASSIFIER else net.block_features(x, layer)
+    return _image_features(z, image.shape[1:], feature_stride(model, layer))
+
+
+def _image_features(z: torch.Tensor, size: tuple[int, int], s: int) -> np.ndarray:
+    """A batch-1 feature map (1, D, h', w') of the padded input → (D, h, w) float32 over the image of `size` only."""
+    return z[0, :, : -(-size[0] // s), : -(-size[1] // s)].float().cpu().numpy()
 
 
 def whitening(cov: np.ndarray, shrinkage: float) -> np.ndarray:
@@ -213,8 +216,7 @@ def novelty_from_prefix(net: nn.Module, features, size: tuple[int, int], stats: 
     """
     if stats.layer != CLASSIFIER:
         raise NoveltyError(f"novelty layer {stats.layer!r}: only {CLASSIFIER!r} can be read from a pass's prefix")
-    s = net.feature_stride
-    z = net.classifier_input_of(features)[0].float()[:, : -(-size[0] // s), : -(-size[1] // s)].cpu().numpy()
+    z = _image_features(net.classifier_input_of(features), size, net.feature_stride)
     return _novelty_of(net, z, size, stats)
 
 
