@@ -1,7 +1,10 @@
 """The tile grid: core tiles that partition the mosaic, each read with a halo of context.
 
-The network runs on core + halo and keeps the core (the centre crop), so tile
-seams vanish when the halo covers the receptive field that matters.
+The network runs on core + halo and keeps the core, so tile seams vanish when
+the halo covers the receptive field that matters. A read that would stick out of
+the mosaic is moved inside it where the mosaic is large enough: an edge tile then
+sees real imagery (a wider halo on its inner side) instead of the boundless fill,
+and every read of a mosaic without nodata is all valid pixels.
 """
 
 from __future__ import annotations
@@ -18,7 +21,7 @@ class Tile:
     row: int
     col: int
     core: Window  # in mosaic pixels
-    read: Window  # core grown by the halo; may extend past the mosaic (boundless read)
+    read: Window  # core grown by the halo, moved inside the mosaic where it fits; else past it (boundless read)
 
     @property
     def crop(self) -> tuple[slice, slice]:
@@ -33,7 +36,11 @@ class Tile:
 
 
 def tile_grid(height: int, width: int, tile: int, halo: int) -> list[Tile]:
-    """Core tiles of size `tile` (the last row/column may be smaller) covering every pixel exactly once."""
+    """Core tiles of size `tile` (the last row/column may be smaller) covering every pixel exactly once.
+
+    Each read is the core grown by `halo` on every side, shifted along an axis to lie inside the mosaic where the
+    mosaic is at least as long as the read on it; where it is shorter the read is centred on the core (boundless).
+    """
     if tile < 1 or halo < 0:
         raise ValueError(f"tile must be ≥ 1 and halo ≥ 0 (got tile={tile}, halo={halo})")
     tiles = []
@@ -41,9 +48,14 @@ def tile_grid(height: int, width: int, tile: int, halo: int) -> list[Tile]:
         for j, c0 in enumerate(range(0, width, tile)):
             h, w = min(tile, height - r0), min(tile, width - c0)
             core = Window(c0, r0, w, h)
-            read = Window(c0 - halo, r0 - halo, w + 2 * halo, h + 2 * halo)
+            read = Window(_inside(c0 - halo, w + 2 * halo, width), _inside(r0 - halo, h + 2 * halo, height), w + 2 * halo, h + 2 * halo)
             tiles.append(Tile(i, j, core, read))
     return tiles
+
+
+def _inside(start: int, size: int, length: int) -> int:
+    """`start` moved so that [start, start + size) lies in [0, length), where size ≤ length."""
+    return min(max(start, 0), length - size) if size <= length else start
 
 
 def thumbnail_factor(height: int, width: int, max_px: int) -> int:

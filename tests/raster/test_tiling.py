@@ -1,5 +1,5 @@
 """Properties of the tile grid for any raster size, tile and halo: cores partition the raster, reads are the core
-grown by the halo, thumbnails assemble into the decimated raster."""
+grown by the halo and moved inside the raster where they fit, thumbnails assemble into the decimated raster."""
 
 from __future__ import annotations
 
@@ -29,14 +29,19 @@ def test_tile_cores_cover_the_raster_exactly_once(height, width, tile, halo):
 @settings(max_examples=80, deadline=None)
 @given(st.integers(1, 60), st.integers(1, 60), st.integers(1, 24), st.integers(0, 12), st.integers(0, 2**32 - 1))
 def test_read_window_is_the_core_grown_by_the_halo(height, width, tile, halo, seed):
-    """Reading each tile's window (boundless) and keeping its crop gives back exactly the raster."""
+    """Reading each tile's window (boundless) and keeping its crop gives back exactly the raster; a read lies inside
+    the raster along every axis the raster is long enough for, else it is centred on the core."""
     raster = np.random.default_rng(seed).integers(0, 255, (height, width))
     padded = np.pad(raster, halo, constant_values=-1)  # a boundless read: the halo past the edges is fill
     out = np.full_like(raster, -2)
     for t in tile_grid(height, width, tile, halo):
         c, r = t.core, t.read
-        assert (r.row_off, r.col_off) == (c.row_off - halo, c.col_off - halo)
         assert (r.height, r.width) == (c.height + 2 * halo, c.width + 2 * halo)
+        for start, size, core, length in ((r.row_off, r.height, c.row_off, height), (r.col_off, r.width, c.col_off, width)):
+            if size <= length:
+                assert 0 <= start <= core and core + size - 2 * halo <= start + size <= length
+            else:
+                assert start == core - halo
         window = padded[r.row_off + halo : r.row_off + halo + r.height, r.col_off + halo : r.col_off + halo + r.width]
         out[c.row_off : c.row_off + c.height, c.col_off : c.col_off + c.width] = window[t.crop]
     np.testing.assert_array_equal(out, raster)
