@@ -44,10 +44,10 @@ __getattr__, __dir__, __all__ = lazy_loader.attach(
         'networks': ['DeepEnsemble', 'build_model', 'ensemble_of'],
         'novelty': [
             'CLASSIFIER', 'NoveltyError', 'NoveltyStatistics', 'classifier_features', 'feature_count', 'feature_stride', 'fit_novelty',
-            'fit_novelty_checkpoint', 'novelty_from_prefix', 'novelty_map', 'smoothed', 'stored_novelty', 'whitening'
+            'fit_novelty_checkpoint', 'novelty_from_features', 'novelty_map', 'smoothed', 'stored_novelty', 'whitening'
         ],
         'onednn': ['ConvAct'],
-        'precision': ['PRECISIONS', 'check_precision', 'measured_precision', 'native_bf16', 'probe_key', 'probe_timings'],
+        'precision': ['PRECISIONS', 'check_precision', 'measured_precision', 'native_bf16', 'probe', 'probe_key', 'probe_timings'],
         'scores': ['Scores'],
         'segnet': ['BayesianSegNet', 'Features'],
         'training': ['file_sha256', 'median_frequency_weights', 'segmentation_metrics', 'train'],

@@ -2,14 +2,16 @@
 
 `precision: auto` used to follow the CPU's flags (bf16 wherever AMX exists);
 whether bf16 pays depends on the network as much as on the CPU — depthwise
-convolutions, for one, gain little from AMX — and on a CPU without native bf16
-oneDNN emulates it, ≈ 13× slower than fp32 for the U-Net. So auto times one
-pass of the prepared network in each candidate precision on a PROBE_SIDE²
-input (large enough that the convolutions, not per-call overheads, decide:
-≈ 20 ms for the U-Net in fp32) and keeps bf16 only where it is faster than
-fp32 by PROBE_MARGIN; the timings are cached per process by the
-network's class, architecture, device and thread count (the weights do not
-change the speed). CUDA keeps bf16 under autocast wherever the GPU supports it.
+convolutions, for one, gain little from AMX. So where the CPU computes bf16
+natively, auto times one pass of the prepared network in each precision on a
+PROBE_SIDE² input (large enough that the convolutions, not per-call overheads,
+decide: ≈ 20 ms for the U-Net in fp32) and keeps bf16 only where it is faster
+than fp32 by PROBE_MARGIN; the timings are cached per process by the network's
+class, architecture, device and thread count (the weights do not change the
+speed). The flags only ever rule bf16 out: on a CPU without native bf16 oneDNN
+emulates it, ≈ 13× slower than fp32 for the U-Net (≈ 15× in the probe), so auto
+is fp32 there without timing it, which saved the probe's ≈ 0.7 CPU s a process.
+CUDA keeps bf16 under autocast wherever the GPU supports it.
 """
 
 from __future__ import annotations
@@ -58,19 +60,27 @@ def probe_timings() -> dict[tuple, dict[str, float]]:
     return dict(_PROBES)
 
 
-@torch.inference_mode()
 def measured_precision(model: nn.Module, device: str | torch.device, prepare) -> str:
     """'bf16' or 'fp32', whichever runs `model` faster here (cached); `prepare(model, device, precision)` prepares it.
 
-    On the CPU both are timed on a (1, C, PROBE_SIDE, PROBE_SIDE) input, so it is the prepared network's own
-    mix of layers that decides; bf16 wins only below PROBE_MARGIN × fp32. A precision that takes over twice
-    the other's time after a round is not timed again (emulated bf16 costs ≈ 10× fp32).
+    bf16 wins only below PROBE_MARGIN × fp32's time in :func:`probe`; a CPU without native bf16 is fp32 unprobed.
     """
     device = torch.device(device)
     if device.type == "cuda":
         return "bf16" if torch.cuda.is_bf16_supported() else "fp32"
-    if device.type != "cpu":
+    if device.type != "cpu" or not native_bf16():
         return "fp32"
+    t = probe(model, device, prepare)
+    return "bf16" if t["bf16"] < PROBE_MARGIN * t["fp32"] else "fp32"
+
+
+@torch.inference_mode()
+def probe(model: nn.Module, device: str | torch.device, prepare) -> dict[str, float]:
+    """Seconds of one pass of `model` prepared in fp32 and in bf16 on a (1, C, PROBE_SIDE, PROBE_SIDE) input, the
+    fastest of PROBE_REPEATS each after a warm-up, interleaved; measured once per probe_key and cached.
+
+    A precision that takes over twice the other's time after a round is not timed again.
+    """
     key = probe_key(model, device)
     if key not in _PROBES:
         m = getattr(model, "multiple", 32)
@@ -90,5 +100,4 @@ def measured_precision(model: nn.Module, device: str | torch.device, prepare) ->
             if max(best.values()) > 2 * min(best.values()):
                 break
         _PROBES[key] = best
-    t = _PROBES[key]
-    return "bf16" if t["bf16"] < PROBE_MARGIN * t["fp32"] else "fp32"
+    return _PROBES[key]

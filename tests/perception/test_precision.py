@@ -16,11 +16,13 @@ from riskflow.perception import (
     inference_model,
     mc_dropout,
     native_bf16,
+    probe,
     probe_key,
     probe_timings,
     unview,
     view,
 )
+from riskflow.perception.mc_dropout import _prepare
 
 torch.set_num_threads(1)
 
@@ -79,19 +81,28 @@ def test_prepared_tta_matches_the_naive_fp32_loop():
 @pytest.mark.parametrize("net", [tiny_unet, lambda: BayesianSegNet(3, width=8, depth=3).eval()])
 def test_auto_never_picks_a_precision_slower_than_fp32(net):
     m = net()
+    t = probe(m, "cpu", _prepare)  # what auto measures where the CPU has native bf16
+    assert set(t) == {"fp32", "bf16"} and all(0 < v < float("inf") for v in t.values())
+    if not native_bf16():
+        assert t["bf16"] > t["fp32"]  # emulated bf16 loses by far: what lets auto skip the probe there
     with warnings.catch_warnings():
-        warnings.simplefilter("error")  # auto probes bf16 without the forced-bf16 warning
+        warnings.simplefilter("error")  # auto never warns as forced bf16 does
         prepared = inference_model(m, "cpu", "auto")
     chosen = prepared.inference[1]
-    t = probe_timings().get(probe_key(m, "cpu"))
-    assert t is not None, "auto ran no probe"
-    assert set(t) == {"fp32", "bf16"} and all(v > 0 for v in t.values())
     assert chosen == "fp32" or t["bf16"] < t["fp32"]  # never the slower of the two as measured
     if not native_bf16():
-        assert chosen == "fp32"  # emulated bf16 loses by far wherever it is measured
+        assert chosen == "fp32"
     before = dict(probe_timings())
-    assert inference_model(m, "cpu", "auto").inference[1] == chosen
-    assert probe_timings() == before  # cached: the second preparation measures nothing
+    assert probe(m, "cpu", _prepare) == t and inference_model(m, "cpu", "auto").inference[1] == chosen
+    assert probe_timings() == before  # cached: measured once per process and network
+
+
+def test_auto_runs_no_probe_without_native_bf16():
+    if native_bf16():
+        pytest.skip("this CPU has native bf16: auto probes")
+    m = BayesianSegNet(3, width=8, depth=5).eval()  # an architecture no other test probes
+    assert inference_model(m, "cpu", "auto").inference[1] == "fp32"
+    assert probe_key(m, "cpu") not in probe_timings()
 
 
 def test_forced_bf16_without_native_bf16_warns_in_one_line():
