@@ -196,7 +196,7 @@ def infer_tile(spec: InferSpec, tile: Tile, preview: bool = False) -> dict:
     """
     import torch
 
-    from riskflow.perception import CLASSIFIER, apply_lut, mc_dropout, novelty_from_prefix
+    from riskflow.perception import CLASSIFIER, apply_lut, mc_dropout, novelty_from_features
 
     out = tile_path(spec.tile_dir, tile)
     if out.exists():
@@ -214,12 +214,12 @@ def infer_tile(spec: InferSpec, tile: Tile, preview: bool = False) -> dict:
     if spec.colour_lut is not None:  # valid pixels only: the boundless fill stays what it is without adaptation
         seen = np.where(valid, apply_lut(image, np.asarray(spec.colour_lut, np.uint8)), image)
     extra = {}
-    # where the valid box is the whole tile, the identity view's encoder pass serves novelty too
+    # where the valid box is the whole tile, the identity view's pass serves novelty too
     whole = (slice(0, valid.shape[0]), slice(0, valid.shape[1]))
     shared = spec.novelty and novelty is not None and novelty.layer == CLASSIFIER and valid_box(valid) == whole
 
-    def novelty_of_pass(net, features):
-        extra["novelty"] = novelty_from_prefix(net, features, image.shape[1:], novelty)[rs, cs]
+    def novelty_of_pass(net, z):
+        extra["novelty"] = novelty_from_features(net, z, image.shape[1:], novelty)[rs, cs]
 
     stats = mc_dropout(
         model,
@@ -234,7 +234,7 @@ def infer_tile(spec: InferSpec, tile: Tile, preview: bool = False) -> dict:
         method=spec.uncertainty,
         temperature=temperature,
         impassable=spec.impassable or None,
-        on_prefix=novelty_of_pass if shared else None,
+        on_features=novelty_of_pass if shared else None,
     )
     if spec.novelty and novelty is not None and "novelty" not in extra:  # smoothed over the whole tile, kept for the core
         extra["novelty"] = novelty_within(model, seen, valid, novelty)[rs, cs]

@@ -192,6 +192,10 @@ class EfficientUNet(nn.Module):
         whatever the training mode; without, dropout follows `self.training`.
         """
         h, at = self.decode(f, generators, window)
+        return self.head(h, window, at)
+
+    def head(self, h: torch.Tensor, window: Span | None = None, at: tuple[int, int] = (0, 0)) -> torch.Tensor:
+        """Logits from the classifier's input `h` (its part from (row, col) `at` at stride 2), over `window` if given."""
         logits = F.interpolate(self.classifier(h), size=(h.shape[-2] * 2, h.shape[-1] * 2), mode="bilinear", align_corners=False)
         if window is None:
             return logits

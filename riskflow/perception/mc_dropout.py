@@ -190,7 +190,7 @@ def pass_logits(
     method: str = "mc_dropout",
     chunk: int = 4,
     window: Span | None = None,
-    on_prefix: Callable | None = None,
+    on_features: Callable | None = None,
 ) -> Iterator[tuple[list[int], torch.Tensor]]:
     """(pass indices, fp32 logits (k, C, h, w) over `window`) for every pass of `method`, in chunks of ≤ `chunk`.
 
@@ -198,8 +198,9 @@ def pass_logits(
     of an ensemble (M = 1 otherwise), view (t div M) mod 8 under TTA, and the
     dropout generator (seed, "dropout", t) under MC dropout; each member's
     encoder runs once per view, its decoder over `window` as that view sees it.
-    `on_prefix(net, features)` is handed the first member's prefix features of the unrotated input, once
-    (what novelty reads, without an encoder pass of its own).
+    `on_features(net, z)` is handed the first member's classifier input z of the unrotated input over the whole
+    tile, dropout off, once (what novelty reads, without an encoder pass of its own); without dropout that view's
+    logits come from the same z, so the pass costs no second decoder either.
     """
     members = list(getattr(model, "members", [model]))
     m_count = member_count(model)
@@ -213,9 +214,14 @@ def pass_logits(
         if not ts:
             continue
         features = net.prefix(view(x, d)).shared()
-        if on_prefix is not None and m == 0 and d == 0:
-            on_prefix(net, features)
         seen = view_span(window, d, x.shape[-2:]) if window is not None else None
+        if on_features is not None and m == 0 and d == 0:
+            z = net.classifier_input_of(features)
+            on_features(net, z)
+            if not dropout:
+                logits = net.head(z, seen).to(torch.float32, memory_format=torch.contiguous_format)
+                yield from (([t], logits) for t in ts)
+                continue
         for i in range(0, len(ts), chunk if dropout else 1):
             part = ts[i : i + chunk]
             g = [gens[t] for t in part] if dropout else None
@@ -238,7 +244,7 @@ def mc_dropout(
     method: str = "mc_dropout",
     temperature: float = 1.0,
     impassable: Sequence[int] | None = None,
-    on_prefix: Callable | None = None,
+    on_features: Callable | None = None,
 ) -> TileStats:
     """T = `samples` stochastic passes of `method` (METHODS) over one (C, H, W) tile of pixel values 0..255.
 
@@ -249,7 +255,7 @@ def mc_dropout(
     limits the statistics to that part of the tile and the decoder to what
     they depend on (≈ 1.4× faster for a 32-pixel halo on 256² tiles); the
     network still sees the whole tile. `impassable` class indices add
-    `p_impassable`; logits are divided by `temperature`. `on_prefix` as in `pass_logits`.
+    `p_impassable`; logits are divided by `temperature`. `on_features` as in `pass_logits`.
     """
     if samples < 1 or chunk < 1:
         raise ValueError(f"samples and chunk must be ≥ 1, got {samples} and {chunk}")
@@ -277,7 +283,7 @@ def mc_dropout(
         tgt, valid = _target(target, num_classes, (h, w), dev)
         sum_nll = torch.zeros(h, w, device=dev)
     with _autocast(model):
-        for ts, logits in pass_logits(model, x, samples, seed, method, chunk, span, on_prefix):
+        for ts, logits in pass_logits(model, x, samples, seed, method, chunk, span, on_features):
             # fp32 statistics; NCHW, where reductions over the classes run fastest
             k = len(ts)
             if temperature != 1.0:

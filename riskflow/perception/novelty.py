@@ -207,17 +207,15 @@ def novelty_map(model: nn.Module, image: np.ndarray, stats: NoveltyStatistics) -
     return _novelty_of(model, classifier_features(model, image, stats.layer), image.shape[1:], stats)
 
 
-@torch.inference_mode()
-def novelty_from_prefix(net: nn.Module, features, size: tuple[int, int], stats: NoveltyStatistics) -> np.ndarray:
-    """`novelty_map` of an image of `size` from the prefix features `net` (the first member) computed of it.
+def novelty_from_features(net: nn.Module, z: torch.Tensor, size: tuple[int, int], stats: NoveltyStatistics) -> np.ndarray:
+    """`novelty_map` of an image of `size` from the classifier input z (1, D, h', w') `net` computed of it.
 
-    What mc_dropout's `on_prefix` hands over: the identity view's encoder pass serves novelty too. Only the
+    What mc_dropout's `on_features` hands over: the identity view's pass serves novelty too. Only the
     classifier-input layer can be read this way.
     """
     if stats.layer != CLASSIFIER:
-        raise NoveltyError(f"novelty layer {stats.layer!r}: only {CLASSIFIER!r} can be read from a pass's prefix")
-    z = _image_features(net.classifier_input_of(features), size, net.feature_stride)
-    return _novelty_of(net, z, size, stats)
+        raise NoveltyError(f"novelty layer {stats.layer!r}: only {CLASSIFIER!r} can be read from a pass")
+    return _novelty_of(net, _image_features(z, size, net.feature_stride), size, stats)
 
 
 def _novelty_of(model: nn.Module, z: np.ndarray, size: tuple[int, int], stats: NoveltyStatistics) -> np.ndarray:

@@ -276,11 +276,15 @@ class BayesianSegNet(nn.Module):
         a tile's halo only serves as context.
         """
         f = self.decode(f, generators, window)
-        logits = self.classifier(f.h)  # pointwise: crop after, the cheaper tensor to copy
+        return self.head(f.h, window, f.offset)
+
+    def head(self, h: torch.Tensor, window: Span | None = None, at: tuple[int, int] = (0, 0)) -> torch.Tensor:
+        """Logits from the classifier's input `h` (its part from (row, col) `at`), over `window` if given."""
+        logits = self.classifier(h)  # pointwise: crop after, the cheaper tensor to copy
         if window is None:
             return logits
         (r0, r1), (c0, c1) = window
-        return logits[..., r0 - f.offset[0] : r1 - f.offset[0], c0 - f.offset[1] : c1 - f.offset[1]]
+        return logits[..., r0 - at[0] : r1 - at[0], c0 - at[1] : c1 - at[1]]
 
     feature_stride = 1  # the classifier's input is at the input resolution
 

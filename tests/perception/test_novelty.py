@@ -117,8 +117,9 @@ def test_a_layer_the_network_lacks_is_refused_in_one_line(trained):
 
 @pytest.mark.parametrize("kind", ["segnet", "unet"])
 def test_a_pass_shares_its_prefix_with_novelty(trained, kind):
-    """The novelty read from mc_dropout's identity-view prefix (on_prefix) is the novelty of a pass of its own."""
-    from riskflow.perception import EfficientUNet, mc_dropout, novelty_from_prefix
+    """The novelty read from mc_dropout's identity-view pass (on_features) is the novelty of a pass of its own, and
+    the pass's statistics are those of mc_dropout without it."""
+    from riskflow.perception import EfficientUNet, mc_dropout, novelty_from_features
 
     path, source = trained
     if kind == "segnet":
@@ -130,10 +131,14 @@ def test_a_pass_shares_its_prefix_with_novelty(trained, kind):
     image = source.read(0, 0, *source.shape)[0]
     stats = NoveltyStatistics.from_meta(novelty_meta(len(SYNTH_CLASSES), feature_count(net)), net)
     got = []
-    mc_dropout(model, image, samples, 7, method=method, window=(slice(16, 112), slice(16, 112)),
-               on_prefix=lambda net, f: got.append(novelty_from_prefix(net, f, image.shape[1:], stats)))  # fmt: skip
+    window = (slice(16, 112), slice(20, 100))
+    shared = mc_dropout(model, image, samples, 7, method=method, window=window,
+                        on_features=lambda net, z: got.append(novelty_from_features(net, z, image.shape[1:], stats)))  # fmt: skip
     assert len(got) == 1
     assert np.allclose(got[0], novelty_map(model, image, stats), rtol=1e-5, atol=1e-6)
+    alone = mc_dropout(model, image, samples, 7, method=method, window=window)
+    np.testing.assert_allclose(shared.confidence, alone.confidence, atol=1e-5)
+    np.testing.assert_array_equal(shared.samples, alone.samples)
 
 
 def test_statistics_fit_on_a_prepared_u_net(trained, tmp_path):
