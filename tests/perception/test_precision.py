@@ -22,7 +22,6 @@ from riskflow.perception import (
     unview,
     view,
 )
-from riskflow.perception.mc_dropout import _prepare
 
 torch.set_num_threads(1)
 
@@ -81,7 +80,9 @@ def test_prepared_tta_matches_the_naive_fp32_loop():
 @pytest.mark.parametrize("net", [tiny_unet, lambda: BayesianSegNet(3, width=8, depth=3).eval()])
 def test_auto_never_picks_a_precision_slower_than_fp32(net):
     m = net()
-    t = probe(m, "cpu", _prepare)  # what auto measures where the CPU has native bf16
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # forced bf16's warning on a CPU without native bf16
+        t = probe(m, "cpu", inference_model)  # what auto measures where the CPU has native bf16
     assert set(t) == {"fp32", "bf16"} and all(0 < v < float("inf") for v in t.values())
     if not native_bf16():
         assert t["bf16"] > t["fp32"]  # emulated bf16 loses by far: what lets auto skip the probe there
@@ -93,7 +94,7 @@ def test_auto_never_picks_a_precision_slower_than_fp32(net):
     if not native_bf16():
         assert chosen == "fp32"
     before = dict(probe_timings())
-    assert probe(m, "cpu", _prepare) == t and inference_model(m, "cpu", "auto").inference[1] == chosen
+    assert probe(m, "cpu", inference_model) == t and inference_model(m, "cpu", "auto").inference[1] == chosen
     assert probe_timings() == before  # cached: measured once per process and network
 
 
