@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -114,6 +116,11 @@ class Setup:
         return inference_model(adapt_batchnorm(self.network, windows, modules[0], weight=weight), "cpu", self.precision), lut
 
 
+def adapted_path(folder: Path, tile: int, image: str, share: float, seed: int) -> Path:
+    """Where benchmarks/scribbles.py --save keeps the model adapted to one image's scribbles (dubai_risk.py --adapted)."""
+    return folder / f"t{tile}_{Path(image).stem}_{share:g}_{seed}.pt"
+
+
 def setup(
     data: Path = DATA, precision: str = "auto", method: str | None = None, checkpoint: Path | None = None, tile: int = 6
 ) -> Setup:
@@ -147,3 +154,19 @@ def setup(
         colour_reference=job.inference.colour_reference(meta),
         data=data,
     )
+
+
+def adapted_setup(s, path: Path):
+    """The setup with the model adapted to one image's scribbles (benchmarks/scribbles.py --save): its weights and
+    its refitted temperature, everything else the job's."""
+    network, meta = load_checkpoint(path, classes=s.names)
+    return dataclasses.replace(s, network=network, meta=meta, model=inference_model(network, "cpu", s.precision),
+                               temperature=stored_temperature(meta, s.method))  # fmt: skip
+
+
+def hash_model(s) -> str:
+    """A short hash of the model's weights, naming the cache entries of this model."""
+    h = hashlib.blake2b(digest_size=6)
+    for v in s.model.state_dict().values():
+        h.update(v.float().numpy().tobytes())
+    return h.hexdigest()

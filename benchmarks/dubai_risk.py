@@ -3,6 +3,8 @@
     OMP_NUM_THREADS=1 python benchmarks/dubai_risk.py --tile 5     # validate: choose settings here
     OMP_NUM_THREADS=1 python benchmarks/dubai_risk.py --tile 6     # test: report once per final setting
                                                                    # → data/dubai/figures/{surprise,total_efficiency_*}.png
+    python benchmarks/scribbles.py --tile 6 --method tta --save /tmp/adapted && \
+    OMP_NUM_THREADS=1 python benchmarks/dubai_risk.py --tile 6 --adapted /tmp/adapted   # each image adapted to its scribbles
 
 For each image of the tile: one MC-dropout inference (whole image, T from configs/dubai.yaml) and,
 with the same seed, S ≫ T passes (the first T identical) for the path efficiencies; then
@@ -33,7 +35,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from dubai_common import DATA, FIGURES, setup
+from dubai_common import DATA, FIGURES, adapted_path, adapted_setup, hash_model, setup
 from scipy import ndimage as ndi
 
 from riskflow.assignment import break_ties, gamma_auto, sweep, total_efficiency
@@ -155,16 +157,6 @@ def novelty_of(s, im, image: np.ndarray, cache: Path | None) -> np.ndarray:
     if path:
         np.save(path, out)
     return out
-
-
-def hash_model(s) -> str:
-    """A short hash of the model's weights, naming the cache entries of this model."""
-    import hashlib
-
-    h = hashlib.blake2b(digest_size=6)
-    for v in s.model.state_dict().values():
-        h.update(v.float().numpy().tobytes())
-    return h.hexdigest()
 
 
 def cost_maps(s, stats: dict, T: int, lambdas: dict, penalty: float, radius_px: float, plan: str) -> dict[str, dict[float, np.ndarray]]:
@@ -375,6 +367,10 @@ def main() -> None:
     ap.add_argument("--adapt-weight", type=float, help="its weight (default: the job's inference.adapt_weight)")
     ap.add_argument("--images", type=int, help="only the first N images (quick looks)")
     ap.add_argument("--cache", type=Path, help="keep each image's MC passes here (reruns skip inference)")
+    ap.add_argument("--adapted", type=Path, help="each image with its own model adapted to its scribbles, from this "
+                    "folder of benchmarks/scribbles.py --save (the share and seed below)")
+    ap.add_argument("--adapted-share", type=float, default=0.01, help="--adapted: the scribbles' share")
+    ap.add_argument("--adapted-seed", type=int, default=0, help="--adapted: the annotator's seed")
     ap.add_argument("--json", type=Path, help="write every candidate and assignment row here")
     ap.add_argument("--figures", type=Path, default=FIGURES)
     args = ap.parse_args()
@@ -395,7 +391,12 @@ def main() -> None:
     images = s.images[: args.images]
     cands, assigned, missing, fig9, times, tiles, timing, novel_share = [], [], [], [], [], [0, 0], [], []
     t_all = time.perf_counter()
+    adapted = {im.name: adapted_path(args.adapted, args.tile, im.name, args.adapted_share, args.adapted_seed) for im in images} if args.adapted else {}
+    if missing_models := [str(p) for p in adapted.values() if not p.exists()]:
+        raise SystemExit(f"--adapted: no adapted model {missing_models[0]} (benchmarks/scribbles.py --save {args.adapted})")
+    base = s
     for im in images:
+        s = adapted_setup(base, adapted[im.name]) if adapted else base
         pixels, truth = im.read(0, 0, *im.shape)
         stats = perceive(s, im, T, S, args.cache)
         nov = novelty_of(s, im, pixels, args.cache) if args.novelty_weight > 0 or args.novel_prior else None
@@ -437,12 +438,14 @@ def main() -> None:
         made = " (cached: times of the run that made it)" if "cached" in stats else ""
         print(f"{im.name}: {im.shape[0]}×{im.shape[1]}{made}, T = {T} passes {times[-1][0]:.1f} s, S passes {times[-1][1]:.1f} s, "
               f"blocking masks {t3 - t2:.1f} s, labels of {float(stats['mismatch']):.1e} of the first T differ, routes cross {len(crossed)} of its {TILE_PX}² tiles", flush=True)
+    s = base
     seconds = time.perf_counter() - t_all
     tT, tS, tB = np.sum(times, axis=0)
     n_scen = len(images) * args.scenarios
     adapt_note = s.adapt if s.adapt == "none" else f"{s.adapt} weight {s.adapt_weight:g}"
     print(f"\ntile {args.tile}: {len(images)} images × {args.scenarios} scenarios of {len(VEHICLES)} vehicles and "
           f"{len(DEMANDS)} demands ({n_scen} scenarios), {s.method} (temperature {s.temperature:.3f}, adapt {adapt_note}), T = {T}, S = {S}, vehicle radius {args.radius_m:g} m "
+          f"{f'; each image adapted to its scribbles ({args.adapted_share:g}, seed {args.adapted_seed}, its own temperature) ' if adapted else ''}"
           f"({radius_px:g} px), planning map: {args.plan}; {seconds:.0f} s in all")
     if args.novelty_weight > 0 or args.novel_prior:
         print(f"novel ground: novelty weight {args.novelty_weight:g}, novel prior {'on, block ' + str(args.novel_block) + ' px' if args.novel_prior else 'off'}; "

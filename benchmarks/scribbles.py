@@ -12,7 +12,8 @@ raster on it, read back by riskflow.raster.read_sparse_labels, and the model is 
 adapt settings (riskflow.perception.fine_tune). Scores count only the pixels OUTSIDE the scribbles: mIoU and ECE of
 the model before and after adapting (at the temperature refitted on the held-out features, as the adapt stage
 ships it), pooled over the chosen images of the tile. Dropout off (`--method none`) by default: the job's TTA costs
-8 passes an image.
+8 passes an image. `--save FOLDER` keeps each adapted model (its refitted temperature in its meta) for
+`dubai_risk.py --adapted FOLDER`.
 """
 
 from __future__ import annotations
@@ -26,11 +27,11 @@ import numpy as np
 import pyogrio
 import rasterio
 import shapely
-from dubai_common import DATA, setup
+from dubai_common import DATA, adapted_path, setup
 from scipy import ndimage
 
 from riskflow.classes import NODATA_LABEL
-from riskflow.perception import Scores, default_passes, fine_tune, grid_windows, inference_model
+from riskflow.perception import Scores, default_passes, fine_tune, grid_windows, inference_model, save_checkpoint
 from riskflow.raster import read_grid, read_sparse_labels
 from riskflow.seeding import derive_seed, numpy_rng
 from workflow.job import Adapt, NominalGrid
@@ -144,6 +145,11 @@ def run(args) -> None:
                 )  # fmt: skip
                 wall, cpu = time.perf_counter() - t0, time.process_time() - c0
                 temperature = record["temperature"].get(args.method) or s.temperature  # the refit one, as infer runs
+                if args.save:  # as the adapt stage writes RUN/model/adapted.pt
+                    meta = {k: v for k, v in s.meta.items() if k != "arch"}
+                    meta["temperature"] = {**(meta.get("temperature") or {}), **record["temperature"]}
+                    args.save.mkdir(parents=True, exist_ok=True)
+                    save_checkpoint(adapted_path(args.save, args.tile, im.name, share, k), model, meta)
                 after = s.stats(image, seed, passes, args.method, temperature=temperature,
                                 adapted=(inference_model(model, "cpu", s.precision), lut))  # fmt: skip
                 row = {"tile": args.tile, "image": im.name, "share": share, "seed": k, "variant": args.variant,
@@ -198,6 +204,7 @@ def main() -> None:
     ap.add_argument("--folder", type=Path, default=Path("/tmp/scribbles"), help="where the scribble files go")
     ap.add_argument("--out", type=Path, default=Path("/tmp/scribbles.jsonl"), help="results, one JSON line per run (appended)")
     ap.add_argument("--summary", type=Path, help="print the table of a results file and stop")
+    ap.add_argument("--save", type=Path, help="keep each adapted model here (for dubai_risk.py --adapted)")
     args = ap.parse_args()
     if args.summary:
         summary(args.summary)
