@@ -22,7 +22,7 @@ import shapely
 from affine import Affine
 from rasterio.windows import Window, subdivide
 
-from riskflow.planning import path_weights
+from riskflow import planning  # lazy: path_weights (scipy.sparse) loads when the planning half needs it
 from riskflow.raster import (
     Grid,
     atomic_path,
@@ -156,7 +156,7 @@ def load_candidates(run_dir: Path) -> Candidates:
 
 def path_matrix(grid: Grid, paths: list[CandidatePath]):
     """The sparse (paths × pixels) step-weight matrix of the candidates and the pixels it touches."""
-    return path_weights([(np.asarray(c.rows), np.asarray(c.cols)) for c in paths], grid.shape)
+    return planning.path_weights([(np.asarray(c.rows), np.asarray(c.cols)) for c in paths], grid.shape)
 
 
 # --- plan/samples.npz --------------------------------------------------------

@@ -31,7 +31,7 @@ from .progress import Progress
 from .run import NullRecorder, Run, Stage, scene_job
 from .rundir import RunDir, fingerprint
 from .schedulers import Scheduler
-from .stages import NAMES, STAGES
+from .stages import NAMES, stages_of
 
 INFER_RASTERS = (LABEL, VARIANCE, SAMPLES_TIF)  # what `riskflow plan` alone starts from
 LOG_TIMES = "record/log_times/{stage}.npy"  # the log times of a stage's messages when it ran, reused when a rerun skips it
@@ -39,7 +39,7 @@ LOG_TIMES = "record/log_times/{stage}.npy"  # the log times of a stage's message
 
 def planned_stages(job: Job, command: str) -> list[Stage]:
     """The stages a command runs for this job, in order."""
-    return [s for s in STAGES if command in s.commands and s.applies(job)]
+    return [s for s in stages_of(command) if s.applies(job)]
 
 
 def upstream_of(run: Run, first: Stage) -> str:

@@ -3,8 +3,8 @@
 A `Stage` holds everything the driver needs about a stage: its body, the
 settings its fingerprint hashes, what it publishes to the MCAP record (read
 back from its files, so a skipped stage records the same as a fresh one), what
-it published while running (replayed from its files when it is skipped), the
-jobs it applies to and the commands that plan it.
+it published while running (replayed from its files when it is skipped) and the
+jobs it applies to; which commands plan it is workflow.stages' table.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from riskflow.planning import BlockingRule
+from riskflow import planning  # lazy: its modules load when a stage first uses them
 from riskflow.raster import Grid
 from riskflow.recording import Recorder
 
@@ -79,10 +79,10 @@ class Run:
         return self.job.planning.vehicle_radius_m / self.grid.pixel_size
 
     @property
-    def blocking(self) -> BlockingRule:
+    def blocking(self) -> planning.BlockingRule:
         """The job's blocking rule (sampling.blocking) for this vehicle on this grid."""
-        return BlockingRule(self.job.sampling.blocking, self.radius_px, self.job.sampling.detour_m / self.grid.pixel_size,
-                            max(self.grid.shape))
+        s = self.job.sampling
+        return planning.BlockingRule(s.blocking, self.radius_px, s.detour_m / self.grid.pixel_size, max(self.grid.shape))
 
     def input_hash(self, path: Path | str | None) -> str | None:
         """The hash of an input file (or GDAL virtual path), computed once per run (None for no file)."""
@@ -110,7 +110,6 @@ class Stage:
     name: str
     run: Callable[[Run], tuple[list[str], dict]]  # work → (outputs relative to the run folder, info for the manifest)
     settings: Callable[[Run], tuple]  # what its fingerprint hashes besides the code version and the stage before
-    commands: frozenset[str]  # the commands that plan it: `riskflow run` / `infer` / `plan`
     record: Callable[[Run], None] = no_record  # what it publishes to MCAP, read from its files
     replay: Callable[[Run], None] = no_record  # what it published while running, republished from its files when skipped
     applies: Callable[[Job], bool] = always  # e.g. evaluate only with ground truth

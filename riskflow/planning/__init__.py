@@ -12,6 +12,8 @@ novel ground (novelty above its threshold) priced as uncertain, in the cost and 
 
 import lazy_loader
 
+MEMORY_MB = 384  # a search's tile pool (least_cost): room for the front of a 16384² search (benchmarks/README.md, scale)
+
 __getattr__, __dir__, __all__ = lazy_loader.attach(
     __name__,
     submod_attrs={
@@ -27,7 +29,7 @@ __getattr__, __dir__, __all__ = lazy_loader.attach(
         'detour': ['detour', 'detour_costs', 'route_window', 'sample_field'],
         'fallback': ['crossing', 'crossing_cost', 'metres_on'],
         'least_cost': [
-            'MEMORY_MB', 'TILE', 'array_reader', 'coarse_paths', 'least_cost_paths',
+            'TILE', 'array_reader', 'coarse_paths', 'least_cost_paths',
             'search_demand_cog', 'search_demand_exact'
         ],
         'least_cost_kernels': ['HS', 'cost_to_go_bound', 'nearest_candidates'],
@@ -42,3 +44,4 @@ __getattr__, __dir__, __all__ = lazy_loader.attach(
         ],
     },
 )
+__all__ = [*__all__, "MEMORY_MB"]

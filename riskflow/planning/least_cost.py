@@ -51,6 +51,7 @@ import numpy as np
 import rasterio
 from rasterio.windows import Window
 
+from riskflow.planning import MEMORY_MB
 from riskflow.planning.cost import read_cost
 from riskflow.planning.least_cost_kernels import (
     DC,
@@ -80,7 +81,6 @@ TILE = 512  # the cost COGs' block size: a tile is one block read
 ARRAY_TILE = 256  # the tile over in-memory arrays: more of the front in cache (benchmarks/README.md, planning)
 QUEUE0 = 1 << 16  # the queue's first size (entries; doubled when full)
 MAX_BUCKETS = 1 << 20  # the most buckets in the ring; a wider cost range is searched with the heap
-MEMORY_MB = 384  # a search's tile pool: room for the front of a 16384² search (benchmarks/README.md, scale)
 
 def _ring_size(c_max: float, inv_delta: float) -> int:
     """Buckets enough that a step (≤ √2·c_max) from the current bucket never wraps around the ring: a power of two."""

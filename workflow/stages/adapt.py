@@ -129,4 +129,4 @@ def record(run: Run) -> None:
     run.rec.log("adapt", "info", f"{sum(rec['pixels_per_class'])} labelled pixels in {rec['features']} features; {scores}")
 
 
-STAGE = Stage("adapt", run, settings, commands=frozenset({"run", "infer"}), record=record, applies=applies)
+STAGE = Stage("adapt", run, settings, record=record, applies=applies)

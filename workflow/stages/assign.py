@@ -131,4 +131,4 @@ def record(run: Run) -> None:
     run.rec.scene("/assign/scene", [{"id": f"assigned-{pid}", "xy": lines[pid], "rgba": rgba, "width": 7} for pid, rgba in colours.items()])
 
 
-STAGE = Stage("assign", run, settings, commands=frozenset({"run", "plan"}), record=record)
+STAGE = Stage("assign", run, settings, record=record)

@@ -123,4 +123,4 @@ def record(run: Run) -> None:
         run.rec.float_grid(f"/maps/cost_lambda_{lam:g}".replace(".", "_"), a, t, max_px=max_px, field="cost")
 
 
-STAGE = Stage("cost", run, settings, commands=frozenset({"run", "plan"}), record=record)
+STAGE = Stage("cost", run, settings, record=record)

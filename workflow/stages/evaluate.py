@@ -165,4 +165,4 @@ def record(run: Run) -> None:
     run.rec.json("/evaluate/report", asdict(load_evaluation(run.dir.path)), "riskflow.Evaluation")
 
 
-STAGE = Stage("evaluate", run, settings, commands=frozenset({"run"}), record=record, applies=lambda job: job.input.synth is not None or job.input.labels is not None)
+STAGE = Stage("evaluate", run, settings, record=record, applies=lambda job: job.input.synth is not None or job.input.labels is not None)

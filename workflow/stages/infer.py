@@ -167,4 +167,4 @@ def replay(run: Run) -> None:
     run.progress.finish()
 
 
-STAGE = Stage("infer", run, infer_mod.inference_settings, commands=frozenset({"run", "infer"}), record=record, replay=replay, scratch=TILES)
+STAGE = Stage("infer", run, infer_mod.inference_settings, record=record, replay=replay, scratch=TILES)

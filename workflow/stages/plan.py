@@ -177,5 +177,5 @@ def record(run: Run) -> None:
             run.rec.location_fix(f"/plan/fix/{p['id']}", float(lat[0]), float(lon[0]))
 
 
-STAGE = Stage("plan", run, settings, commands=frozenset({"run", "plan"}), record=record,
+STAGE = Stage("plan", run, settings, record=record,
               replay=lambda run: warn(run, load_candidates(run.dir.path)))  # fmt: skip

@@ -480,4 +480,4 @@ def _first_error(e: ValidationError) -> str:
     return f"{'.'.join(str(x) for x in err['loc'])}: {err['msg']}"
 
 
-STAGE = Stage("report", run, settings, commands=frozenset({"run"}))
+STAGE = Stage("report", run, settings)

@@ -168,4 +168,4 @@ def record(run: Run) -> None:
         )
 
 
-STAGE = Stage("sample", run, settings, commands=frozenset({"run", "plan"}), record=record)
+STAGE = Stage("sample", run, settings, record=record)

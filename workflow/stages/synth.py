@@ -18,5 +18,5 @@ def settings(run: Run) -> tuple:
     return (section(run.job.input.synth),)
 
 
-STAGE = Stage("synth", run, settings, commands=frozenset({"run", "infer"}), applies=lambda job: job.input.synth is not None,
+STAGE = Stage("synth", run, settings, applies=lambda job: job.input.synth is not None,
               needs_grid=False)

@@ -45,5 +45,5 @@ def settings(run: Run) -> tuple:
     return (run.input_hash(job.input.labels), job.input.label_colors, [c.name for c in job.classes])
 
 
-STAGE = Stage("truth", run, settings, commands=frozenset({"run", "infer"}), applies=lambda job: bool(job.input.label_colors) and job.input.labels is not None,
+STAGE = Stage("truth", run, settings, applies=lambda job: bool(job.input.label_colors) and job.input.labels is not None,
               replay=lambda run: warn(run, run.dir.manifest["stages"]["truth"]["unknown_color_pixels"]))  # fmt: skip
