@@ -6,7 +6,7 @@ import json
 import subprocess
 import sys
 
-PLANNING_LIBRARIES = ("numba", "scipy", "matplotlib", "skimage", "distributed")
+PLANNING_LIBRARIES = ("numba", "scipy", "matplotlib", "skimage", "pystac", "distributed")
 CODE = f"""
 import json, sys
 import workflow.cli
