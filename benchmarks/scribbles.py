@@ -139,7 +139,7 @@ def run(args) -> None:
                     s.network, seen, lab, feat, sl.feature_class, steps=a.steps, batch_size=a.batch_size, window=a.window,
                     lr=a.lr, seed=k, freeze_blocks=a.freeze_blocks, distill=a.distill, l2=a.l2, holdout=a.holdout,
                     validate_every=a.validate_every, self_training=a.self_training, self_training_share=a.self_training_share,
-                    self_training_weight=a.self_training_weight, refit=a.refit, method=args.method, samples=passes,
+                    self_training_weight=a.self_training_weight, method=args.method, samples=passes,
                     log=lambda e: print(f"  step {e['step']}: loss {e['loss']:.3f}, held-out mIoU "
                                         f"{e['val']['miou'] if e['val'] else float('nan'):.3f}, {time.perf_counter() - t0:.0f} s", flush=True),
                 )  # fmt: skip
@@ -154,7 +154,7 @@ def run(args) -> None:
                                 adapted=(inference_model(model, "cpu", s.precision), lut))  # fmt: skip
                 row = {"tile": args.tile, "image": im.name, "share": share, "seed": k, "variant": args.variant,
                        "labelled": int((~outside).sum()), "pixels": int((truth != NODATA_LABEL).sum()), "marks": len(marks),
-                       "adapt_wall_s": round(wall, 1), "adapt_cpu_s": round(cpu, 1), "kept_step": record["kept_step"], "refit_steps": record["refit_steps"],
+                       "adapt_wall_s": round(wall, 1), "adapt_cpu_s": round(cpu, 1), "kept_step": record["kept_step"],
                        "held_out_before": record["held_out_before"], "held_out_after": record["held_out_after"],
                        "temperature": temperature, "before": scores_of(before, truth, outside, len(s.names)),
                        "after": scores_of(after, truth, outside, len(s.names))}  # fmt: skip

@@ -69,7 +69,6 @@ class Adapt(Section):
     l2: float = Field(default=0.0, ge=0, description="weight of the L2 pull to the starting weights")
     holdout: float = Field(default=0.25, ge=0, lt=1, description="share of the features held out (whole) for early stopping and the temperature")
     validate_every: int = Field(default=25, ge=1, le=100_000, description="steps between held-out validations")
-    refit: bool = Field(default=True, description="then train afresh on every label, held-out ones too, for the step count kept")
     min_pixels: int = Field(default=100, ge=1, description="fewest labelled pixels worth adapting to")
     self_training: bool = Field(default=False, description="also train on the starting model's confident predictions (class-balanced)")
     self_training_share: float = Field(default=0.2, gt=0, le=1, description="per class and batch, the most confident share pseudo-labelled")

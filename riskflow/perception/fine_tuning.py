@@ -12,8 +12,7 @@ an L2 pull to the starting weights (`l2`) is the other guard on offer. With
 in a batch (the `self_training_share` of its pixels) are pseudo-labels too.
 Whole features (polygons, strokes) are held out, a share of each class's, for
 early stopping (held-out mIoU, the starting model at step 0 included) and for
-refitting the temperature of the job's uncertainty method; then (`refit`) a fresh copy is trained on all the
-labels for the step count that early stopping kept, so the held-out quarter of the labels is not lost to training.
+refitting the temperature of the job's uncertainty method.
 """
 
 from __future__ import annotations
@@ -174,7 +173,6 @@ def fine_tune(
     self_training: bool = False,
     self_training_share: float = 0.2,
     self_training_weight: float = 0.5,
-    refit: bool = True,
     method: str = "none",
     samples: int = 1,
     precision: str = "auto",
@@ -185,8 +183,6 @@ def fine_tune(
 
     The record holds the held-out features, the loss and validation curves, the held-out scores of the starting
     and the kept model, the step kept and the temperature refitted for `method` (None without held-out pixels).
-    With `refit`, the model returned is trained afresh on every label, the held-out features' too, for the step
-    count that early stopping kept; its temperature and the held-out scores are those of the model that chose it.
     """
     if window % model.multiple:
         raise ValueError(f"adapt window {window} is not a multiple of {model.multiple}")
@@ -205,6 +201,11 @@ def fine_tune(
     val_seed = derive_seed(seed, "adapt", "validate")
     student = copy.deepcopy(model).float()
     teacher = copy.deepcopy(model).float().eval().requires_grad_(False)
+    start = [p.detach().clone() for p in student.parameters()]
+    for m in frozen_modules(student, freeze_blocks):
+        m.requires_grad_(False)
+    params = [p for p in student.parameters() if p.requires_grad]
+    optimiser = torch.optim.AdamW(params, lr=lr, weight_decay=0.0)
     autocast = torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16")
 
     def validate(step: int) -> dict | None:
@@ -213,62 +214,46 @@ def fine_tune(
         z, y = _held_out_logits(student, truth, corners, held, "none", 1, val_seed, precision)
         return {"step": step, **held_out_scores(z, y, num_classes)}
 
-    def train(net: nn.Module, windows: Windows, centres: np.ndarray, steps: int, stream: str, on_validate=None) -> list[dict]:
-        """`steps` optimiser steps of `net` on windows centred on `centres`; `on_validate(step)` every validate_every."""
-        for m in frozen_modules(net, freeze_blocks):
-            m.requires_grad_(False)
-        start = [p.detach().clone() for p in net.parameters()]
-        params = [p for p in net.parameters() if p.requires_grad]
-        optimiser = torch.optim.AdamW(params, lr=lr, weight_decay=0.0)
-        curve = []
-        with torch.random.fork_rng():
-            torch.manual_seed(derive_seed(seed, "adapt", "torch"))
-            for step in range(1, steps + 1):
-                rng = numpy_rng(seed, "adapt", stream, step)
-                picks = centres[rng.integers(len(centres), size=batch_size)]
-                batch = [_dihedral(*windows.at(int(r), int(c)), rng) for r, c in picks]
-                x = torch.from_numpy(np.stack([np.ascontiguousarray(p, np.float32) for p, _ in batch]))
-                y = torch.from_numpy(np.stack([np.ascontiguousarray(lab, np.int64) for _, lab in batch]))
-                net.train()
-                for m in net.modules():
-                    if isinstance(m, nn.BatchNorm2d):
-                        m.eval()  # frozen statistics: a batch of a few windows would misestimate them
-                with autocast:
-                    logits = net(x).float()
-                    teacher_logits = teacher(x).float() if distill > 0 or self_training else None
-                loss, terms = adaptation_loss(logits, y, teacher_logits, distill,
-                                              self_training_share if self_training else 0.0,
-                                              self_training_weight if self_training else 0.0)  # fmt: skip
-                if l2 > 0:
-                    pull = sum(((p - p0) ** 2).sum() for p, p0 in zip(net.parameters(), start) if p.requires_grad)
-                    loss = loss + l2 * pull
-                    terms["l2"] = float(l2 * pull.detach())
-                optimiser.zero_grad(set_to_none=True)
-                loss.backward()
-                optimiser.step()
-                curve.append({"step": step, "loss": float(loss.detach()), **terms})
-                val = on_validate(step) if on_validate is not None and (step % validate_every == 0 or step == steps) else None
-                if log is not None and (step % validate_every == 0 or step == steps):
-                    log({"step": step, "loss": curve[-1]["loss"], "val": val, "refit": stream == "refit"})
-        return curve
-
-    val_curve = []
+    curve, val_curve = [], []
     best = validate(0)
     before = best
     best_state = copy.deepcopy(student.state_dict())
     if best is not None:
         val_curve.append(best)
-
-    def keep_best(step: int) -> dict | None:
-        nonlocal best, best_state
-        val = validate(step)
-        if val is not None:
-            val_curve.append(val)
-            if val["miou"] > best["miou"]:
-                best, best_state = val, copy.deepcopy(student.state_dict())
-        return val
-
-    curve = train(student, windows, centres, steps, "batch", keep_best if corners else None)
+    with torch.random.fork_rng():
+        torch.manual_seed(derive_seed(seed, "adapt", "torch"))
+        for step in range(1, steps + 1):
+            rng = numpy_rng(seed, "adapt", "batch", step)
+            picks = centres[rng.integers(len(centres), size=batch_size)]
+            batch = [_dihedral(*windows.at(int(r), int(c)), rng) for r, c in picks]
+            x = torch.from_numpy(np.stack([np.ascontiguousarray(p, np.float32) for p, _ in batch]))
+            y = torch.from_numpy(np.stack([np.ascontiguousarray(l, np.int64) for _, l in batch]))
+            student.train()
+            for m in student.modules():
+                if isinstance(m, nn.BatchNorm2d):
+                    m.eval()  # frozen statistics: a batch of a few windows would misestimate them
+            with autocast:
+                logits = student(x).float()
+                teacher_logits = teacher(x).float() if distill > 0 or self_training else None
+            loss, terms = adaptation_loss(logits, y, teacher_logits, distill,
+                                          self_training_share if self_training else 0.0,
+                                          self_training_weight if self_training else 0.0)  # fmt: skip
+            if l2 > 0:
+                pull = sum(((p - p0) ** 2).sum() for p, p0 in zip(student.parameters(), start) if p.requires_grad)
+                loss = loss + l2 * pull
+                terms["l2"] = float(l2 * pull.detach())
+            optimiser.zero_grad(set_to_none=True)
+            loss.backward()
+            optimiser.step()
+            curve.append({"step": step, "loss": float(loss.detach()), **terms})
+            if step % validate_every == 0 or step == steps:
+                val = validate(step)
+                if val is not None:
+                    val_curve.append(val)
+                    if val["miou"] > best["miou"]:
+                        best, best_state = val, copy.deepcopy(student.state_dict())
+                if log is not None:
+                    log({"step": step, "loss": curve[-1]["loss"], "val": val})
     if best is not None:
         student.load_state_dict(best_state)
     student.eval()
@@ -276,12 +261,6 @@ def fine_tune(
     if corners:
         z, y = _held_out_logits(student, truth, corners, held, method, samples, val_seed, precision)
         temperature = fit_temperature(z, y)
-    kept = best["step"] if best else steps
-    refit_steps = kept if refit and corners else 0  # without held-out features the student already saw every label
-    if refit_steps:
-        student = copy.deepcopy(model).float()
-        curve += [{**c, "refit": True} for c in train(student, truth, np.argwhere(labels != NODATA_LABEL), refit_steps, "refit")]
-        student.eval()
     counts = np.bincount(labels.ravel(), minlength=256)[:num_classes]
     held_counts = np.bincount(labels[held].ravel(), minlength=256)[:num_classes]
     record = {
@@ -291,8 +270,7 @@ def fine_tune(
         "held_out_pixels_per_class": held_counts.tolist(),
         "held_out_before": before,
         "held_out_after": best,
-        "kept_step": kept,
-        "refit_steps": refit_steps,
+        "kept_step": best["step"] if best else steps,
         "temperature": {method: temperature} if temperature is not None else {},
         "curve": curve,
         "validation": val_curve,
@@ -301,6 +279,6 @@ def fine_tune(
         "settings": {"steps": steps, "batch_size": batch_size, "window": window, "lr": lr, "freeze_blocks": freeze_blocks,
                      "distill": distill, "l2": l2, "holdout": holdout, "self_training": self_training,
                      "self_training_share": self_training_share, "self_training_weight": self_training_weight,
-                     "refit": refit, "batch_norm": "frozen", "precision": precision},
+                     "batch_norm": "frozen", "precision": precision},
     }  # fmt: skip
     return student, record

@@ -63,22 +63,3 @@ def test_labels_that_contradict_the_model_change_its_predictions_there(tmp_path)
     assert (after[region] == target).mean() > 0.5, (after[region] == target).mean()
     assert record["pixels_per_class"][target] == 32 * 40
     assert record["curve"][-1]["labelled"] < record["curve"][0]["labelled"]
-
-
-def test_the_refit_trains_on_every_label_for_the_kept_step_count(tmp_path):
-    make_scene(tmp_path / "scene", size=96)
-    model, _ = load_checkpoint(make_model(tmp_path / "model.pt"))
-    with rasterio.open(tmp_path / "scene/image.tif") as ds:
-        image = ds.read()
-    labels = np.full(image.shape[1:], 255, np.uint8)
-    features = np.full(image.shape[1:], -1, np.int32)
-    for i, (r, c) in enumerate([(10, 10), (10, 60), (60, 10), (60, 60)]):
-        labels[r : r + 20, c : c + 20], features[r : r + 20, c : c + 20] = 2 + i % 2, i
-    kw = dict(steps=6, batch_size=2, window=32, lr=1e-2, seed=0, holdout=0.5, validate_every=2, distill=0.1, precision="fp32")
-    refitted, record = fine_tune(model, image, labels, features, np.array([2, 3, 2, 3]), **kw)
-    kept, plain = fine_tune(model, image, labels, features, np.array([2, 3, 2, 3]), refit=False, **kw)
-    assert record["kept_step"] == plain["kept_step"] and record["refit_steps"] == record["kept_step"] and plain["refit_steps"] == 0
-    assert record["held_out_after"] == plain["held_out_after"] and record["temperature"] == plain["temperature"]
-    assert [c["step"] for c in record["curve"] if c.get("refit")] == list(range(1, record["kept_step"] + 1))
-    assert record["kept_step"] > 0, record["validation"]
-    assert any(not torch.equal(a, b) for a, b in zip(refitted.state_dict().values(), kept.state_dict().values()))

@@ -56,14 +56,13 @@ def test_infer_runs_the_adapted_checkpoint(case):
     record = json.loads((root / "out/model/adapt.json").read_text())
     assert meta["adaptation"]["pixels_per_class"] == record["pixels_per_class"]
     assert sum(record["pixels_per_class"]) == 4 * 20 * 20 and len(record["held_out_features"]) == 2
-    assert record["held_out_before"]["step"] == 0 and record["refit_steps"] == record["kept_step"]
-    assert len(record["curve"]) == ADAPT["steps"] + record["refit_steps"]
+    assert record["held_out_before"]["step"] == 0 and len(record["curve"]) == ADAPT["steps"]
     assert "mc_dropout" in meta["temperature"]
     assert not np.array_equal(read_all(root / "out/label.tif"), read_all(root / "plain/label.tif"))
     with open(root / "out/infer.mcap", "rb") as f:
         summary = make_reader(f).get_summary()
     counts = {summary.channels[i].topic: n for i, n in summary.statistics.channel_message_counts.items()}
-    assert counts["/adapt/loss"] == len(record["curve"]) and counts["/adapt/validation"] == 3  # steps 0, 3 and 6
+    assert counts["/adapt/loss"] == ADAPT["steps"] and counts["/adapt/validation"] == 3  # steps 0, 3 and 6
 
 
 def test_rerun_skips_and_changed_labels_rerun_it_and_everything_after(case):

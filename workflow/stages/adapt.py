@@ -58,19 +58,18 @@ def run(run: Run) -> tuple[list[str], dict]:
     labels = run.checked.sparse_labels or check_sparse_labels(job, run.grid)
     image, lab, feat = mosaic_window(run, labels)
     model, meta = load_checkpoint(job.model.checkpoint, classes=[c.name for c in job.classes])
-    run.progress.start("adapt", a.steps * (2 if a.refit else 1), unit="step")  # the refit runs ≤ a.steps
+    run.progress.start("adapt", a.steps, unit="step")
     done = [0]
 
     def log(entry: dict) -> None:
-        step = entry["step"] + (a.steps if entry["refit"] else 0)
-        run.progress.advance(step - done[0])
-        done[0] = step
+        run.progress.advance(entry["step"] - done[0])
+        done[0] = entry["step"]
 
     adapted, record = fine_tune(
         model, image, lab, feat, labels.feature_class, steps=a.steps, batch_size=a.batch_size, window=a.window, lr=a.lr,
         seed=job.seed, freeze_blocks=a.freeze_blocks, distill=a.distill, l2=a.l2, holdout=a.holdout,
         validate_every=a.validate_every, self_training=a.self_training, self_training_share=a.self_training_share,
-        self_training_weight=a.self_training_weight, refit=a.refit, method=job.inference.uncertainty, samples=job.inference.samples,
+        self_training_weight=a.self_training_weight, method=job.inference.uncertainty, samples=job.inference.samples,
         precision=job.model.precision, log=log,
     )  # fmt: skip
     run.progress.finish()
