@@ -14,7 +14,7 @@ import lazy_loader
 
 MEMORY_MB = 384  # a search's tile pool (least_cost): room for the front of a 16384² search (benchmarks/README.md, scale)
 
-__getattr__, __dir__, __all__ = lazy_loader.attach(
+__getattr__, _, __all__ = lazy_loader.attach(
     __name__,
     submod_attrs={
         'blocking': [
@@ -44,4 +44,8 @@ __getattr__, __dir__, __all__ = lazy_loader.attach(
         ],
     },
 )
-__all__ = [*__all__, "MEMORY_MB"]
+__all__.append("MEMORY_MB")  # defined here, not in a submodule: the job's defaults need it without numba
+
+
+def __dir__() -> list[str]:
+    return list(__all__)
