@@ -31,7 +31,7 @@ from .progress import Progress
 from .run import NullRecorder, Run, Stage, scene_job
 from .rundir import RunDir, fingerprint
 from .schedulers import Scheduler
-from .stages import NAMES, stages_of
+from .stages import INFER, stages_of
 
 INFER_RASTERS = (LABEL, VARIANCE, SAMPLES_TIF)  # what `riskflow plan` alone starts from
 LOG_TIMES = "record/log_times/{stage}.npy"  # the log times of a stage's messages when it ran, reused when a rerun skips it
@@ -44,7 +44,7 @@ def planned_stages(job: Job, command: str) -> list[Stage]:
 
 def upstream_of(run: Run, first: Stage) -> str:
     """The fingerprint the first planned stage builds on: none, or (planning alone) the inference rasters."""
-    if NAMES.index(first.name) <= NAMES.index("infer"):
+    if first.name in INFER:
         return ""
     rec = run.dir.manifest["stages"].get("infer")
     if rec and run.dir.is_done("infer", rec["fingerprint"]):

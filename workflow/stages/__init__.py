@@ -2,8 +2,8 @@
 
 `riskflow infer` runs the perception half, `riskflow plan` the planning half and `riskflow run` both and the two
 after them. A command imports only its own stages' modules (and so their libraries: the planning half's numba
-kernels, MILP and figures are no cost to `riskflow infer`). A new stage is one new module here and its name, one
-line, in a half.
+kernels, MILP and figures are no cost to `riskflow infer`). A new stage is one new module here and its name in
+the tuple of the commands that run it.
 """
 
 from __future__ import annotations
